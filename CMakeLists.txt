@@ -1,0 +1,41 @@
+cmake_minimum_required(VERSION 3.25)
+project(demcal VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+# -O3 without -ffast-math: results must not depend on reassociation (1-vs-2-thread identity).
+set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG -march=x86-64-v3")
+add_compile_options(-Wall -Wextra)
+
+find_package(Eigen3 REQUIRED NO_MODULE)
+find_package(OpenMP REQUIRED)
+find_package(Ceres REQUIRED)
+find_package(HDF5 REQUIRED COMPONENTS C)
+find_package(VTK REQUIRED COMPONENTS CommonCore CommonDataModel IOXML)
+find_package(GTest REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(toml11 REQUIRED)
+find_package(nlohmann_json REQUIRED)
+find_package(benchmark QUIET)
+
+# Version string for provenance: git describe at configure time, else the project version.
+execute_process(COMMAND git describe --always --dirty --tags
+                WORKING_DIRECTORY ${CMAKE_SOURCE_DIR}
+                OUTPUT_VARIABLE DEMCAL_GIT_DESCRIBE OUTPUT_STRIP_TRAILING_WHITESPACE
+                ERROR_QUIET RESULT_VARIABLE git_rc)
+if(NOT git_rc EQUAL 0 OR DEMCAL_GIT_DESCRIBE STREQUAL "")
+  set(DEMCAL_GIT_DESCRIBE "v${PROJECT_VERSION}-nogit")
+endif()
+
+add_subdirectory(dem)
+add_subdirectory(surrogate)
+add_subdirectory(viz)
+add_subdirectory(workflows)
+
+enable_testing()
+add_subdirectory(tests)

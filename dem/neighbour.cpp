@@ -1,0 +1,167 @@
+#include "dem/neighbour.hpp"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+namespace dem {
+namespace {
+
+// Linked cells over the particles' bounding box.
+struct CellGrid {
+  Vec3 origin;
+  double cell_m = 1;
+  std::array<int, 3> dims{1, 1, 1};
+  std::vector<std::int32_t> cell_first;  // size cells+1
+  std::vector<std::int32_t> members;     // particle indices, sorted by cell then index
+
+  int cell_coord(double x, int axis) const {
+    const int c = static_cast<int>((x - origin[axis]) / cell_m);
+    return std::clamp(c, 0, dims[axis] - 1);
+  }
+  int cell_of(const Vec3& x) const {
+    return cell_coord(x[0], 0) + dims[0] * (cell_coord(x[1], 1) + dims[1] * cell_coord(x[2], 2));
+  }
+};
+
+CellGrid make_grid(const Particles& p, double cell_m) {
+  CellGrid g;
+  const std::size_t n = p.size();
+  Vec3 lo = Vec3::Constant(1e300), hi = Vec3::Constant(-1e300);
+  for (std::size_t i = 0; i < n; ++i) {
+    lo = lo.cwiseMin(p.position[i]);
+    hi = hi.cwiseMax(p.position[i]);
+  }
+  if (n == 0) lo = hi = Vec3::Zero();
+  g.origin = lo;
+  g.cell_m = cell_m;
+  for (int d = 0; d < 3; ++d) {
+    const double cells = std::floor((hi[d] - lo[d]) / cell_m) + 1;
+    if (!(cells < 2e5)) {
+      throw std::runtime_error("neighbour search: particles spread over " +
+                               std::to_string(hi[d] - lo[d]) + " m along axis " +
+                               std::to_string(d) + " (non-finite or exploded positions)");
+    }
+    g.dims[d] = static_cast<int>(cells);
+  }
+  const std::size_t cells = std::size_t(g.dims[0]) * g.dims[1] * g.dims[2];
+  std::vector<std::int32_t> cell_index(n);
+  g.cell_first.assign(cells + 1, 0);
+  for (std::size_t i = 0; i < n; ++i) {
+    cell_index[i] = g.cell_of(p.position[i]);
+    ++g.cell_first[cell_index[i] + 1];
+  }
+  for (std::size_t c = 0; c < cells; ++c) g.cell_first[c + 1] += g.cell_first[c];
+  g.members.resize(n);
+  std::vector<std::int32_t> fill(g.cell_first.begin(), g.cell_first.end() - 1);
+  for (std::size_t i = 0; i < n; ++i) g.members[fill[cell_index[i]]++] = std::int32_t(i);
+  return g;
+}
+
+double max_radius(const Particles& p) {
+  double r = 0;
+  for (double x : p.radius) r = std::max(r, x);
+  return r;
+}
+
+// Calls f(j) for every j > i within r_i + r_j + skin of particle i.
+template <class F>
+void for_each_neighbour(const Particles& p, const CellGrid& g, double skin_m, std::size_t i,
+                        F&& f) {
+  const Vec3& xi = p.position[i];
+  const double ri = p.radius[i];
+  const int cx = g.cell_coord(xi[0], 0), cy = g.cell_coord(xi[1], 1), cz = g.cell_coord(xi[2], 2);
+  for (int z = std::max(cz - 1, 0); z <= std::min(cz + 1, g.dims[2] - 1); ++z)
+    for (int y = std::max(cy - 1, 0); y <= std::min(cy + 1, g.dims[1] - 1); ++y)
+      for (int x = std::max(cx - 1, 0); x <= std::min(cx + 1, g.dims[0] - 1); ++x) {
+        const int c = x + g.dims[0] * (y + g.dims[1] * z);
+        for (std::int32_t k = g.cell_first[c]; k < g.cell_first[c + 1]; ++k) {
+          const std::int32_t j = g.members[k];
+          if (std::size_t(j) <= i) continue;
+          const double reach = ri + p.radius[j] + skin_m;
+          if ((p.position[j] - xi).squaredNorm() < reach * reach) f(j);
+        }
+      }
+}
+
+}  // namespace
+
+PairList build_pair_list(const Particles& p, double skin_m, const PairList& old) {
+  const std::size_t n = p.size();
+  const CellGrid grid = make_grid(p, 2 * max_radius(p) + skin_m);
+  PairList list;
+  list.first.assign(n + 1, 0);
+
+  // Pass 1: count; pass 2: fill and sort each particle's segment. Both are per-particle, so the
+  // list is the same for any number of threads.
+#pragma omp parallel for schedule(dynamic, 256)
+  for (std::size_t i = 0; i < n; ++i) {
+    std::int32_t count = 0;
+    for_each_neighbour(p, grid, skin_m, i, [&](std::int32_t) { ++count; });
+    list.first[i + 1] = count;
+  }
+  for (std::size_t i = 0; i < n; ++i) list.first[i + 1] += list.first[i];
+  const std::size_t pairs = list.first[n];
+  list.a.resize(pairs);
+  list.b.resize(pairs);
+  list.history.assign(pairs, ContactHistory{});
+
+  const bool has_old = old.first.size() == n + 1;
+#pragma omp parallel for schedule(dynamic, 256)
+  for (std::size_t i = 0; i < n; ++i) {
+    std::int32_t k = list.first[i];
+    for_each_neighbour(p, grid, skin_m, i, [&](std::int32_t j) { list.b[k++] = j; });
+    std::sort(list.b.begin() + list.first[i], list.b.begin() + list.first[i + 1]);
+    for (std::int32_t q = list.first[i]; q < list.first[i + 1]; ++q) list.a[q] = std::int32_t(i);
+    if (!has_old) continue;
+    // Merge with the old (sorted) segment of i to carry the springs over.
+    std::int32_t o = old.first[i];
+    for (std::int32_t q = list.first[i]; q < list.first[i + 1]; ++q) {
+      while (o < old.first[i + 1] && old.b[o] < list.b[q]) ++o;
+      if (o < old.first[i + 1] && old.b[o] == list.b[q]) list.history[q] = old.history[o];
+    }
+  }
+
+  // Reverse index: pairs grouped by b, in pair order.
+  list.b_first.assign(n + 1, 0);
+  for (std::size_t q = 0; q < pairs; ++q) ++list.b_first[list.b[q] + 1];
+  for (std::size_t i = 0; i < n; ++i) list.b_first[i + 1] += list.b_first[i];
+  list.b_pairs.resize(pairs);
+  std::vector<std::int32_t> fill(list.b_first.begin(), list.b_first.end() - 1);
+  for (std::size_t q = 0; q < pairs; ++q) list.b_pairs[fill[list.b[q]]++] = std::int32_t(q);
+  return list;
+}
+
+WallContactList build_wall_list(const Particles& p, const WallBox& box, double skin_m,
+                                const WallContactList& old) {
+  const std::size_t n = p.size();
+  WallContactList list;
+  list.first.assign(n + 1, 0);
+  const bool has_old = old.first.size() == n + 1;
+  for (std::size_t i = 0; i < n; ++i) {
+    for (int w = 0; w < 6; ++w) {
+      const Wall& wall = box.walls[w];
+      const double distance = wall.inward_sign() * (p.position[i][wall.axis] - wall.position_m);
+      if (distance >= p.radius[i] + skin_m) continue;
+      ContactHistory h;
+      if (has_old) {
+        for (std::int32_t o = old.first[i]; o < old.first[i + 1]; ++o)
+          if (old.wall[o] == w) h = old.history[o];
+      }
+      list.particle.push_back(std::int32_t(i));
+      list.wall.push_back(std::int8_t(w));
+      list.history.push_back(h);
+    }
+    list.first[i + 1] = std::int32_t(list.particle.size());
+  }
+  return list;
+}
+
+std::vector<std::size_t> spatial_order(const Particles& p, double cell_m) {
+  const CellGrid grid = make_grid(p, cell_m);
+  return std::vector<std::size_t>(grid.members.begin(), grid.members.end());
+}
+
+}  // namespace dem

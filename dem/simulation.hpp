@@ -1,0 +1,149 @@
+#pragma once
+// The engine state (spheres, contact lists, walls) and the time step that advances it.
+//
+// Integrator: leapfrog (second order; velocities live at half steps), with Cundall's local
+// non-viscous damping F_k <- F_k (1 - lambda sign(F_k v_k)) per component.
+// Time step: dt = safety * sqrt(m_min / k_max), k_max the stiffest translational or rotational
+// spring a sphere can see (see critical_time_step()).
+#include <array>
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "dem/contact_law.hpp"
+#include "dem/neighbour.hpp"
+#include "dem/particles.hpp"
+#include "dem/walls.hpp"
+
+namespace dem {
+
+struct EngineSettings {
+  double damping = 0.2;            // Cundall local damping lambda, in [0, 1)
+  double time_step_safety = 0.3;   // dt = safety * sqrt(m_min/k_max), in (0, 1]
+  double time_step_s = 0;          // > 0: use this step (must not exceed the critical one)
+  double skin_factor = 0.15;       // Verlet skin as a fraction of the smallest radius, > 0
+  double max_overlap_ratio = 0.1;  // overlap / smaller radius beyond which the run is unstable
+};
+
+// Thrown when the state goes non-physical (non-finite values, runaway overlap).
+struct InstabilityError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+// Per-pair result of the force pass, gathered per particle in a fixed order (thread-count
+// independent, no atomics).
+struct PairOutput {
+  Vec3 force_on_b;
+  Vec3 torque_on_a;
+  Vec3 torque_on_b;
+  double dissipated_J;
+};
+
+// Where the time of step() goes [s], for benchmarks.
+struct StepTimings {
+  double lists_s = 0;
+  double forces_s = 0;
+  double integrate_s = 0;
+  double walls_s = 0;
+};
+
+class Simulation {
+ public:
+  Simulation(Particles particles, WallBox walls, const Material& material,
+             EngineSettings settings = {});
+
+  void step();
+  void run(std::int64_t steps) {
+    for (std::int64_t s = 0; s < steps; ++s) step();
+  }
+
+  double time_step_s() const { return dt_; }
+  double critical_time_step_s() const;
+  std::int64_t steps_done() const { return steps_; }
+  double time_s() const { return time_s_; }
+
+  const Particles& particles() const { return particles_; }
+  Particles& particles() { return particles_; }
+  const WallBox& walls() const { return walls_; }
+  WallBox& walls() { return walls_; }
+  const ContactLaw& law() const { return law_; }
+  const EngineSettings& settings() const { return settings_; }
+  const PairList& pairs() const { return pairs_; }
+  const WallContactList& wall_contacts() const { return wall_list_; }
+  PairList& pairs() { return pairs_; }
+  WallContactList& wall_contacts() { return wall_list_; }
+
+  // Changes the inter-particle friction (sample preparation -> test). Existing shear springs
+  // are capped at the next step.
+  void set_friction_deg(double mu_deg) { law_.set_friction_deg(mu_deg); }
+  void set_damping(double lambda);
+  // Work done on the sample by moving walls since the start [J].
+  double wall_work_J() const { return wall_work_J_; }
+  // Forces the neighbour lists to be rebuilt at the next step (after moving particles by hand).
+  void invalidate_lists() { need_rebuild_ = true; }
+  std::int64_t list_builds() const { return builds_; }
+  const StepTimings& timings() const { return timings_; }
+  // Restores contact springs saved from an earlier state (pairs sorted by a, then b) and the
+  // clock; pairs no longer within reach are dropped.
+  void restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,
+               double time_s);
+
+ private:
+  void rebuild_lists();
+  void compute_pair_forces();
+  void integrate_particles();
+  void update_walls();
+  void check_time_step() const;
+
+  Particles particles_;
+  WallBox walls_;
+  ContactLaw law_;
+  EngineSettings settings_;
+  double dt_ = 0;
+  double skin_m_ = 0;
+  std::int64_t steps_ = 0;
+  double time_s_ = 0;
+  double wall_work_J_ = 0;
+
+  PairList pairs_;
+  WallContactList wall_list_;
+  std::vector<PairOutput> pair_out_;
+  std::vector<Vec3> wall_force_on_particle_;  // per wall entry, force on the wall [N]
+  std::vector<double> wall_entry_kn_;         // per wall entry, k_n if in contact, else 0
+  std::vector<Vec3> position_at_build_;
+  std::array<double, 6> wall_position_at_build_{};
+  bool need_rebuild_ = true;
+  std::int64_t builds_ = 0;
+  StepTimings timings_;
+  double max_overlap_ratio_seen_ = 0;
+  double max_move_since_build_m_ = 0;
+};
+
+// Measurements: free functions of the state.
+double kinetic_energy_J(const Simulation& sim);
+double elastic_energy_J(const Simulation& sim);
+double dissipated_energy_J(const Simulation& sim);
+double solid_volume_m3(const Particles& p);
+double porosity(const Simulation& sim);
+// Mean number of sphere-sphere contacts per sphere, 2 N_c / N.
+double coordination_number(const Simulation& sim);
+std::int64_t contact_count(const Simulation& sim);
+// Mean |resultant force| over mean |contact force|; small in equilibrium.
+double unbalanced_force_ratio(const Simulation& sim);
+// Love-Weber average stress over the box, (1/V) sum_c f_c (x) l_c, compression positive [Pa].
+Eigen::Matrix3d love_weber_stress_Pa(const Simulation& sim);
+
+// Kinematics of a sphere pair as the engine measures it (shared with the diagnostics).
+struct PairGeometry {
+  Vec3 normal;
+  double distance_m;
+  double overlap_m;
+};
+inline PairGeometry pair_geometry(const Particles& p, std::int32_t a, std::int32_t b) {
+  const Vec3 d = p.position[b] - p.position[a];
+  const double dist = d.norm();
+  return {d / dist, dist, p.radius[a] + p.radius[b] - dist};
+}
+
+}  // namespace dem

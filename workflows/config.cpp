@@ -1,0 +1,204 @@
+#include "workflows/config.hpp"
+
+#include <cmath>
+#include <fstream>
+#include <functional>
+#include <limits>
+#include <map>
+#include <sstream>
+#include <variant>
+
+#include <toml.hpp>
+
+namespace workflows {
+namespace {
+
+using Table = toml::basic_value<toml::discard_comments, std::map, std::vector>;
+
+// One config key: where it lives in RunConfig and its allowed range.
+struct Key {
+  std::variant<double*, std::int64_t*, std::uint64_t*, int*, std::string*> target;
+  double low = -std::numeric_limits<double>::infinity();
+  double high = std::numeric_limits<double>::infinity();
+  bool low_open = false, high_open = false;
+  std::string range_text() const {
+    std::ostringstream s;
+    s << (low_open ? "(" : "[") << low << ", " << high << (high_open ? ")" : "]");
+    return s.str();
+  }
+};
+
+using Registry = std::map<std::string, std::map<std::string, Key>>;
+
+constexpr double inf = std::numeric_limits<double>::infinity();
+
+Registry registry(RunConfig& c) {
+  Registry r;
+  auto& m = r["material"];
+  m["kn_Pa"] = {&c.material.kn_Pa, 0, inf, true, true};
+  m["alpha"] = {&c.material.alpha, 0, inf, true, true};
+  m["mu_deg"] = {&c.material.mu_deg, 0, 90, false, true};
+  m["beta_r"] = {&c.material.beta_r, 0, inf, false, true};
+  m["eta_r"] = {&c.material.eta_r, 0, inf, false, true};
+  m["density_kg_m3"] = {&c.material.density_kg_m3, 0, inf, true, true};
+  auto& s = r["sample"];
+  s["particles"] = {&c.sample.particles, 50, 1e8};
+  s["mean_radius_m"] = {&c.sample.mean_radius_m, 0, 1, true, false};
+  s["radius_spread"] = {&c.sample.radius_spread, 0, 0.9};
+  s["initial_solid_fraction"] = {&c.sample.initial_solid_fraction, 0.01, 0.3};
+  s["preparation_mu_deg"] = {&c.sample.preparation_mu_deg, 0, 90, false, true};
+  s["target_porosity"] = {&c.sample.target_porosity, 0, 0.9};
+  s["equilibrium_unbalanced"] = {&c.sample.equilibrium_unbalanced, 0, 0.5, true, false};
+  s["seed"] = {&c.sample.seed, 0, 1.8e19};
+  s["load_from"] = {&c.sample.load_from};
+  auto& t = r["triaxial"];
+  t["confinement_kPa"] = {&c.triaxial.confinement_kPa, 0, 1e6, true, false};
+  t["max_axial_strain"] = {&c.triaxial.max_axial_strain, 0, 0.5, true, false};
+  t["inertial_number"] = {&c.triaxial.inertial_number, 0, 0.1, true, false};
+  t["record_every_strain"] = {&c.triaxial.record_every_strain, 0, 0.05, true, false};
+  t["servo_gain"] = {&c.triaxial.servo_gain, 0, 1, true, false};
+  t["wall_friction_deg"] = {&c.triaxial.wall_friction_deg, 0, 90, false, true};
+  auto& e = r["engine"];
+  e["damping"] = {&c.engine.damping, 0, 1, false, true};
+  e["time_step_safety"] = {&c.engine.time_step_safety, 0, 1, true, false};
+  e["time_step_s"] = {&c.engine.time_step_s, 0, inf};
+  e["skin_factor"] = {&c.engine.skin_factor, 0, 2, true, false};
+  e["max_overlap_ratio"] = {&c.engine.max_overlap_ratio, 0, 1, true, false};
+  e["threads"] = {&c.threads, 0, 1024};
+  auto& o = r["output"];
+  o["vtk_every_strain"] = {&c.output.vtk_every_strain, 0, 0.5};
+  o["checkpoint_every_strain"] = {&c.output.checkpoint_every_strain, 0, 0.5};
+  return r;
+}
+
+std::string where(const std::string& source, const std::string& section, const std::string& key) {
+  return source + ": [" + section + "] " + key;
+}
+
+// Stores a TOML value into the key's target, checking type and range.
+void assign(const Key& key, const Table& value, const std::string& name) {
+  std::visit(
+      [&](auto* target) {
+        using T = std::remove_pointer_t<decltype(target)>;
+        if constexpr (std::is_same_v<T, std::string>) {
+          if (!value.is_string()) throw ConfigError(name + " must be a string");
+          *target = value.as_string().str;
+        } else {
+          double x;
+          if (value.is_integer()) {
+            x = double(value.as_integer());
+          } else if (value.is_floating()) {
+            x = value.as_floating();
+            if constexpr (!std::is_same_v<T, double>) {
+              if (x != std::floor(x)) throw ConfigError(name + " must be a whole number");
+            }
+          } else {
+            throw ConfigError(name + " must be a number");
+          }
+          const bool below = key.low_open ? !(x > key.low) : !(x >= key.low);
+          const bool above = key.high_open ? !(x < key.high) : !(x <= key.high);
+          if (!std::isfinite(x) || below || above) {
+            std::ostringstream s;
+            s << name << " = " << x << " is outside the allowed range " << key.range_text();
+            throw ConfigError(s.str());
+          }
+          *target = static_cast<T>(x);
+        }
+      },
+      key.target);
+}
+
+void apply_table(Registry& reg, const Table& root, const std::string& source) {
+  if (!root.is_table()) throw ConfigError(source + ": not a TOML table");
+  for (const auto& [section, table] : root.as_table()) {
+    auto sec = reg.find(section);
+    if (sec == reg.end()) {
+      std::string known;
+      for (const auto& [k, _] : reg) known += (known.empty() ? "" : ", ") + k;
+      throw ConfigError(source + ": unknown section [" + section + "] (known: " + known + ")");
+    }
+    if (!table.is_table()) throw ConfigError(source + ": [" + section + "] must be a table");
+    for (const auto& [key, value] : table.as_table()) {
+      auto k = sec->second.find(key);
+      if (k == sec->second.end()) {
+        std::string known;
+        for (const auto& [n, _] : sec->second) known += (known.empty() ? "" : ", ") + n;
+        throw ConfigError(where(source, section, key) + ": unknown key (known in [" + section +
+                          "]: " + known + ")");
+      }
+      assign(k->second, value, where(source, section, key));
+    }
+  }
+}
+
+Table parse_text(const std::string& text, const std::string& name) {
+  std::istringstream in(text);
+  try {
+    return toml::parse<toml::discard_comments, std::map, std::vector>(in, name);
+  } catch (const std::exception& e) {
+    throw ConfigError(name + ": malformed TOML: " + e.what());
+  }
+}
+
+void apply_overrides(Registry& reg, const std::vector<std::string>& overrides) {
+  for (const std::string& o : overrides) {
+    const auto eq = o.find('=');
+    const auto dot = o.find('.');
+    if (eq == std::string::npos || dot == std::string::npos || dot > eq)
+      throw ConfigError("--set " + o + ": expected section.key=value");
+    const std::string section = o.substr(0, dot), key = o.substr(dot + 1, eq - dot - 1);
+    std::string value = o.substr(eq + 1);
+    Table t;
+    try {
+      t = parse_text("[" + section + "]\n" + key + " = " + value + "\n", "--set " + o);
+    } catch (const ConfigError&) {
+      // A bare word (a path, say) is taken as a string.
+      std::string quoted = "\"";
+      for (char ch : value) quoted += (ch == '"' || ch == '\\') ? std::string("\\") + ch : std::string(1, ch);
+      t = parse_text("[" + section + "]\n" + key + " = " + quoted + "\"\n", "--set " + o);
+    }
+    apply_table(reg, t, "--set");
+  }
+}
+
+}  // namespace
+
+RunConfig parse_config(const std::string& toml_text, const std::string& name,
+                       const std::vector<std::string>& overrides) {
+  RunConfig c;
+  c.source = name;
+  Registry reg = registry(c);
+  apply_table(reg, parse_text(toml_text, name), name);
+  apply_overrides(reg, overrides);
+  validate(c);
+  return c;
+}
+
+RunConfig load_config(const std::string& path, const std::vector<std::string>& overrides) {
+  if (path.empty()) return parse_config("", "(defaults)", overrides);
+  std::ifstream in(path);
+  if (!in) throw ConfigError(path + ": cannot read the config file");
+  std::stringstream text;
+  text << in.rdbuf();
+  return parse_config(text.str(), path, overrides);
+}
+
+void validate(const RunConfig& c) {
+  // Ranges of single keys are checked as they are read; here only what couples keys.
+  if (c.sample.target_porosity > 0 && c.sample.target_porosity < 0.25)
+    throw ConfigError("[sample] target_porosity = " + std::to_string(c.sample.target_porosity) +
+                      " is below what random sphere packings reach; allowed [0.25, 0.9] or 0");
+}
+
+nlohmann::json to_json(const RunConfig& c) {
+  RunConfig copy = c;
+  Registry reg = registry(copy);
+  nlohmann::json j;
+  for (const auto& [section, keys] : reg)
+    for (const auto& [name, key] : keys)
+      std::visit([&](auto* target) { j[section][name] = *target; }, key.target);
+  j["source"] = c.source;
+  return j;
+}
+
+}  // namespace workflows

@@ -1,0 +1,66 @@
+#pragma once
+// One run's configuration: a TOML file plus `--set section.key=value` overrides, parsed here and
+// nowhere else. Units are in the key names; unknown keys and out-of-range values are errors that
+// name the key and the allowed range.
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "dem/contact_law.hpp"
+#include "dem/simulation.hpp"
+
+namespace workflows {
+
+struct SampleSpec {
+  std::int64_t particles = 10000;
+  double mean_radius_m = 1e-3;
+  double radius_spread = 0.3;            // radii uniform within +-30 % of the mean
+  double initial_solid_fraction = 0.25;  // of the loose cloud before compaction
+  double preparation_mu_deg = 0;         // friction during compaction (lower = denser)
+  double target_porosity = 0;            // > 0: lower the preparation friction until reached
+  double equilibrium_unbalanced = 0.01;  // unbalanced-force ratio that counts as equilibrium
+  std::uint64_t seed = 1;
+  std::string load_from;                 // a prepared sample (run.h5 / sample.h5) to reuse
+};
+
+struct TriaxialSpec {
+  double confinement_kPa = 100;
+  double max_axial_strain = 0.2;
+  double inertial_number = 1e-3;         // I = rate * d_mean * sqrt(rho / p); sets the strain rate
+  double record_every_strain = 5e-4;     // curve row spacing in axial strain
+  double servo_gain = 0.5;               // fraction of the wall-force error corrected per step
+  double wall_friction_deg = 0;          // frictionless platens and side walls by default
+};
+
+struct OutputSpec {
+  double vtk_every_strain = 0;           // 0 = no VTK dumps
+  double checkpoint_every_strain = 0;    // 0 = none
+};
+
+struct RunConfig {
+  dem::Material material;
+  dem::EngineSettings engine;
+  SampleSpec sample;
+  TriaxialSpec triaxial;
+  OutputSpec output;
+  int threads = 0;                       // 0 = OpenMP default
+  std::string source;                    // the file it came from
+};
+
+// Parses `path` (empty: all defaults) and applies overrides "section.key=value" (TOML values).
+RunConfig load_config(const std::string& path, const std::vector<std::string>& overrides = {});
+// Same, from TOML text (for tests and embedded defaults).
+RunConfig parse_config(const std::string& toml_text, const std::string& name,
+                       const std::vector<std::string>& overrides = {});
+// Checks every range; throws std::invalid_argument naming the key.
+void validate(const RunConfig& config);
+// The fully resolved configuration, for provenance in every output file.
+nlohmann::json to_json(const RunConfig& config);
+
+struct ConfigError : std::invalid_argument {
+  using std::invalid_argument::invalid_argument;
+};
+
+}  // namespace workflows

@@ -1,0 +1,28 @@
+#pragma once
+// The engine state in HDF5: particles, contact springs, walls and clock; enough to restart a
+// run or to reuse a prepared sample.
+#include <string>
+
+#include "dem/simulation.hpp"
+#include "workflows/config.hpp"
+#include "workflows/hdf5_file.hpp"
+
+namespace workflows {
+
+constexpr int kStateFormatVersion = 1;
+
+void write_state(H5File& file, const std::string& group, const dem::Simulation& sim);
+// Rebuilds a simulation with `config`'s material and engine settings from a saved state.
+dem::Simulation read_state(const H5File& file, const std::string& group, const RunConfig& config);
+
+// A prepared sample file (written atomically: temporary name, then rename).
+void save_sample(const std::string& path, const dem::Simulation& sim, const RunConfig& config);
+dem::Simulation load_sample(const std::string& path, const RunConfig& config);
+
+// Provenance common to every output file: version, seed, resolved configuration.
+void write_provenance(H5File& file, const RunConfig& config);
+
+// Writes via `path.tmp` and renames, so that a reader never sees a half-written file.
+void commit_file(const std::string& tmp_path, const std::string& path);
+
+}  // namespace workflows

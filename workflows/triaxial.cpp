@@ -1,0 +1,228 @@
+#include "workflows/triaxial.hpp"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <numbers>
+#include <sstream>
+
+#include "dem/packing.hpp"
+#include "workflows/state_io.hpp"
+
+namespace workflows {
+namespace {
+
+constexpr int kLateral[2] = {0, 1};  // x and y walls hold sigma3; z is the axial direction
+constexpr int kAxial = 2;
+constexpr double kStressTolerance = 0.01;  // servo stresses within 1 % count as reached
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+void set_servo(dem::Simulation& sim, int axis, double stress_Pa) {
+  for (int side = 0; side < 2; ++side) {
+    dem::Wall& w = sim.walls().walls[dem::WallBox::index(axis, side)];
+    w.control = dem::WallControl::servo;
+    w.target_stress_Pa = stress_Pa;
+    w.velocity_m_s = 0;
+  }
+}
+
+double servo_error(const dem::Simulation& sim) {
+  double worst = 0;
+  for (const dem::Wall& w : sim.walls().walls) {
+    if (w.control != dem::WallControl::servo) continue;
+    const double stress = w.normal_force_N / sim.walls().area_m2(w.axis);
+    worst = std::max(worst, std::abs(stress / w.target_stress_Pa - 1));
+  }
+  return worst;
+}
+
+// Servo speed cap: the walls may move at most at this strain rate times the box size.
+void set_servo_speed(dem::Simulation& sim, double strain_rate) {
+  sim.walls().servo.max_speed_m_s = strain_rate * sim.walls().length_m(0);
+}
+
+}  // namespace
+
+double strain_rate_per_s(const RunConfig& c) {
+  const double p_Pa = c.triaxial.confinement_kPa * 1e3;
+  return c.triaxial.inertial_number * std::sqrt(p_Pa / c.material.density_kg_m3) /
+         (2 * c.sample.mean_radius_m);
+}
+
+std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int64_t max_steps) {
+  constexpr std::int64_t kChunk = 200;
+  std::int64_t done = 0;
+  while (done < max_steps) {
+    sim.run(kChunk);
+    done += kChunk;
+    if (servo_error(sim) < kStressTolerance &&
+        dem::unbalanced_force_ratio(sim) < config.sample.equilibrium_unbalanced)
+      return done;
+  }
+  std::ostringstream s;
+  s << "no equilibrium after " << max_steps << " steps: unbalanced-force ratio "
+    << dem::unbalanced_force_ratio(sim) << " (threshold [sample] equilibrium_unbalanced = "
+    << config.sample.equilibrium_unbalanced << "), servo stress error " << servo_error(sim);
+  throw std::runtime_error(s.str());
+}
+
+dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report, bool quiet) {
+  const auto t0 = std::chrono::steady_clock::now();
+  dem::CloudSpec cloud;
+  cloud.particles = config.sample.particles;
+  cloud.mean_radius_m = config.sample.mean_radius_m;
+  cloud.radius_spread = config.sample.radius_spread;
+  cloud.solid_fraction = config.sample.initial_solid_fraction;
+  cloud.seed = config.sample.seed;
+  double side_m = 0;
+  dem::Particles particles = dem::random_cloud(cloud, config.material.density_kg_m3, side_m);
+  dem::WallBox box = dem::cubic_box(side_m);
+  box.servo.gain = config.triaxial.servo_gain;
+  dem::Material prep = config.material;
+  prep.mu_deg = config.sample.preparation_mu_deg;
+  dem::Simulation sim(std::move(particles), box, prep, config.engine);
+
+  // Compaction: servo walls at a strain rate 20x the test's (the sample is re-equilibrated
+  // afterwards, so the rate only has to keep the compaction from ringing).
+  const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
+  for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, confinement_Pa);
+  set_servo_speed(sim, 20 * strain_rate_per_s(config));
+  Progress progress("compaction", quiet);
+  const double solid = dem::solid_volume_m3(sim.particles());
+  const double v0 = sim.walls().volume_m3();
+  // Progress by volume towards a typical dense packing (solid fraction ~0.62).
+  const double v_dense = solid / 0.62;
+  const std::int64_t max_steps = 4'000'000;
+  std::int64_t steps = 0;
+  while (steps < max_steps) {
+    sim.run(200);
+    steps += 200;
+    const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
+    progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
+    if (getenv("DEMCAL_DEBUG")) fprintf(stderr, "step %ld unb %.4f err %.4f por %.4f Z %.2f v %g\n", (long)steps, dem::unbalanced_force_ratio(sim), servo_error(sim), dem::porosity(sim), dem::coordination_number(sim), sim.walls().walls[0].velocity_m_s);
+    if (servo_error(sim) < kStressTolerance &&
+        dem::unbalanced_force_ratio(sim) < config.sample.equilibrium_unbalanced)
+      break;
+  }
+  if (steps >= max_steps) equilibrate(sim, config, 0);  // throws, naming what was not reached
+
+  // Target porosity: lower the preparation friction stepwise until the sample is dense enough.
+  double mu = config.sample.preparation_mu_deg;
+  while (config.sample.target_porosity > 0 && dem::porosity(sim) > config.sample.target_porosity &&
+         mu > 0.01) {
+    mu = mu > 1 ? 0.7 * mu : 0;
+    sim.set_friction_deg(mu);
+    steps += equilibrate(sim, config, max_steps);
+  }
+  progress.finish("porosity " + std::to_string(dem::porosity(sim)));
+  report.porosity = dem::porosity(sim);
+  report.coordination = dem::coordination_number(sim);
+  report.preparation_mu_deg = mu;
+  report.steps = steps;
+  report.wall_s = seconds_since(t0);
+  return sim;
+}
+
+TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearObserver& observer,
+                     bool quiet) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const std::int64_t steps0 = sim.steps_done();
+  TriaxialResult r;
+  const double sigma3_Pa = config.triaxial.confinement_kPa * 1e3;
+  const double rate = strain_rate_per_s(config);
+  r.strain_rate_per_s = rate;
+  r.time_step_s = sim.time_step_s();
+  r.porosity_before_shear = dem::porosity(sim);
+  r.coordination_before_shear = dem::coordination_number(sim);
+
+  for (int axis : kLateral) set_servo(sim, axis, sigma3_Pa);
+  const double h0 = sim.walls().length_m(kAxial);
+  const double v0 = sim.walls().volume_m3();
+  for (int side = 0; side < 2; ++side) {
+    dem::Wall& w = sim.walls().walls[dem::WallBox::index(kAxial, side)];
+    w.control = dem::WallControl::velocity;
+    w.velocity_m_s = (side == 0 ? 0.5 : -0.5) * rate * h0;
+  }
+  // Lateral walls must be able to follow dilation at several times the axial rate.
+  set_servo_speed(sim, 10 * rate);
+
+  const double eps_max = config.triaxial.max_axial_strain;
+  const double record_every = config.triaxial.record_every_strain;
+  const double steps_estimate = eps_max / (rate * sim.time_step_s());
+  Curve& c = r.curve;
+  auto record = [&](double eps_a) {
+    const dem::WallBox& box = sim.walls();
+    const double s1 = box.stress_Pa(kAxial) / 1e3;
+    const double s3 = 0.5 * (box.stress_Pa(0) + box.stress_Pa(1)) / 1e3;
+    c.axial_strain.push_back(eps_a);
+    c.volumetric_strain.push_back((v0 - box.volume_m3()) / v0);
+    c.q_kPa.push_back(s1 - s3);
+    c.sigma1_kPa.push_back(s1);
+    c.sigma3_kPa.push_back(s3);
+    for (int axis : kLateral)
+      r.max_sigma3_deviation =
+          std::max(r.max_sigma3_deviation, std::abs(box.stress_Pa(axis) / sigma3_Pa - 1));
+  };
+  record(0);
+  if (observer) observer(sim, c, false);
+  Progress progress("shear", quiet);
+  double next_record = record_every;
+  double eps_a = 0;
+  while (eps_a < eps_max - 1e-12) {
+    sim.step();
+    eps_a = (h0 - sim.walls().length_m(kAxial)) / h0;
+    if (eps_a + 1e-12 >= next_record || eps_a >= eps_max - 1e-12) {
+      record(eps_a);
+      next_record += record_every;
+      const bool final = eps_a >= eps_max - 1e-12;
+      if (observer) observer(sim, c, final);
+      progress.update(double(sim.steps_done() - steps0) / steps_estimate,
+                      "eps_a " + std::to_string(eps_a).substr(0, 6) + "  q " +
+                          std::to_string(int(c.q_kPa.back())) + " kPa");
+    }
+  }
+  progress.finish();
+  MacroOptions mo;
+  mo.confinement_kPa = config.triaxial.confinement_kPa;
+  r.macro = extract_macro_properties(c, mo);
+  r.shear_steps = sim.steps_done() - steps0;
+  r.shear_wall_s = seconds_since(t0);
+  return r;
+}
+
+TriaxialRun run_triaxial(const RunConfig& config, const ShearObserver& observer, bool quiet) {
+  if (config.threads > 0) omp_set_num_threads(config.threads);
+  const auto t0 = std::chrono::steady_clock::now();
+  TriaxialRun run;
+  PreparationReport prep;
+  if (!config.sample.load_from.empty()) {
+    run.sim = std::make_unique<dem::Simulation>(load_sample(config.sample.load_from, config));
+    prep.porosity = dem::porosity(*run.sim);
+    prep.preparation_mu_deg = run.sim->law().material().mu_deg;
+  } else {
+    run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet));
+  }
+  dem::Simulation& sim = *run.sim;
+  sim.walls().servo.gain = config.triaxial.servo_gain;
+  sim.walls().friction_tan = std::tan(config.triaxial.wall_friction_deg * std::numbers::pi / 180);
+  sim.set_friction_deg(config.material.mu_deg);
+  const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
+  for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, confinement_Pa);
+  set_servo_speed(sim, 20 * strain_rate_per_s(config));
+  prep.steps += equilibrate(sim, config, 4'000'000);
+  prep.coordination = dem::coordination_number(sim);
+  run.result = shear(sim, config, observer, quiet);
+  run.result.preparation = prep;
+  run.result.steps = sim.steps_done();
+  run.result.wall_s = seconds_since(t0);
+  run.result.particle_steps_per_s =
+      double(sim.particles().size()) * double(run.result.steps) / run.result.wall_s;
+  return run;
+}
+
+}  // namespace workflows

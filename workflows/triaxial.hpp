@@ -1,0 +1,69 @@
+#pragma once
+// The numerical triaxial test of the paper: a random cloud compacted isotropically by six
+// frictionless servo walls to the confinement, brought to equilibrium at the test friction, then
+// sheared at constant axial strain rate with the lateral walls holding sigma3.
+#include <functional>
+#include <memory>
+#include <optional>
+
+#include "dem/simulation.hpp"
+#include "workflows/config.hpp"
+#include "workflows/curve.hpp"
+#include "workflows/macro_properties.hpp"
+#include "workflows/progress.hpp"
+
+namespace workflows {
+
+// Strain rate of the shear from the inertial number I = rate * d_mean * sqrt(rho / p).
+double strain_rate_per_s(const RunConfig& config);
+
+struct PreparationReport {
+  double porosity = 0;
+  double coordination = 0;
+  double preparation_mu_deg = 0;  // the friction the sample was finally compacted with
+  std::int64_t steps = 0;
+  double wall_s = 0;
+};
+
+// A cloud compacted to the confinement at the preparation friction (not yet at the test
+// friction). Throws if equilibrium is not reached.
+dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report,
+                               bool quiet = false);
+
+// Runs the servo (all walls at the confinement, or lateral only) until the unbalanced-force
+// ratio is below `unbalanced` and every servo stress is within 1 % of its target.
+std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int64_t max_steps);
+
+// Called at every recorded row of the shear; `final` on the last one.
+using ShearObserver =
+    std::function<void(const dem::Simulation&, const Curve&, bool final)>;
+
+struct TriaxialResult {
+  Curve curve;
+  MacroProperties macro;
+  PreparationReport preparation;
+  double porosity_before_shear = 0;
+  double coordination_before_shear = 0;
+  double max_sigma3_deviation = 0;    // largest |sigma_lateral / sigma3 - 1| over recorded rows
+  double strain_rate_per_s = 0;
+  double time_step_s = 0;
+  std::int64_t steps = 0;             // preparation + shear
+  std::int64_t shear_steps = 0;
+  double wall_s = 0;
+  double shear_wall_s = 0;
+  double particle_steps_per_s = 0;    // over the whole run
+};
+
+// Shears a prepared, equilibrated sample. `sim` is left in its final state.
+TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearObserver& observer,
+                     bool quiet = false);
+
+// Prepare (or load), set the test friction, equilibrate, shear.
+struct TriaxialRun {
+  std::unique_ptr<dem::Simulation> sim;
+  TriaxialResult result;
+};
+TriaxialRun run_triaxial(const RunConfig& config, const ShearObserver& observer = {},
+                         bool quiet = false);
+
+}  // namespace workflows

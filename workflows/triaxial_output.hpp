@@ -1,0 +1,19 @@
+#pragma once
+// Files a triaxial run leaves in its folder: curve.csv, macro.json, run.h5 (and sample.h5).
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "workflows/triaxial.hpp"
+
+namespace workflows {
+
+// Creates `dir` if needed; throws naming the folder when it cannot be written.
+void ensure_output_dir(const std::string& dir);
+nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std::size_t particles);
+void write_curve_csv(const std::string& path, const Curve& curve);
+void write_triaxial_outputs(const std::string& dir, const RunConfig& config, const TriaxialRun& run);
+// Writes any text file atomically (temporary name, then rename).
+void write_text_file(const std::string& path, const std::string& text);
+
+}  // namespace workflows
