@@ -73,7 +73,9 @@ inline double combine_stiffness(double mean_radius_m, double K_a, double K_b) {
 class ContactLaw {
  public:
   explicit ContactLaw(const Material& m)
-      : material_(m), tan_mu_(std::tan(m.mu_deg * std::numbers::pi / 180.0)) {}
+      : material_(m),
+        tan_mu_(std::tan(m.mu_deg * std::numbers::pi / 180.0)),
+        kn_same_material_Pa_(combine_stiffness(1.0, m.kn_Pa, m.kn_Pa)) {}
 
   const Material& material() const { return material_; }
   void set_friction_deg(double mu_deg) {
@@ -84,13 +86,13 @@ class ContactLaw {
   // Sphere-sphere pair of one material.
   PairStiffness pair(double radius_a_m, double radius_b_m) const {
     const double r = 0.5 * (radius_a_m + radius_b_m);
-    return with_radius(r, combine_stiffness(r, material_.kn_Pa, material_.kn_Pa));
+    return with_radius(r, r * kn_same_material_Pa_);
   }
 
   // Sphere-wall: the wall acts as a sphere of the same material and radius (the paper does not
   // define it), so k_n = r K^n / 2 with the geometric overlap r - distance.
   PairStiffness wall(double radius_m, double wall_friction_tan) const {
-    PairStiffness s = with_radius(radius_m, combine_stiffness(radius_m, material_.kn_Pa, material_.kn_Pa));
+    PairStiffness s = with_radius(radius_m, radius_m * kn_same_material_Pa_);
     s.tan_mu = wall_friction_tan;
     s.kr = 0;  // walls carry no rolling moment
     s.roll_cap_arm = 0;
@@ -114,16 +116,16 @@ class ContactLaw {
 
   Material material_;
   double tan_mu_;
+  double kn_same_material_Pa_;  // K K / (K + K): one material, so computed once
 };
 
-// Carries a tangential history vector with the pair's rigid motion: rotate it with the normal's
-// change (n_old -> n_new) and with the mean spin about the normal, then put it back in the new
+// Carries a tangential history vector with the pair's rigid motion: rotate it by the small
+// rotation vector (n_old x n_new + mean spin about the normal * dt), then put it back in the new
 // tangent plane at its old magnitude, so that a rigid rotation changes no force magnitude.
-inline Vec3 carry_with_pair(const Vec3& v, const Vec3& n_old, const Vec3& n_new,
-                            double spin_angle_rad) {
+inline Vec3 carry_with_pair(const Vec3& v, const Vec3& rotation, const Vec3& n_new) {
   const double magnitude2 = v.squaredNorm();
   if (magnitude2 == 0.0) return v;
-  Vec3 w = v - v.cross(n_old.cross(n_new)) - v.cross(spin_angle_rad * n_new);
+  Vec3 w = v + rotation.cross(v);
   w -= w.dot(n_new) * n_new;
   const double w2 = w.squaredNorm();
   return w2 > 0 ? Vec3(w * std::sqrt(magnitude2 / w2)) : Vec3(Vec3::Zero());
@@ -132,10 +134,11 @@ inline Vec3 carry_with_pair(const Vec3& v, const Vec3& n_old, const Vec3& n_new,
 // Caps a spring vector at `cap`, returning the plastic work done; the history is rescaled onto
 // the cap so that the next reversal unloads elastically.
 inline double cap_spring(Vec3& spring, double cap, double stiffness, bool& at_cap) {
-  const double trial = spring.norm();
-  at_cap = trial > cap;
+  const double trial2 = spring.squaredNorm();
+  at_cap = trial2 > cap * cap;
   if (!at_cap) return 0.0;
-  spring *= trial > 0 ? cap / trial : 0.0;
+  const double trial = std::sqrt(trial2);
+  spring *= cap / trial;
   return stiffness > 0 ? cap * (trial - cap) / stiffness : 0.0;
 }
 
@@ -145,9 +148,9 @@ inline ContactResult ContactLaw::evaluate(const PairStiffness& k, const ContactK
   const double fn = k.kn * kin.overlap_m;
   out.normal_force = fn;
   if (h.normal.squaredNorm() > 0) {
-    const double spin_angle = kin.spin_rad_s * dt_s;
-    h.shear_force = carry_with_pair(h.shear_force, h.normal, kin.normal, spin_angle);
-    h.rolling_moment = carry_with_pair(h.rolling_moment, h.normal, kin.normal, spin_angle);
+    const Vec3 rotation = h.normal.cross(kin.normal) + (kin.spin_rad_s * dt_s) * kin.normal;
+    h.shear_force = carry_with_pair(h.shear_force, rotation, kin.normal);
+    h.rolling_moment = carry_with_pair(h.rolling_moment, rotation, kin.normal);
   }
 
   h.shear_force -= k.ks * dt_s * kin.tangential_velocity;

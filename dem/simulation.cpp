@@ -90,6 +90,12 @@ void Simulation::rebuild_lists() {
   wall_force_on_particle_.resize(wall_list_.size());
   wall_entry_kn_.resize(wall_list_.size());
   position_at_build_ = particles_.position;
+  inv_mass_.resize(particles_.size());
+  inv_inertia_.resize(particles_.size());
+  for (std::size_t i = 0; i < particles_.size(); ++i) {
+    inv_mass_[i] = 1.0 / particles_.mass[i];
+    inv_inertia_[i] = 1.0 / particles_.inertia[i];
+  }
   for (int w = 0; w < 6; ++w) wall_position_at_build_[w] = walls_.walls[w].position_m;
   need_rebuild_ = false;
   ++builds_;
@@ -140,7 +146,8 @@ void Simulation::compute_pair_forces() {
   PairOutput* out = pair_out_.data();
   const double dt = dt_;
   const ContactLaw& law = law_;
-  double worst = 0;
+  const double max_ratio = settings_.max_overlap_ratio;
+  double worst = -1e300;
 
 #pragma omp parallel for schedule(static) reduction(max : worst)
   for (std::int64_t q = 0; q < n_pairs; ++q) {
@@ -160,7 +167,8 @@ void Simulation::compute_pair_forces() {
     const double dist = std::sqrt(dist2);
     const Vec3 n = d / dist;
     const double overlap = reach - dist;
-    worst = std::max(worst, overlap / std::min(r[a], r[b]));
+    // Bound check without a division: overlap - bound * r_min > 0 flags an unstable step.
+    worst = std::max(worst, overlap - max_ratio * std::min(r[a], r[b]));
     const double la = r[a] - 0.5 * overlap, lb = r[b] - 0.5 * overlap;
     const ContactKinematics kin = contact_kinematics(n, overlap, v[a], w[a], la, v[b], w[b], lb);
     const PairStiffness k = law.pair(r[a], r[b]);
@@ -172,10 +180,14 @@ void Simulation::compute_pair_forces() {
     o.torque_on_b = -lb * n.cross(shear) + res.rolling_moment_on_b;
     o.dissipated_J = res.dissipated_J;
   }
-  max_overlap_ratio_seen_ = worst;
-  if (!(worst <= settings_.max_overlap_ratio)) {
+  if (worst > 0) {
+    double ratio = 0;
+    for (std::size_t q = 0; q < pairs_.size(); ++q) {
+      const PairGeometry g = pair_geometry(particles_, pa[q], pb[q]);
+      ratio = std::max(ratio, g.overlap_m / std::min(r[pa[q]], r[pb[q]]));
+    }
     throw InstabilityError("step " + std::to_string(steps_) + ": an overlap reached " +
-                           describe(worst) + " of the smaller radius (bound " +
+                           describe(ratio) + " of the smaller radius (bound engine.max_overlap_ratio = " +
                            describe(settings_.max_overlap_ratio) +
                            "): the time step is unstable or the stiffness too low for the load");
   }
@@ -239,15 +251,15 @@ void Simulation::integrate_particles() {
     }
 
     // Cundall damping, per component, against the sign of the mid-step velocity.
-    const double m = p.mass[i], inertia = p.inertia[i];
+    const double inv_m = inv_mass_[i], inv_inertia = inv_inertia_[i];
     Vec3& v = p.velocity[i];
     Vec3& w = p.angular_velocity[i];
     p.force[i] = f;
     p.torque[i] = t;
     if (lambda > 0) {
       for (int c = 0; c < 3; ++c) {
-        const double vc = v[c] + 0.5 * dt * f[c] / m;
-        const double wc = w[c] + 0.5 * dt * t[c] / inertia;
+        const double vc = v[c] + 0.5 * dt * f[c] * inv_m;
+        const double wc = w[c] + 0.5 * dt * t[c] * inv_inertia;
         const double df = -lambda * f[c] * (f[c] * vc > 0 ? 1.0 : -1.0);
         const double dtq = -lambda * t[c] * (t[c] * wc > 0 ? 1.0 : -1.0);
         f[c] += df;
@@ -255,8 +267,8 @@ void Simulation::integrate_particles() {
         dissipated += -(df * vc + dtq * wc) * dt;
       }
     }
-    v += dt / m * f;
-    w += dt / inertia * t;
+    v += (dt * inv_m) * f;
+    w += (dt * inv_inertia) * t;
     p.position[i] += dt * v;
     p.rotation[i] += dt * w;
     p.dissipated_J[i] += dissipated;

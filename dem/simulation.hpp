@@ -112,11 +112,11 @@ class Simulation {
   std::vector<Vec3> wall_force_on_particle_;  // per wall entry, force on the wall [N]
   std::vector<double> wall_entry_kn_;         // per wall entry, k_n if in contact, else 0
   std::vector<Vec3> position_at_build_;
+  std::vector<double> inv_mass_, inv_inertia_;  // refreshed at every list build
   std::array<double, 6> wall_position_at_build_{};
   bool need_rebuild_ = true;
   std::int64_t builds_ = 0;
   StepTimings timings_;
-  double max_overlap_ratio_seen_ = 0;
   double max_move_since_build_m_ = 0;
 };
 

@@ -165,8 +165,8 @@ std::vector<UnitPoint> sobol(const ParameterSpace& space, std::size_t n_points) 
   const std::vector<std::size_t> free = space.free_indices();
   if (free.size() > kSobolMaxDimensions) {
     throw std::invalid_argument("sobol: " + std::to_string(free.size()) +
-                                " free dimensions, at most " +
-                                std::to_string(kSobolMaxDimensions) + " supported");
+                                " free dimensions, at most " + std::to_string(kSobolMaxDimensions) +
+                                " supported");
   }
   if (n_points >= (std::size_t{1} << kSobolBits)) {
     throw std::invalid_argument("sobol: n_points must be below 2^32");

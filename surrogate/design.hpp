@@ -21,11 +21,11 @@ using UnitPoint = std::vector<double>;  // one coordinate per dimension, each in
 
 struct LatinHypercubeOptions {
   std::size_t n_points = 20;
-  std::uint64_t seed = 1;         // std::mt19937_64 seed; same seed, same design everywhere
-  int n_candidates = 100;         // random hypercubes drawn; the one with the largest d_min is kept
-  int n_swap_iterations = 1000;   // then: swap one coordinate of a closest-pair point with another
-                                  // point's, kept only if d_min grows; 0 disables
-  bool centred = false;           // points at stratum centres (else uniform within the stratum)
+  std::uint64_t seed = 1;        // std::mt19937_64 seed; same seed, same design everywhere
+  int n_candidates = 100;        // random hypercubes drawn; the one with the largest d_min is kept
+  int n_swap_iterations = 1000;  // then: swap one coordinate of a closest-pair point with another
+                                 // point's, kept only if d_min grows; 0 disables
+  bool centred = false;          // points at stratum centres (else uniform within the stratum)
 };
 
 // Throws std::invalid_argument when the space is invalid or n_points == 0.

@@ -1,12 +1,12 @@
 #include "surrogate/fit.hpp"
 
+#include <ceres/ceres.h>
+
+#include <Eigen/QR>
 #include <algorithm>
 #include <cmath>
 #include <optional>
 #include <stdexcept>
-
-#include <Eigen/QR>
-#include <ceres/ceres.h>
 
 namespace surrogate {
 namespace {
@@ -15,7 +15,7 @@ constexpr double kMadToSigma = 1.4826;  // sigma of a Gaussian per median absolu
 constexpr double kHuberK = 1.345;       // 95% efficiency at the Gaussian (Huber 1981)
 constexpr double kCauchyK = 2.385;      // same for the Cauchy loss (Holland & Welsch 1977)
 constexpr int kJetStride = 8;
-constexpr int kMaxScalePasses = 20;    // robust fits at most, when the loss scale is automatic
+constexpr int kMaxScalePasses = 20;     // robust fits at most, when the loss scale is automatic
 constexpr double kScaleSettled = 0.01;  // relative change of the scale that ends the passes
 
 // Training data in fit space: scaled inputs and transformed outputs.
@@ -40,16 +40,19 @@ struct PointResidual {
 
 ceres::LossFunction* make_loss(RobustLoss loss, double scale) {
   switch (loss) {
-    case RobustLoss::kNone: return nullptr;
-    case RobustLoss::kHuber: return new ceres::HuberLoss(scale);
-    case RobustLoss::kCauchy: return new ceres::CauchyLoss(scale);
+    case RobustLoss::kNone:
+      return nullptr;
+    case RobustLoss::kHuber:
+      return new ceres::HuberLoss(scale);
+    case RobustLoss::kCauchy:
+      return new ceres::CauchyLoss(scale);
   }
   return nullptr;
 }
 
 struct Solution {
   std::vector<double> coefficients;
-  double cost = 0.0;  // Ceres cost, 1/2 sum_i rho(r_i^2)
+  double cost = 0.0;                                   // Ceres cost, 1/2 sum_i rho(r_i^2)
   std::optional<Eigen::MatrixXd> unscaled_covariance;  // (J^T J)^-1, when asked and computable
 };
 
@@ -91,7 +94,7 @@ Solution solve(const PolynomialBasis& basis, const Samples& samples,
     const std::vector<std::pair<const double*, const double*>> blocks{{c, c}};
     if (covariance.Compute(blocks, &problem)) {
       Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> block(n_terms,
-                                                                                    n_terms);
+                                                                                   n_terms);
       covariance.GetCovarianceBlock(c, c, block.data());
       solution.unscaled_covariance = Eigen::MatrixXd(block);
     }
@@ -99,8 +102,8 @@ Solution solve(const PolynomialBasis& basis, const Samples& samples,
   return solution;
 }
 
-double residual(const PolynomialBasis& basis, const std::vector<double>& c,
-                const Samples& samples, std::size_t i) {
+double residual(const PolynomialBasis& basis, const std::vector<double>& c, const Samples& samples,
+                std::size_t i) {
   return samples.g[i] - basis.evaluate(c.data(), samples.z[i].data());
 }
 
@@ -149,8 +152,8 @@ std::optional<std::string> FitOptions::validate() const {
   return std::nullopt;
 }
 
-ResponseSurface fit(const Property& property, const ParameterSpace& space,
-                    const TrainingSet& data, const FitOptions& options) {
+ResponseSurface fit(const Property& property, const ParameterSpace& space, const TrainingSet& data,
+                    const FitOptions& options) {
   ResponseSurface surface = make_surface(property, space, options.degree, options.transform);
   const PolynomialBasis& basis = surface.basis;
   const std::size_t n = data.outputs.size();
@@ -247,8 +250,8 @@ ResponseSurface fit(const Property& property, const ParameterSpace& space,
     } else {
       summary.loo_method = LooMethod::kRefit;
       for (std::size_t i = 0; i < n; ++i) {
-        const Solution without = solve(basis, samples, i, surface.coefficients, options.loss,
-                                       scale, options.max_iterations, false);
+        const Solution without = solve(basis, samples, i, surface.coefficients, options.loss, scale,
+                                       options.max_iterations, false);
         const double e = residual(basis, without.coefficients, samples, i);
         press += e * e;
       }

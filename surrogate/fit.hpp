@@ -43,7 +43,7 @@ struct FitOptions {
 
 // Throws std::invalid_argument for invalid options or space, mismatched lengths, fewer runs
 // than coefficients, a rank-deficient design, or a non-positive output under kLog.
-ResponseSurface fit(const Property& property, const ParameterSpace& space,
-                    const TrainingSet& data, const FitOptions& options = {});
+ResponseSurface fit(const Property& property, const ParameterSpace& space, const TrainingSet& data,
+                    const FitOptions& options = {});
 
 }  // namespace surrogate

@@ -7,9 +7,12 @@ namespace surrogate {
 
 std::string_view to_string(RobustLoss loss) {
   switch (loss) {
-    case RobustLoss::kNone: return "none";
-    case RobustLoss::kHuber: return "huber";
-    case RobustLoss::kCauchy: return "cauchy";
+    case RobustLoss::kNone:
+      return "none";
+    case RobustLoss::kHuber:
+      return "huber";
+    case RobustLoss::kCauchy:
+      return "cauchy";
   }
   return "none";
 }
@@ -24,9 +27,12 @@ RobustLoss parse_robust_loss(std::string_view text) {
 
 std::string_view to_string(LooMethod method) {
   switch (method) {
-    case LooMethod::kNotComputed: return "not_computed";
-    case LooMethod::kHatMatrix: return "hat_matrix";
-    case LooMethod::kRefit: return "refit";
+    case LooMethod::kNotComputed:
+      return "not_computed";
+    case LooMethod::kHatMatrix:
+      return "hat_matrix";
+    case LooMethod::kRefit:
+      return "refit";
   }
   return "not_computed";
 }

@@ -1,14 +1,14 @@
 #include "surrogate/inversion.hpp"
 
+#include <ceres/ceres.h>
+
+#include <Eigen/SVD>
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <map>
 #include <sstream>
 #include <stdexcept>
-
-#include <Eigen/SVD>
-#include <ceres/ceres.h>
 
 #include "surrogate/design.hpp"
 
@@ -68,9 +68,8 @@ std::string format_range(double low, double high) {
   return out.str();
 }
 
-void check_inputs(const std::vector<ResponseSurface>& surfaces,
-                  const std::vector<Target>& targets, const ParameterSpace& space,
-                  const InversionOptions& options) {
+void check_inputs(const std::vector<ResponseSurface>& surfaces, const std::vector<Target>& targets,
+                  const ParameterSpace& space, const InversionOptions& options) {
   if (auto error = options.validate()) throw std::invalid_argument("invert: " + *error);
   if (auto error = space.validate()) throw std::invalid_argument("invert: " + *error);
   if (space.free_count() == 0) throw std::invalid_argument("invert: no free parameter");
@@ -106,8 +105,8 @@ std::vector<InputLink> link_inputs(const ResponseSurface& surface, const Paramet
     const Dimension& trained = surface.space[i];
     const auto index = space.index_of(trained.name);
     if (!index) {
-      throw std::invalid_argument("invert: surface '" + property + "' has input '" +
-                                  trained.name + "', absent from the parameter space");
+      throw std::invalid_argument("invert: surface '" + property + "' has input '" + trained.name +
+                                  "', absent from the parameter space");
     }
     const Dimension& dimension = space[*index];
     InputLink link{free_slot[*index], 0.0, dimension, trained};
@@ -139,24 +138,6 @@ std::vector<InputLink> link_inputs(const ResponseSurface& surface, const Paramet
   return links;
 }
 
-// d r_k / d u_j at u, by the cost functions' own autodiff.
-Eigen::MatrixXd jacobian(const std::vector<ceres::CostFunction*>& costs,
-                         const std::vector<double>& u) {
-  const std::size_t n = u.size();
-  Eigen::MatrixXd j(costs.size(), n);
-  std::vector<const double*> parameters(n);
-  for (std::size_t i = 0; i < n; ++i) parameters[i] = &u[i];
-  std::vector<double> row(n);
-  std::vector<double*> blocks(n);
-  for (std::size_t i = 0; i < n; ++i) blocks[i] = &row[i];
-  for (std::size_t k = 0; k < costs.size(); ++k) {
-    double residual = 0.0;
-    costs[k]->Evaluate(parameters.data(), &residual, blocks.data());
-    for (std::size_t i = 0; i < n; ++i) j(static_cast<Eigen::Index>(k), static_cast<Eigen::Index>(i)) = row[i];
-  }
-  return j;
-}
-
 // Among `candidates` (free slots), those spanning the null space of J's columns, if any.
 std::vector<std::size_t> null_space_slots(const Eigen::MatrixXd& j,
                                           const std::vector<std::size_t>& candidates) {
@@ -181,6 +162,228 @@ std::vector<std::size_t> null_space_slots(const Eigen::MatrixXd& j,
   return slots;
 }
 
+// The least-squares problem: one size-1 block per free parameter (so bounds and "held constant
+// for the covariance" act per parameter), one residual per target. Built in place: the blocks
+// point into u, which never moves.
+class InversionProblem {
+ public:
+  InversionProblem(const std::vector<ResponseSurface>& surfaces, const std::vector<Target>& targets,
+                   const ParameterSpace& space, std::vector<std::string>& warnings)
+      : u_(space.free_count(), 0.5) {
+    std::vector<int> free_slot(space.size(), -1);
+    const std::vector<std::size_t> free = space.free_indices();
+    for (std::size_t s = 0; s < free.size(); ++s) free_slot[free[s]] = static_cast<int>(s);
+    for (double& value : u_) {
+      problem_.AddParameterBlock(&value, 1);
+      problem_.SetParameterLowerBound(&value, 0, 0.0);
+      problem_.SetParameterUpperBound(&value, 0, 1.0);
+      blocks_.push_back(&value);
+    }
+    for (const Target& target : targets) {
+      const ResponseSurface& surface = *std::find_if(
+          surfaces.begin(), surfaces.end(),
+          [&](const ResponseSurface& s) { return s.property.name == target.property; });
+      auto* residual =
+          new TargetResidual{&surface, link_inputs(surface, space, free_slot, warnings),
+                             target.value, target.standard_deviation};
+      auto* cost = new ceres::DynamicAutoDiffCostFunction<TargetResidual, kJetStride>(residual);
+      for (std::size_t s = 0; s < u_.size(); ++s) cost->AddParameterBlock(1);
+      cost->SetNumResiduals(1);
+      problem_.AddResidualBlock(cost, nullptr, blocks_);
+      costs_.push_back(cost);
+    }
+  }
+  InversionProblem(const InversionProblem&) = delete;
+  InversionProblem& operator=(const InversionProblem&) = delete;
+
+  std::size_t n_free() const { return u_.size(); }
+  const std::vector<double>& u() const { return u_; }
+
+  // Same size, so the block pointers stay valid.
+  void set_u(const std::vector<double>& u) { std::copy(u.begin(), u.end(), u_.begin()); }
+
+  // Solves from `start`; returns the final cost 1/2 sum r^2 and leaves the solution in u().
+  double solve_from(const std::vector<double>& start, int max_iterations) {
+    set_u(start);
+    ceres::Solver::Options options;
+    options.linear_solver_type = ceres::DENSE_QR;
+    options.max_num_iterations = max_iterations;
+    options.function_tolerance = 1e-14;
+    options.gradient_tolerance = 1e-14;
+    options.parameter_tolerance = 1e-12;
+    options.logging_type = ceres::SILENT;
+    options.num_threads = 1;
+    ceres::Solver::Summary summary;
+    ceres::Solve(options, &problem_, &summary);
+    return summary.final_cost;
+  }
+
+  // d r_k / d u_j at u, by the cost functions' own autodiff.
+  Eigen::MatrixXd jacobian(const std::vector<double>& u) const {
+    const std::size_t n = u.size();
+    Eigen::MatrixXd j(static_cast<Eigen::Index>(costs_.size()), static_cast<Eigen::Index>(n));
+    std::vector<const double*> parameters(n);
+    std::vector<double> row(n);
+    std::vector<double*> row_blocks(n);
+    for (std::size_t i = 0; i < n; ++i) {
+      parameters[i] = &u[i];
+      row_blocks[i] = &row[i];
+    }
+    for (std::size_t k = 0; k < costs_.size(); ++k) {
+      double residual = 0.0;
+      costs_[k]->Evaluate(parameters.data(), &residual, row_blocks.data());
+      j.row(static_cast<Eigen::Index>(k)) = Eigen::Map<const Eigen::RowVectorXd>(row.data(), n);
+    }
+    return j;
+  }
+
+  // r_k at the current u.
+  std::vector<double> residuals() const {
+    std::vector<const double*> parameters(blocks_.begin(), blocks_.end());
+    std::vector<double> r(costs_.size());
+    for (std::size_t k = 0; k < costs_.size(); ++k) {
+      costs_[k]->Evaluate(parameters.data(), &r[k], nullptr);
+    }
+    return r;
+  }
+
+  // C_u = (J^T J)^-1 over the slots marked identifiable, at the current u, by ceres::Covariance
+  // with the other blocks held constant; n_free x n_free, NaN outside those slots; nullopt when
+  // Ceres cannot compute it.
+  std::optional<Eigen::MatrixXd> covariance(const std::vector<bool>& identifiable) {
+    const Eigen::Index n = static_cast<Eigen::Index>(u_.size());
+    Eigen::MatrixXd c = Eigen::MatrixXd::Constant(n, n, kNaN);
+    std::vector<std::pair<const double*, const double*>> pairs;
+    for (std::size_t a = 0; a < u_.size(); ++a) {
+      if (!identifiable[a]) {
+        problem_.SetParameterBlockConstant(&u_[a]);
+        continue;
+      }
+      for (std::size_t b = a; b < u_.size(); ++b) {
+        if (identifiable[b]) pairs.emplace_back(&u_[a], &u_[b]);
+      }
+    }
+    if (pairs.empty()) return c;
+    ceres::Covariance::Options options;
+    options.algorithm_type = ceres::DENSE_SVD;  // a handful of parameters
+    ceres::Covariance covariance(options);
+    if (!covariance.Compute(pairs, &problem_)) return std::nullopt;
+    for (const auto& [pa, pb] : pairs) {
+      double value = 0.0;
+      covariance.GetCovarianceBlock(pa, pb, &value);
+      const Eigen::Index a = pa - u_.data();
+      const Eigen::Index b = pb - u_.data();
+      c(a, b) = c(b, a) = value;
+    }
+    return c;
+  }
+
+ private:
+  std::vector<double> u_;
+  ceres::Problem problem_;  // owns the cost functions
+  std::vector<double*> blocks_;
+  std::vector<ceres::CostFunction*> costs_;
+};
+
+struct MultiStart {
+  std::vector<std::vector<double>> solutions;  // per start, free slots
+  std::vector<double> costs;                   // per start
+  std::size_t best = 0;
+  Eigen::VectorXd max_sensitivity;  // max_k |d r_k / d u_j| over the starts and the best solution
+};
+
+MultiStart solve_from_starts(InversionProblem& problem, const ParameterSpace& space,
+                             const InversionOptions& options) {
+  const std::vector<std::size_t> free = space.free_indices();
+  MultiStart run;
+  run.max_sensitivity = Eigen::VectorXd::Zero(static_cast<Eigen::Index>(free.size()));
+  const auto note_sensitivity = [&](const std::vector<double>& u) {
+    run.max_sensitivity = run.max_sensitivity.cwiseMax(
+        problem.jacobian(u).cwiseAbs().colwise().maxCoeff().transpose());
+  };
+  for (const UnitPoint& point : sobol(space, options.n_starts)) {
+    std::vector<double> start(free.size());
+    for (std::size_t s = 0; s < free.size(); ++s) start[s] = point[free[s]];
+    note_sensitivity(start);
+    run.costs.push_back(problem.solve_from(start, options.max_iterations));
+    run.solutions.push_back(problem.u());
+  }
+  run.best = static_cast<std::size_t>(std::min_element(run.costs.begin(), run.costs.end()) -
+                                      run.costs.begin());
+  note_sensitivity(run.solutions[run.best]);
+  return run;
+}
+
+// Structural then joint identifiability (see the header); returns the identifiable slots and
+// records the others' names and warnings.
+std::vector<bool> identifiable_slots(const MultiStart& run, const Eigen::MatrixXd& j,
+                                     const std::vector<std::string>& names, std::size_t n_targets,
+                                     const InversionOptions& options, InversionResult& result) {
+  std::vector<bool> identifiable(names.size(), true);
+  for (std::size_t s = 0; s < names.size(); ++s) {
+    const double sensitivity = run.max_sensitivity(static_cast<Eigen::Index>(s));
+    if (sensitivity < options.min_sensitivity) {
+      identifiable[s] = false;
+      result.not_identifiable.push_back(names[s]);
+      std::ostringstream message;
+      message << "parameter '" << names[s]
+              << "' is not identifiable: no target depends on it (max |d r / d u| = "
+              << format_number(sensitivity) << " over " << run.solutions.size() + 1 << " points)";
+      result.warnings.push_back(message.str());
+    }
+  }
+  std::vector<std::size_t> candidates;
+  for (std::size_t s = 0; s < names.size(); ++s) {
+    if (identifiable[s]) candidates.push_back(s);
+  }
+  const std::vector<std::size_t> joint = null_space_slots(j, candidates);
+  if (joint.empty()) return identifiable;
+  std::ostringstream message;  // a stream, not "(" + std::string: GCC 12 false -Wrestrict
+  message << (joint.size() == 1 ? "parameter " : "parameters ");
+  for (std::size_t k = 0; k < joint.size(); ++k) {
+    identifiable[joint[k]] = false;
+    result.not_identifiable.push_back(names[joint[k]]);
+    message << (k == 0 ? "'" : ", '") << names[joint[k]] << "'";
+  }
+  message << (joint.size() == 1
+                  ? " is not identifiable: J^T J at the solution is singular along it"
+                  : " are not identifiable: the targets constrain only a combination of them, "
+                    "J^T J at the solution is singular")
+          << " (" << n_targets << " targets for " << candidates.size()
+          << " parameters that affect them)";
+  result.warnings.push_back(message.str());
+  return identifiable;
+}
+
+// Other starts as good as the best but elsewhere (identifiable slots only): the targets admit
+// several parameter sets.
+void warn_if_not_unique(const MultiStart& run, const std::vector<bool>& identifiable,
+                        const InversionOptions& options, std::vector<std::string>& warnings) {
+  const std::vector<double>& best = run.solutions[run.best];
+  const double best_cost = run.costs[run.best];
+  const double cost_limit = best_cost + options.equal_cost_tolerance * std::max(best_cost, 1.0);
+  std::size_t n_other = 0;
+  double farthest = 0.0;
+  for (std::size_t i = 0; i < run.solutions.size(); ++i) {
+    if (i == run.best || run.costs[i] > cost_limit) continue;
+    double squared = 0.0;
+    for (std::size_t s = 0; s < best.size(); ++s) {
+      const double delta = run.solutions[i][s] - best[s];
+      if (identifiable[s]) squared += delta * delta;
+    }
+    if (std::sqrt(squared) > options.distinct_solution_distance) {
+      ++n_other;
+      farthest = std::max(farthest, std::sqrt(squared));
+    }
+  }
+  if (n_other == 0) return;
+  std::ostringstream message;
+  message << n_other << " of " << run.solutions.size()
+          << " starts reached the same cost at a different point (up to " << format_number(farthest)
+          << " apart in unit coordinates): the solution is not unique";
+  warnings.push_back(message.str());
+}
+
 }  // namespace
 
 std::optional<std::string> InversionOptions::validate() const {
@@ -200,214 +403,86 @@ InversionResult invert(const std::vector<ResponseSurface>& surfaces,
   check_inputs(surfaces, targets, space, options);
   InversionResult result;
   std::vector<std::string>& warnings = result.warnings;
-
   const std::vector<std::size_t> free = space.free_indices();
-  const std::size_t n_free = free.size();
-  std::vector<int> free_slot(space.size(), -1);
-  for (std::size_t s = 0; s < n_free; ++s) free_slot[free[s]] = static_cast<int>(s);
+  std::vector<std::string> names;
+  for (std::size_t i : free) names.push_back(space[i].name);
 
-  // The problem: one size-1 block per free parameter, so bounds and "held constant for the
-  // covariance" act per parameter.
-  std::vector<double> u(n_free, 0.5);
-  ceres::Problem problem;
-  std::vector<double*> blocks;
-  for (double& value : u) {
-    problem.AddParameterBlock(&value, 1);
-    problem.SetParameterLowerBound(&value, 0, 0.0);
-    problem.SetParameterUpperBound(&value, 0, 1.0);
-    blocks.push_back(&value);
-  }
-  std::vector<ceres::CostFunction*> costs;  // owned by the problem
+  InversionProblem problem(surfaces, targets, space, warnings);
   for (const Target& target : targets) {
-    const ResponseSurface& surface = *std::find_if(
-        surfaces.begin(), surfaces.end(),
-        [&](const ResponseSurface& s) { return s.property.name == target.property; });
-    auto* residual = new TargetResidual{&surface, link_inputs(surface, space, free_slot, warnings),
-                                        target.value, target.standard_deviation};
-    auto* cost = new ceres::DynamicAutoDiffCostFunction<TargetResidual, kJetStride>(residual);
-    for (std::size_t s = 0; s < n_free; ++s) cost->AddParameterBlock(1);
-    cost->SetNumResiduals(1);
-    problem.AddResidualBlock(cost, nullptr, blocks);
-    costs.push_back(cost);
-
+    const ResponseSurface& surface =
+        *std::find_if(surfaces.begin(), surfaces.end(),
+                      [&](const ResponseSurface& s) { return s.property.name == target.property; });
     const double low = surface.fit.output_min;
     const double high = surface.fit.output_max;
     if (std::isfinite(low) && std::isfinite(high) && (target.value < low || target.value > high)) {
-      warnings.push_back("target '" + target.property + "' = " + format_number(target.value) +
-                         " " + surface.property.unit + " is outside the training range " +
+      warnings.push_back("target '" + target.property + "' = " + format_number(target.value) + " " +
+                         surface.property.unit + " is outside the training range " +
                          format_range(low, high) + " of its surface: the match extrapolates");
     }
   }
-  // Surfaces shared by several targets would repeat the warnings above.
+  // Surfaces shared by several targets repeat their link warnings.
   std::sort(warnings.begin(), warnings.end());
   warnings.erase(std::unique(warnings.begin(), warnings.end()), warnings.end());
 
-  ceres::Solver::Options solver_options;
-  solver_options.linear_solver_type = ceres::DENSE_QR;
-  solver_options.max_num_iterations = options.max_iterations;
-  solver_options.function_tolerance = 1e-14;
-  solver_options.gradient_tolerance = 1e-14;
-  solver_options.parameter_tolerance = 1e-12;
-  solver_options.logging_type = ceres::SILENT;
-  solver_options.num_threads = 1;
+  const MultiStart run = solve_from_starts(problem, space, options);
+  result.best_start = run.best;
+  result.cost = run.costs[run.best];
+  problem.set_u(run.solutions[run.best]);
+  const std::vector<double>& u = problem.u();
+  const std::vector<bool> identifiable =
+      identifiable_slots(run, problem.jacobian(u), names, targets.size(), options, result);
 
-  std::vector<std::vector<double>> starts;
-  for (const UnitPoint& point : sobol(space, options.n_starts)) {
-    std::vector<double> start(n_free);
-    for (std::size_t s = 0; s < n_free; ++s) start[s] = point[free[s]];
-    starts.push_back(std::move(start));
+  std::optional<Eigen::MatrixXd> covariance = problem.covariance(identifiable);
+  if (!covariance) {
+    warnings.push_back("the parameter covariance could not be computed (ceres::Covariance failed)");
+    covariance = Eigen::MatrixXd::Constant(static_cast<Eigen::Index>(free.size()),
+                                           static_cast<Eigen::Index>(free.size()), kNaN);
   }
-  std::vector<std::vector<double>> solutions;
-  std::vector<double> start_costs;
-  Eigen::VectorXd max_sensitivity = Eigen::VectorXd::Zero(static_cast<Eigen::Index>(n_free));
-  for (const std::vector<double>& start : starts) {
-    max_sensitivity = max_sensitivity.cwiseMax(jacobian(costs, start).cwiseAbs().colwise().maxCoeff().transpose());
-    u = start;
-    ceres::Solver::Summary summary;
-    ceres::Solve(solver_options, &problem, &summary);
-    solutions.push_back(u);
-    start_costs.push_back(summary.final_cost);
-  }
-  result.best_start = static_cast<std::size_t>(
-      std::min_element(start_costs.begin(), start_costs.end()) - start_costs.begin());
-  u = solutions[result.best_start];
-  result.cost = start_costs[result.best_start];
-  const Eigen::MatrixXd j = jacobian(costs, u);
-  max_sensitivity = max_sensitivity.cwiseMax(j.cwiseAbs().colwise().maxCoeff().transpose());
-
-  // Identifiability, structural first: no target moves with the parameter anywhere we looked.
-  std::vector<bool> identifiable(n_free, true);
-  for (std::size_t s = 0; s < n_free; ++s) {
-    if (max_sensitivity(static_cast<Eigen::Index>(s)) < options.min_sensitivity) {
-      identifiable[s] = false;
-      result.not_identifiable.push_back(space[free[s]].name);
-      warnings.push_back("parameter '" + space[free[s]].name +
-                         "' is not identifiable: no target depends on it (max |d r / d u| = " +
-                         format_number(max_sensitivity(static_cast<Eigen::Index>(s))) + " over " +
-                         std::to_string(starts.size() + 1) + " points)");
-    }
-  }
-  // Then jointly: parameters whose combination the targets leave free at the solution.
-  std::vector<std::size_t> candidates;
-  for (std::size_t s = 0; s < n_free; ++s) {
-    if (identifiable[s]) candidates.push_back(s);
-  }
-  const std::vector<std::size_t> joint = null_space_slots(j, candidates);
-  if (!joint.empty()) {
-    std::string names;
-    for (std::size_t s : joint) {
-      identifiable[s] = false;
-      result.not_identifiable.push_back(space[free[s]].name);
-      names += (names.empty() ? "'" : ", '") + space[free[s]].name + "'";
-    }
-    warnings.push_back("parameters " + names +
-                       " are not identifiable: the targets constrain only a combination of them "
-                       "(singular J^T J at the solution)");
-  }
-
-  // Covariance of the identifiable ones, the others held at their values.
-  const Eigen::Index n_all = static_cast<Eigen::Index>(space.size());
-  result.covariance_unit = Eigen::MatrixXd::Zero(n_all, n_all);
-  std::vector<std::pair<const double*, const double*>> pairs;
-  for (std::size_t a = 0; a < n_free; ++a) {
-    if (!identifiable[a]) {
-      problem.SetParameterBlockConstant(&u[a]);
-      result.covariance_unit.row(static_cast<Eigen::Index>(free[a])).setConstant(kNaN);
-      result.covariance_unit.col(static_cast<Eigen::Index>(free[a])).setConstant(kNaN);
-      continue;
-    }
-    for (std::size_t b = a; b < n_free; ++b) {
-      if (identifiable[b]) pairs.emplace_back(&u[a], &u[b]);
-    }
-  }
-  if (!pairs.empty()) {
-    ceres::Covariance::Options covariance_options;
-    covariance_options.algorithm_type = ceres::DENSE_SVD;
-    ceres::Covariance covariance(covariance_options);
-    if (covariance.Compute(pairs, &problem)) {
-      for (const auto& [pa, pb] : pairs) {
-        double value = 0.0;
-        covariance.GetCovarianceBlock(pa, pb, &value);
-        const Eigen::Index ia = static_cast<Eigen::Index>(free[static_cast<std::size_t>(pa - u.data())]);
-        const Eigen::Index ib = static_cast<Eigen::Index>(free[static_cast<std::size_t>(pb - u.data())]);
-        result.covariance_unit(ia, ib) = value;
-        result.covariance_unit(ib, ia) = value;
-      }
-    } else {
-      warnings.push_back("the parameter covariance could not be computed (ceres::Covariance failed)");
-      for (std::size_t s = 0; s < n_free; ++s) {
-        result.covariance_unit.row(static_cast<Eigen::Index>(free[s])).setConstant(kNaN);
-        result.covariance_unit.col(static_cast<Eigen::Index>(free[s])).setConstant(kNaN);
-      }
-    }
-  }
-  for (std::size_t s = 0; s < n_free; ++s) {
-    const double sd_unit = std::sqrt(result.covariance_unit(static_cast<Eigen::Index>(free[s]),
-                                                            static_cast<Eigen::Index>(free[s])));
+  for (std::size_t s = 0; s < free.size(); ++s) {
+    const double sd_unit =
+        std::sqrt((*covariance)(static_cast<Eigen::Index>(s), static_cast<Eigen::Index>(s)));
     if (identifiable[s] && sd_unit > options.max_unit_std_dev) {
-      result.not_identifiable.push_back(space[free[s]].name);
-      warnings.push_back("parameter '" + space[free[s]].name +
-                         "' is poorly identified: its std dev is " +
+      result.not_identifiable.push_back(names[s]);
+      warnings.push_back("parameter '" + names[s] + "' is poorly identified: its std dev is " +
                          format_number(100.0 * sd_unit) + "% of its range (limit " +
                          format_number(100.0 * options.max_unit_std_dev) + "%)");
     }
   }
 
-  // Solution in both coordinates, and the chain rule to physical covariance.
+  // The solution in both coordinates, and the chain rule C_x = D C_u D to physical units.
   result.parameters_unit = space.to_unit(space.centre_physical());
-  for (std::size_t s = 0; s < n_free; ++s) result.parameters_unit[free[s]] = u[s];
+  for (std::size_t s = 0; s < free.size(); ++s) result.parameters_unit[free[s]] = u[s];
   result.parameters_physical = space.to_physical(result.parameters_unit);
+  const Eigen::Index n_all = static_cast<Eigen::Index>(space.size());
+  result.covariance_unit = Eigen::MatrixXd::Zero(n_all, n_all);  // fixed rows stay 0
   Eigen::VectorXd d = Eigen::VectorXd::Zero(n_all);
-  for (std::size_t s = 0; s < n_free; ++s) {
-    d(static_cast<Eigen::Index>(free[s])) =
-        space[free[s]].physical_per_unit(result.parameters_physical[free[s]]);
+  for (std::size_t a = 0; a < free.size(); ++a) {
+    const Eigen::Index ia = static_cast<Eigen::Index>(free[a]);
+    d(ia) = space[free[a]].physical_per_unit(result.parameters_physical[free[a]]);
+    for (std::size_t b = 0; b < free.size(); ++b) {
+      result.covariance_unit(ia, static_cast<Eigen::Index>(free[b])) =
+          (*covariance)(static_cast<Eigen::Index>(a), static_cast<Eigen::Index>(b));
+    }
   }
   result.covariance_physical = d.asDiagonal() * result.covariance_unit * d.asDiagonal();
-  // 0 * NaN is NaN, so undetermined rows stay undetermined; fixed rows are 0 by construction.
   result.standard_deviation_physical = result.covariance_physical.diagonal().cwiseSqrt();
 
+  result.normalised_residuals = problem.residuals();
   for (std::size_t k = 0; k < targets.size(); ++k) {
-    double r = 0.0;
-    std::vector<const double*> parameters(blocks.begin(), blocks.end());
-    costs[k]->Evaluate(parameters.data(), &r, nullptr);
-    result.normalised_residuals.push_back(r);
-    result.predictions.push_back(targets[k].value + r * targets[k].standard_deviation);
+    result.predictions.push_back(targets[k].value +
+                                 result.normalised_residuals[k] * targets[k].standard_deviation);
   }
 
-  for (std::size_t s = 0; s < n_free; ++s) {
-    if (!identifiable[s]) continue;
+  for (std::size_t s = 0; s < free.size(); ++s) {
+    const bool at_low = u[s] <= options.bound_tolerance;
+    if (!identifiable[s] || !(at_low || u[s] >= 1.0 - options.bound_tolerance)) continue;
     const Dimension& dimension = space[free[s]];
-    if (u[s] <= options.bound_tolerance || u[s] >= 1.0 - options.bound_tolerance) {
-      const bool low = u[s] <= options.bound_tolerance;
-      warnings.push_back("parameter '" + dimension.name + "' is at its " +
-                         (low ? "lower" : "upper") + " bound " +
-                         format_number(low ? dimension.low : dimension.high) +
-                         ": the best match may lie outside the range");
-    }
+    warnings.push_back("parameter '" + dimension.name + "' is at its " +
+                       (at_low ? "lower" : "upper") + " bound " +
+                       format_number(at_low ? dimension.low : dimension.high) +
+                       ": the best match may lie outside the range");
   }
-
-  // Other starts as good as the best but elsewhere: the targets admit several parameter sets.
-  const double cost_limit = result.cost + options.equal_cost_tolerance * std::max(result.cost, 1.0);
-  std::size_t n_other = 0;
-  double farthest = 0.0;
-  for (std::size_t i = 0; i < solutions.size(); ++i) {
-    if (i == result.best_start || start_costs[i] > cost_limit) continue;
-    double squared = 0.0;
-    for (std::size_t s = 0; s < n_free; ++s) {
-      if (identifiable[s]) squared += (solutions[i][s] - u[s]) * (solutions[i][s] - u[s]);
-    }
-    const double distance = std::sqrt(squared);
-    if (distance > options.distinct_solution_distance) {
-      ++n_other;
-      farthest = std::max(farthest, distance);
-    }
-  }
-  if (n_other > 0) {
-    warnings.push_back(std::to_string(n_other) + " of " + std::to_string(solutions.size()) +
-                       " starts reached the same cost at a different point (up to " +
-                       format_number(farthest) +
-                       " apart in unit coordinates): the solution is not unique");
-  }
+  warn_if_not_unique(run, identifiable, options, warnings);
   return result;
 }
 

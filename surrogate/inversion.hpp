@@ -19,12 +19,11 @@
 //  - a target outside the training output range of its surface; a solution at a bound; an
 //    inversion range outside a surface's training bounds; several starts reaching the same cost
 //    at different points (the targets admit several parameter sets).
+#include <Eigen/Core>
 #include <cstddef>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <Eigen/Core>
 
 #include "surrogate/parameter_space.hpp"
 #include "surrogate/response_surface.hpp"
@@ -32,17 +31,17 @@
 namespace surrogate {
 
 struct Target {
-  std::string property;            // ResponseSurface::property.name
-  double value = 0.0;              // property units
+  std::string property;             // ResponseSurface::property.name
+  double value = 0.0;               // property units
   double standard_deviation = 1.0;  // property units, > 0
 };
 
 struct InversionOptions {
-  std::size_t n_starts = 16;   // Sobol starts in the free unit cube, >= 1
-  int max_iterations = 200;    // Levenberg-Marquardt iterations per start
-  double min_sensitivity = 1e-6;      // |d r_k / d u_j| (sd per full range) below: no dependence
+  std::size_t n_starts = 16;      // Sobol starts in the free unit cube, >= 1
+  int max_iterations = 200;       // Levenberg-Marquardt iterations per start
+  double min_sensitivity = 1e-6;  // |d r_k / d u_j| (sd per full range) below: no dependence
   double max_unit_std_dev = 0.28867513459481287;  // 1/sqrt(12), in unit coordinates
-  double bound_tolerance = 1e-6;      // unit distance from a bound counted as "at the bound"
+  double bound_tolerance = 1e-6;  // unit distance from a bound counted as "at the bound"
   // Another start reaching cost <= best + equal_cost_tolerance * max(best, 1) at a point farther
   // than distinct_solution_distance (unit coordinates, identifiable parameters) is a second
   // solution.

@@ -7,7 +7,9 @@
 
 namespace surrogate {
 
-std::string_view to_string(Scale scale) { return scale == Scale::kLog ? "log" : "linear"; }
+std::string_view to_string(Scale scale) {
+  return scale == Scale::kLog ? "log" : "linear";
+}
 
 Scale parse_scale(std::string_view text) {
   if (text == "linear") return Scale::kLinear;

@@ -20,9 +20,9 @@ std::string_view to_string(Scale scale);
 Scale parse_scale(std::string_view text);
 
 struct Dimension {
-  std::string name;                   // e.g. "kn_Pa": the unit belongs in the name
-  double low = 0.0;                   // physical lower bound
-  double high = 1.0;                  // physical upper bound
+  std::string name;   // e.g. "kn_Pa": the unit belongs in the name
+  double low = 0.0;   // physical lower bound
+  double high = 1.0;  // physical upper bound
   Scale scale = Scale::kLinear;
   std::optional<double> fixed_value;  // physical; when set the dimension is not varied
 

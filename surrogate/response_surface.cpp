@@ -57,11 +57,10 @@ double ResponseSurface::predict(const std::vector<double>& physical) const {
 
 double ResponseSurface::predict_scaled(const std::vector<double>& z) const {
   if (z.size() != basis.n_inputs || coefficients.size() != basis.n_terms()) {
-    throw std::invalid_argument("ResponseSurface '" + property.name + "': expected " +
-                                std::to_string(basis.n_inputs) + " scaled inputs and " +
-                                std::to_string(basis.n_terms()) + " coefficients, got " +
-                                std::to_string(z.size()) + " and " +
-                                std::to_string(coefficients.size()));
+    throw std::invalid_argument(
+        "ResponseSurface '" + property.name + "': expected " + std::to_string(basis.n_inputs) +
+        " scaled inputs and " + std::to_string(basis.n_terms()) + " coefficients, got " +
+        std::to_string(z.size()) + " and " + std::to_string(coefficients.size()));
   }
   return output(coefficients.data(), z.data());
 }

@@ -60,7 +60,7 @@ struct Property {
 
 struct ResponseSurface {
   Property property;
-  ParameterSpace space;  // its free dimensions are the inputs
+  ParameterSpace space;   // its free dimensions are the inputs
   PolynomialBasis basis;  // basis.n_inputs == space.free_count()
   OutputTransform transform = OutputTransform::kIdentity;
   std::vector<double> coefficients;  // basis order, in fit space g

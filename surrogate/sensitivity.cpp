@@ -1,11 +1,11 @@
 #include "surrogate/sensitivity.hpp"
 
+#include <ceres/jet.h>
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
-
-#include <ceres/jet.h>
 
 namespace surrogate {
 namespace {

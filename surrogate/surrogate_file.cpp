@@ -9,7 +9,9 @@ namespace {
 
 using nlohmann::json;
 
-json number_or_null(double value) { return std::isfinite(value) ? json(value) : json(nullptr); }
+json number_or_null(double value) {
+  return std::isfinite(value) ? json(value) : json(nullptr);
+}
 
 // Reads keys out of one document, every error naming the source and the key path.
 class Reader {
@@ -165,14 +167,16 @@ ResponseSurface surface_from_json(const json& document, const std::string& sourc
     d.high = read.number(p, "high", path + ".high");
     d.scale = read.parsed(p, "scale", path + ".scale", parse_scale);
     const json& fixed = read.at(p, "fixed", path + ".fixed");
-    if (!fixed.is_null() && !fixed.is_number()) read.fail(path + ".fixed", "expected a number or null");
+    if (!fixed.is_null() && !fixed.is_number())
+      read.fail(path + ".fixed", "expected a number or null");
     if (fixed.is_number()) d.fixed_value = fixed.get<double>();
     surface.space.dimensions.push_back(std::move(d));
   }
   if (auto error = surface.space.validate()) read.fail("parameters", *error);
 
   const long degree = read.integer(document, "degree", "degree");
-  if (degree != 1 && degree != 2) read.fail("degree", "must be 1 or 2, got " + std::to_string(degree));
+  if (degree != 1 && degree != 2)
+    read.fail("degree", "must be 1 or 2, got " + std::to_string(degree));
   surface.basis = PolynomialBasis{surface.space.free_count(), static_cast<int>(degree)};
   surface.coefficients =
       read.numbers(read.array(document, "coefficients", "coefficients"), "coefficients", false);
@@ -206,9 +210,8 @@ ResponseSurface surface_from_json(const json& document, const std::string& sourc
   summary.output_max = read.number_or_nan(f, "output_max", "fit.output_max");
 
   const Eigen::Index p = static_cast<Eigen::Index>(surface.basis.n_terms());
-  const std::vector<double> standard_errors =
-      read.numbers(read.array(f, "standard_errors", "fit.standard_errors"),
-                   "fit.standard_errors", true);
+  const std::vector<double> standard_errors = read.numbers(
+      read.array(f, "standard_errors", "fit.standard_errors"), "fit.standard_errors", true);
   if (standard_errors.size() != static_cast<std::size_t>(p)) {
     read.fail("fit.standard_errors", "expected " + std::to_string(p) + " values");
   }
@@ -226,7 +229,8 @@ ResponseSurface surface_from_json(const json& document, const std::string& sourc
     if (row.size() != static_cast<std::size_t>(p)) {
       read.fail(path, "expected " + std::to_string(p) + " values");
     }
-    for (Eigen::Index j = 0; j < p; ++j) summary.covariance(i, j) = row[static_cast<std::size_t>(j)];
+    for (Eigen::Index j = 0; j < p; ++j)
+      summary.covariance(i, j) = row[static_cast<std::size_t>(j)];
   }
   return surface;
 }
@@ -248,8 +252,8 @@ ResponseSurface load_surface(const std::filesystem::path& path) {
   try {
     document = json::parse(in);
   } catch (const json::parse_error& error) {
-    throw std::runtime_error("surrogate file '" + path.string() + "': not valid JSON: " +
-                             error.what());
+    throw std::runtime_error("surrogate file '" + path.string() +
+                             "': not valid JSON: " + error.what());
   }
   return surface_from_json(document, path.string());
 }

@@ -7,9 +7,8 @@
 // Doubles are written shortest-round-trip, so a loaded surface predicts bit-identically.
 // Non-finite statistics are written as null.
 #include <filesystem>
-#include <string>
-
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "surrogate/response_surface.hpp"
 

@@ -21,6 +21,8 @@ struct SampleSpec {
   double preparation_mu_deg = 0;         // friction during compaction (lower = denser)
   double target_porosity = 0;            // > 0: lower the preparation friction until reached
   double equilibrium_unbalanced = 0.01;  // unbalanced-force ratio that counts as equilibrium
+  double preparation_damping = 0.7;      // Cundall damping while compacting (not in the test)
+  double preparation_unbalanced = 0.05;  // unbalanced-force ratio that ends the compaction
   std::uint64_t seed = 1;
   std::string load_from;                 // a prepared sample (run.h5 / sample.h5) to reuse
 };

@@ -85,7 +85,9 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   box.servo.gain = config.triaxial.servo_gain;
   dem::Material prep = config.material;
   prep.mu_deg = config.sample.preparation_mu_deg;
-  dem::Simulation sim(std::move(particles), box, prep, config.engine);
+  dem::EngineSettings engine = config.engine;
+  engine.damping = config.sample.preparation_damping;
+  dem::Simulation sim(std::move(particles), box, prep, engine);
 
   // Compaction: servo walls at a strain rate 20x the test's (the sample is re-equilibrated
   // afterwards, so the rate only has to keep the compaction from ringing).
@@ -106,7 +108,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
     progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
     if (getenv("DEMCAL_DEBUG")) fprintf(stderr, "step %ld unb %.4f err %.4f por %.4f Z %.2f v %g\n", (long)steps, dem::unbalanced_force_ratio(sim), servo_error(sim), dem::porosity(sim), dem::coordination_number(sim), sim.walls().walls[0].velocity_m_s);
     if (servo_error(sim) < kStressTolerance &&
-        dem::unbalanced_force_ratio(sim) < config.sample.equilibrium_unbalanced)
+        dem::unbalanced_force_ratio(sim) < config.sample.preparation_unbalanced)
       break;
   }
   if (steps >= max_steps) equilibrate(sim, config, 0);  // throws, naming what was not reached
@@ -119,6 +121,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
     sim.set_friction_deg(mu);
     steps += equilibrate(sim, config, max_steps);
   }
+  sim.set_damping(config.engine.damping);
   progress.finish("porosity " + std::to_string(dem::porosity(sim)));
   report.porosity = dem::porosity(sim);
   report.coordination = dem::coordination_number(sim);

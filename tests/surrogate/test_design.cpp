@@ -1,10 +1,10 @@
 // Designs: Latin hypercube strata and maximin, Sobol against published points, OAT layout.
-#include "surrogate/design.hpp"
-
 #include <gtest/gtest.h>
 
 #include <algorithm>
 #include <cmath>
+
+#include "surrogate/design.hpp"
 
 namespace surrogate {
 namespace {
@@ -96,9 +96,9 @@ TEST(LatinHypercube, SameSeedSameDesignOtherSeedOtherDesign) {
 TEST(Sobol, MatchesJoeKuoReferencePoints) {
   // Points 1..9 of the 3-D sequence from Joe & Kuo's generator (origin skipped).
   const std::vector<UnitPoint> expected{
-      {0.5, 0.5, 0.5},          {0.75, 0.25, 0.25},       {0.25, 0.75, 0.75},
-      {0.375, 0.375, 0.625},    {0.875, 0.875, 0.125},    {0.625, 0.125, 0.875},
-      {0.125, 0.625, 0.375},    {0.1875, 0.3125, 0.9375}, {0.6875, 0.8125, 0.4375}};
+      {0.5, 0.5, 0.5},       {0.75, 0.25, 0.25},       {0.25, 0.75, 0.75},
+      {0.375, 0.375, 0.625}, {0.875, 0.875, 0.125},    {0.625, 0.125, 0.875},
+      {0.125, 0.625, 0.375}, {0.1875, 0.3125, 0.9375}, {0.6875, 0.8125, 0.4375}};
   const ParameterSpace cube{{{"a", 0, 1, Scale::kLinear, std::nullopt},
                              {"b", 0, 1, Scale::kLinear, std::nullopt},
                              {"c", 0, 1, Scale::kLinear, std::nullopt}}};
@@ -106,8 +106,8 @@ TEST(Sobol, MatchesJoeKuoReferencePoints) {
   for (std::size_t n = 0; n < expected.size(); ++n) {
     for (std::size_t k = 0; k < 3; ++k) {
       EXPECT_DOUBLE_EQ(points[n][k], expected[n][k])
-          << "point " << n + 1 << " coordinate " << k << ": expected " << expected[n][k]
-          << ", got " << points[n][k];
+          << "point " << n + 1 << " coordinate " << k << ": expected " << expected[n][k] << ", got "
+          << points[n][k];
     }
   }
 }

@@ -1,13 +1,12 @@
 // Response-surface fits: exact recovery, standard errors, leave-one-out Q2 by hand, robust loss,
 // log transform.
-#include "surrogate/fit.hpp"
-
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <numbers>
 
 #include "surrogate/design.hpp"
+#include "surrogate/fit.hpp"
 #include "surrogate/random.hpp"
 
 namespace surrogate {
@@ -191,8 +190,8 @@ TEST(Fit, LogTransformFitsAPowerLawExactly) {
   const ResponseSurface surface = fit({"E", "MPa"}, space, data, options);
   // ln y = ln c + ln kn + 0.2 ln alpha, ln kn = ln 1e7 + z_kn ln(100) / 2, likewise alpha.
   const double c0 = std::log(c) + std::log(1e7) + 0.2 * std::log(std::sqrt(0.1));
-  const std::vector<double> expected{c0, std::log(100.0) / 2.0, 0.2 * std::log(10.0) / 2.0,
-                                     0.0, 0.0, 0.0};
+  const std::vector<double> expected{
+      c0, std::log(100.0) / 2.0, 0.2 * std::log(10.0) / 2.0, 0.0, 0.0, 0.0};
   for (std::size_t k = 0; k < expected.size(); ++k) {
     EXPECT_NEAR(surface.coefficients[k], expected[k], 1e-9)
         << "coefficient " << k << ": expected " << expected[k] << ", got "

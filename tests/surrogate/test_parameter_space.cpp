@@ -1,9 +1,9 @@
 // ParameterSpace: unit-cube maps (linear and log) and validation messages naming the dimension.
-#include "surrogate/parameter_space.hpp"
-
 #include <gtest/gtest.h>
 
 #include <cmath>
+
+#include "surrogate/parameter_space.hpp"
 
 namespace surrogate {
 namespace {

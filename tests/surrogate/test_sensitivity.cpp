@@ -1,9 +1,9 @@
 // Sensitivity of a surface with hand-picked coefficients: ranges, vertices and slopes by hand.
-#include "surrogate/sensitivity.hpp"
-
 #include <gtest/gtest.h>
 
 #include <cmath>
+
+#include "surrogate/sensitivity.hpp"
 
 namespace surrogate {
 namespace {

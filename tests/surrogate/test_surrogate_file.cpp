@@ -1,15 +1,13 @@
 // JSON save/load: bit-identical predictions after a round trip; clear errors for bad files.
-#include "surrogate/surrogate_file.hpp"
-
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <filesystem>
 #include <fstream>
 
-#include <unistd.h>
-
 #include "surrogate/design.hpp"
 #include "surrogate/fit.hpp"
+#include "surrogate/surrogate_file.hpp"
 
 namespace surrogate {
 namespace {
@@ -26,7 +24,8 @@ ResponseSurface fitted_surface() {
   data.inputs_physical = to_physical(space, latin_hypercube(space, design));
   for (const auto& x : data.inputs_physical) {
     // A power law with a wiggle, so the fit statistics are not trivial.
-    data.outputs.push_back(1e-5 * std::pow(x[0], 0.9) * (1.0 + 0.3 * x[1] + 0.01 * std::sin(40 * x[1])));
+    data.outputs.push_back(1e-5 * std::pow(x[0], 0.9) *
+                           (1.0 + 0.3 * x[1] + 0.01 * std::sin(40 * x[1])));
   }
   FitOptions options;
   options.transform = OutputTransform::kLog;
@@ -38,7 +37,9 @@ fs::path temp_file(const std::string& name) {
   return fs::path(testing::TempDir()) / (std::to_string(::getpid()) + "_" + name);
 }
 
-void write(const fs::path& path, const std::string& text) { std::ofstream(path) << text; }
+void write(const fs::path& path, const std::string& text) {
+  std::ofstream(path) << text;
+}
 
 // The message of the runtime_error load_surface throws, or "" when it does not throw.
 std::string load_error(const fs::path& path) {
