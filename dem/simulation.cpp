@@ -309,11 +309,8 @@ void Simulation::update_walls() {
       if (!(walls_.servo.max_speed_m_s > 0))
         throw std::invalid_argument("servo wall needs a positive maximum speed");
       const double error_N = w.normal_force_N - w.target_stress_Pa * walls_.area_m2(w.axis);
-      const double v_max = walls_.servo.max_speed_m_s;
-      double outward = w.contact_stiffness_N_m > 0
-                           ? walls_.servo.gain * error_N / w.contact_stiffness_N_m / dt_
-                           : (error_N > 0 ? v_max : -v_max);
-      outward = std::clamp(outward, -v_max, v_max);
+      const double outward = servo_outward_speed(error_N, w.contact_stiffness_N_m, dt_,
+                                                 walls_.servo, w.servo_integral_m_s);
       velocity = -w.inward_sign() * outward;
       w.velocity_m_s = velocity;
     }

@@ -19,6 +19,7 @@ struct Wall {
   double position_m = 0;       // coordinate along axis
   WallControl control = WallControl::fixed;
   double velocity_m_s = 0;     // used for WallControl::velocity; for servo, the last velocity
+  double servo_integral_m_s = 0;  // integral term of the PI servo
   double target_stress_Pa = 0;
   // Measured at the last step:
   double normal_force_N = 0;   // compressive force the particles exert on the wall
@@ -30,9 +31,28 @@ struct Wall {
 };
 
 struct ServoSettings {
-  double gain = 0.5;               // fraction of the stress error corrected per step [-]
-  double max_speed_m_s = 0;        // cap on servo wall speed; 0 = set by the caller
+  double gain = 0.5;               // fraction of the force error corrected per step [-]
+  double integral_gain = 2e-3;     // per step; removes the lag of a wall that must keep moving
+  double max_speed_m_s = 0;        // cap on servo wall speed; must be set (> 0) by the caller
 };
+
+// PI servo: the proportional part moves the wall by gain * error / k_contacts per step (the
+// displacement that would cancel the error if the contacts were the only compliance); the
+// integral part accumulates it so that a steadily moving wall (dilation) has no steady error.
+// Returns the outward speed [m/s]; `integral_m_s` is the servo's memory.
+inline double servo_outward_speed(double error_N, double contact_stiffness_N_m, double dt_s,
+                                  const ServoSettings& s, double& integral_m_s) {
+  if (contact_stiffness_N_m <= 0) {  // not touching: close in (or open) at full speed
+    integral_m_s = 0;
+    return error_N > 0 ? s.max_speed_m_s : -s.max_speed_m_s;
+  }
+  const double proportional = s.gain * error_N / contact_stiffness_N_m / dt_s;
+  integral_m_s += s.integral_gain * proportional;
+  if (integral_m_s > s.max_speed_m_s) integral_m_s = s.max_speed_m_s;
+  if (integral_m_s < -s.max_speed_m_s) integral_m_s = -s.max_speed_m_s;
+  const double v = proportional + integral_m_s;
+  return v > s.max_speed_m_s ? s.max_speed_m_s : (v < -s.max_speed_m_s ? -s.max_speed_m_s : v);
+}
 
 class WallBox {
  public:

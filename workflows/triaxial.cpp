@@ -28,6 +28,7 @@ void set_servo(dem::Simulation& sim, int axis, double stress_Pa) {
     w.control = dem::WallControl::servo;
     w.target_stress_Pa = stress_Pa;
     w.velocity_m_s = 0;
+    w.servo_integral_m_s = 0;
   }
 }
 

@@ -52,6 +52,7 @@ struct SampleSpec {
   double servo_max_speed_m_s = 0.5;
   double servo_gain = 0.5;
   double damping = 0.2;
+  double max_overlap_ratio = 0.1;
 };
 
 // A random cloud in a cubic box whose six walls are servo-controlled towards the target stress.
@@ -73,6 +74,7 @@ inline Simulation servo_sample(const SampleSpec& spec, const Material& material)
   box.servo.gain = spec.servo_gain;
   EngineSettings settings;
   settings.damping = spec.damping;
+  settings.max_overlap_ratio = spec.max_overlap_ratio;
   return Simulation(std::move(p), box, material, settings);
 }
 

@@ -118,5 +118,51 @@ TEST(Collision, EngineUsesTheMeanRadiusStiffness) {
       << sim.particles().force[0].transpose() << " N";
 }
 
+// Oblique collision of two spinning spheres, no damping: whatever the friction and rolling
+// springs do, the kinetic energy lost must be booked as dissipation once the spheres have
+// separated (no springs left). Step: 1/50 of the default (safety 0.02 * sqrt(m/k)).
+struct ObliqueCase {
+  const char* name;
+  double mu_deg, beta_r;
+};
+
+TEST(Collision, ObliqueSpinningImpactBooksTheEnergyItLoses) {
+  for (const ObliqueCase c : {ObliqueCase{"sliding", 30.0, 0.0}, ObliqueCase{"rolling", 0.0, 0.12},
+                              ObliqueCase{"sliding and rolling", 30.0, 0.12}}) {
+    SCOPED_TRACE(c.name);
+    Material material;
+    material.mu_deg = c.mu_deg;
+    material.beta_r = c.beta_r;
+    const double r_a = 1e-3, r_b = 0.8e-3;
+    const Vec3 x_a = Vec3::Constant(0.05);
+    Particles p = test::two_spheres(r_a, x_a, r_b,
+                                    x_a + Vec3(r_a + r_b + 1e-7, 0.5 * r_a, 0.0),
+                                    material.density_kg_m3);
+    p.velocity[0] = Vec3(1.0, 0.0, 0.0);
+    p.velocity[1] = Vec3(-1.0, 0.3, 0.0);
+    p.angular_velocity[0] = Vec3(0.0, 0.0, 1500.0);
+    p.angular_velocity[1] = Vec3(500.0, -800.0, 0.0);
+    EngineSettings settings;
+    settings.damping = 0;
+    settings.time_step_safety = 0.02;
+    Simulation sim(std::move(p), cubic_box(0.1), material, settings);
+    const double before = kinetic_energy_J(sim);
+    bool touched = false, separated = false;
+    for (int s = 0; s < 20000 && !separated; ++s) {
+      sim.step();
+      const bool touching = sim.particles().force[1].squaredNorm() > 0;
+      touched = touched || touching;
+      separated = touched && !touching;
+    }
+    ASSERT_TRUE(separated);
+    sim.run(10);
+    const double after = kinetic_energy_J(sim), dissipated = dissipated_energy_J(sim);
+    EXPECT_GT(before - after, 0.005 * before) << "the impact should lose energy";
+    EXPECT_NEAR(after + dissipated, before, 1e-3 * before)
+        << "kinetic energy lost " << before - after << " J, booked as dissipated " << dissipated
+        << " J";
+  }
+}
+
 }  // namespace
 }  // namespace dem

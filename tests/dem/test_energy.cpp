@@ -25,10 +25,14 @@ struct EnergyRun {
 };
 
 // 200 spheres of a loose cloud in a fixed box, random velocities up to 2 m/s and spins up to
-// 2000 rad/s, Table B friction and rolling, no damping.
-EnergyRun gas(int threads) {
+// 2000 rad/s, no damping; Table B friction and rolling unless `elastic`.
+EnergyRun gas(int threads, bool elastic) {
   test::ThreadCount scope(threads);
-  const Material material;
+  Material material;
+  if (elastic) {
+    material.mu_deg = 0;
+    material.beta_r = 0;
+  }
   CloudSpec cloud;
   cloud.particles = 200;
   cloud.solid_fraction = 0.3;
@@ -63,9 +67,19 @@ EnergyRun gas(int threads) {
   return out;
 }
 
+// Frictionless, no rolling: only the normal springs store energy, the leapfrog conserves it.
+TEST(Energy, ElasticRunConservesKineticPlusElastic) {
+  const EnergyRun r = gas(1, true);
+  EXPECT_LT(r.max_balance_error_J, 1e-3 * r.initial_J)
+      << "E_k + E_e drifted from E_0 = " << r.initial_J << " J by up to " << r.max_balance_error_J
+      << " J (tolerance 0.1 %)";
+  EXPECT_EQ(r.final_dissipated_J, 0.0) << "nothing can dissipate";
+  EXPECT_GT(r.max_contacts, 5) << "too few collisions";
+}
+
 TEST(Energy, UndampedRunConservesKineticPlusElasticPlusDissipated) {
-  const EnergyRun one = gas(1);
-  const EnergyRun two = gas(2);
+  const EnergyRun one = gas(1, false);
+  const EnergyRun two = gas(2, false);
   for (const EnergyRun* r : {&one, &two}) {
     EXPECT_LT(r->max_balance_error_J, 0.01 * r->initial_J)
         << "E_k + E_e + D drifted from E_0 = " << r->initial_J << " J by up to "

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# `make demo`: the paper's case (Labenne sand, Table B) in one triaxial test at 100 kPa, printed
+# beside the paper's targets (Table A). DEMO_PARTICLES sets the sample size (default 2000).
+set -euo pipefail
+build=${1:-build}
+out=${DEMO_OUT:-out/demo-labenne}
+particles=${DEMO_PARTICLES:-2000}
+"$build/workflows/demcal" triaxial --config data/labenne/labenne.toml --particles "$particles" \
+  --confinement-kPa 100 --out "$out"
+/usr/bin/env python3 - "$out/macro.json" <<'PY'
+import json, sys
+m = json.load(open(sys.argv[1]))
+rows = [("E (E50) [MPa]", "E_MPa", 96.0), ("Poisson's ratio", "nu", 0.28),
+        ("friction angle [deg]", "phi_peak_deg", 36.5), ("dilation angle [deg]", "psi_deg", 11.4),
+        ("porosity", "porosity", 0.40)]
+print("\nLabenne sand at 100 kPa: demcal with Table B  vs  the paper's Table A")
+print(f"{'property':24s}{'demcal':>10s}{'Table A':>10s}")
+for name, key, target in rows:
+    print(f"{name:24s}{m[key]:10.3g}{target:10.3g}")
+print(f"{'q_peak [kPa]':24s}{m['q_peak_kPa']:10.4g}{'-':>10s}")
+print(f"{'q_residual [kPa]':24s}{m['q_residual_kPa']:10.4g}{'-':>10s}")
+print(f"\n{m['particles']} spheres, {m['steps']} steps, {m['wall_s']:.0f} s, "
+      f"{m['particle_steps_per_s']:.3g} particle-steps/s; outputs in {sys.argv[1].rsplit('/',1)[0]}/")
+PY
