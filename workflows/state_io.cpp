@@ -7,6 +7,8 @@
 namespace workflows {
 namespace {
 
+constexpr const char* kWallColumns = "position_m,control,velocity_m_s,target_Pa,force_N,integral_m_s";
+
 std::vector<double> flatten(const std::vector<dem::Vec3>& v) {
   std::vector<double> out(3 * v.size());
   for (std::size_t i = 0; i < v.size(); ++i)
@@ -73,9 +75,9 @@ void write_state(H5File& f, const std::string& g, const dem::Simulation& sim) {
   std::vector<double> walls;
   for (const dem::Wall& w : sim.walls().walls) {
     walls.insert(walls.end(), {w.position_m, double(int(w.control)), w.velocity_m_s,
-                               w.target_stress_Pa, w.normal_force_N});
+                               w.target_stress_Pa, w.normal_force_N, w.servo_integral_m_s});
   }
-  f.write(g + "/walls/position_control_velocity_target_force", walls, 5);
+  f.write(g + "/walls/" + kWallColumns, walls, 6);
   f.set_attribute(g + "/walls", "servo_gain", sim.walls().servo.gain);
   f.set_attribute(g + "/walls", "servo_max_speed_m_s", sim.walls().servo.max_speed_m_s);
   f.set_attribute(g + "/walls", "friction_tan", sim.walls().friction_tan);
@@ -109,15 +111,19 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
                                " has a non-finite position/velocity or a non-positive radius");
 
   dem::WallBox box;
-  const std::vector<double> walls = f.read_doubles(g + "/walls/position_control_velocity_target_force");
-  if (walls.size() != 30) throw std::runtime_error(f.path() + ": walls dataset must be 6 x 5");
+  const std::vector<double> walls = f.read_doubles(g + "/walls/" + kWallColumns);
+  if (walls.size() != 36) throw std::runtime_error(f.path() + ": walls dataset must be 6 x 6");
   for (int k = 0; k < 6; ++k) {
     dem::Wall& w = box.walls[k];
-    w.position_m = walls[5 * k];
-    w.control = dem::WallControl(int(walls[5 * k + 1]));
-    w.velocity_m_s = walls[5 * k + 2];
-    w.target_stress_Pa = walls[5 * k + 3];
-    w.normal_force_N = walls[5 * k + 4];
+    const double* row = &walls[6 * k];
+    if (!(row[1] >= 0 && row[1] <= 2))
+      throw std::runtime_error(f.path() + ": wall " + std::to_string(k) + " has an unknown control");
+    w.position_m = row[0];
+    w.control = dem::WallControl(int(row[1]));
+    w.velocity_m_s = row[2];
+    w.target_stress_Pa = row[3];
+    w.normal_force_N = row[4];
+    w.servo_integral_m_s = row[5];
   }
   box.servo.gain = f.number_attribute(g + "/walls", "servo_gain");
   box.servo.max_speed_m_s = f.number_attribute(g + "/walls", "servo_max_speed_m_s");

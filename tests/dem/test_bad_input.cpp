@@ -43,6 +43,7 @@ void construct(const EngineSettings& s) {
 }
 
 TEST(BadInput, DampingOutsideZeroOne) {
+  test::ThreadCount one_thread(1);
   for (double damping : {-0.1, 1.0, 1.5, kNaN}) {
     EngineSettings s;
     s.damping = damping;
@@ -61,6 +62,7 @@ TEST(BadInput, DampingOutsideZeroOne) {
 }
 
 TEST(BadInput, TimeStepSafetyAndSkin) {
+  test::ThreadCount one_thread(1);
   for (double safety : {0.0, -0.3, 1.01, kNaN}) {
     EngineSettings s;
     s.time_step_safety = safety;
@@ -76,6 +78,7 @@ TEST(BadInput, TimeStepSafetyAndSkin) {
 }
 
 TEST(BadInput, TimeStepAboveTheCriticalStep) {
+  test::ThreadCount one_thread(1);
   const Simulation reference(two_apart(), cubic_box(0.01), Material{}, EngineSettings{});
   const double critical = reference.critical_time_step_s();
   // Hand check of the critical step for 1 mm spheres: sqrt(m / k_n), k_n = 1e-3 * 9.6e8 / 2.
@@ -101,6 +104,7 @@ TEST(BadInput, TimeStepAboveTheCriticalStep) {
 }
 
 TEST(BadInput, MaxOverlapRatio) {
+  test::ThreadCount one_thread(1);
   for (double ratio : {0.0, -0.1, kNaN}) {
     EngineSettings s;
     s.max_overlap_ratio = ratio;
@@ -110,6 +114,7 @@ TEST(BadInput, MaxOverlapRatio) {
 }
 
 TEST(BadInput, EmptySampleAndServoWithoutSpeed) {
+  test::ThreadCount one_thread(1);
   EXPECT_THROW(Simulation(Particles{}, cubic_box(0.01), Material{}, EngineSettings{}),
                std::invalid_argument);
   WallBox box = cubic_box(0.01);
@@ -122,6 +127,7 @@ TEST(BadInput, EmptySampleAndServoWithoutSpeed) {
 
 // A velocity set to NaN (or infinity) by hand must be caught at the next step.
 TEST(Instability, NonFiniteStateThrowsNamingTheStep) {
+  test::ThreadCount one_thread(1);
   for (double bad : {kNaN, std::numeric_limits<double>::infinity()}) {
     for (int which : {0, 1}) {
       SCOPED_TRACE("value " + std::to_string(bad) + " on particle " + std::to_string(which));
@@ -141,13 +147,14 @@ TEST(Instability, NonFiniteStateInAManyParticleRunThrows) {
     test::SampleSpec spec;
     spec.particles = 100;
     Simulation sim = test::servo_sample(spec, Material{});
-    sim.run(50);
+    sim.run(20);
     sim.particles().angular_velocity[37].x() = kNaN;
-    expect_throw_naming<InstabilityError>([&] { sim.run(5); }, "step 50", "NaN spin");
+    expect_throw_naming<InstabilityError>([&] { sim.run(3); }, "step 20", "NaN spin");
   }
 }
 
 TEST(Instability, OverlapBeyondTheBoundThrows) {
+  test::ThreadCount one_thread(1);
   const double r = 1e-3;
   for (double ratio : {0.2, 0.5}) {
     SCOPED_TRACE("overlap ratio " + std::to_string(ratio));

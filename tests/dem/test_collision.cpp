@@ -27,6 +27,7 @@ struct CollisionResult {
 // Spheres of radii 1 and 0.6 mm approach along an oblique line n; the step is 1/2000 of the
 // analytic contact duration.
 CollisionResult head_on_collision(double damping) {
+  test::ThreadCount one_thread(1);
   const Material material;  // Table B
   const double r_a = 1.0e-3, r_b = 0.6e-3, gap = 1.0e-6;
   const Vec3 n = Vec3(1.0, 2.0, 2.0) / 3.0;
@@ -98,6 +99,7 @@ TEST(Collision, CundallDampingLowersRestitution) {
 // The engine's normal force for unequal radii is k_n delta with k_n = rbar K/2, rbar the mean
 // radius (checked by hand: rbar = 0.75 mm, K = 9.6e8 Pa -> k_n = 3.6e5 N/m).
 TEST(Collision, EngineUsesTheMeanRadiusStiffness) {
+  test::ThreadCount one_thread(1);
   const Material material;
   const double r_a = 1.0e-3, r_b = 0.5e-3, overlap = 2.0e-6;
   const Vec3 n = Vec3(0.0, 0.6, 0.8);
@@ -127,6 +129,7 @@ struct ObliqueCase {
 };
 
 TEST(Collision, ObliqueSpinningImpactBooksTheEnergyItLoses) {
+  test::ThreadCount one_thread(1);
   for (const ObliqueCase c : {ObliqueCase{"sliding", 30.0, 0.0}, ObliqueCase{"rolling", 0.0, 0.12},
                               ObliqueCase{"sliding and rolling", 30.0, 0.12}}) {
     SCOPED_TRACE(c.name);

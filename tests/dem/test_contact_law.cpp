@@ -78,13 +78,8 @@ TEST(ContactLawShear, SpringThenCoulombSlidingThenElasticUnloading) {
             << "step " << step << ": sliding force expected |F_n| tan(mu) = " << cap << " N";
         ASSERT_LT((shear + cap * s.t).norm(), 1e-9 * cap) << "sliding force opposes the slip";
         ASSERT_TRUE(r.sliding) << "step " << step;
-        // Plastic work cap x slip. The tolerance admits both discrete forms: the backward-Euler
-        // work cap (trial - cap)/k_s and the energy the return mapping releases,
-        // (trial^2 - cap^2)/(2 k_s); per unit slip they differ by k_s du / 2.
-        const double slip = displacement - slip_onset;
-        const double expected_dissipation = cap * slip;
-        ASSERT_NEAR(dissipated, expected_dissipation,
-                    1e-9 * expected_dissipation + 0.6 * k.ks * du * slip)
+        const double expected_dissipation = cap * (displacement - slip_onset);
+        ASSERT_NEAR(dissipated, expected_dissipation, 1e-9 * expected_dissipation)
             << "step " << step << ": dissipation expected cap x slip";
         ++sliding_steps;
       }
@@ -125,23 +120,42 @@ TEST(ContactLawShear, SpringThenCoulombSlidingThenElasticUnloading) {
   }
 }
 
-// A normal force that drops (partial unloading of the overlap) rescales the shear spring onto the
-// new, smaller cap at once.
-TEST(ContactLawShear, CapFollowsTheNormalForce) {
+// A normal force that drops (partial unloading of the overlap) rescales the springs onto the
+// new, smaller caps at once. With no tangential or rolling motion nothing works on the springs,
+// so whatever stored energy they lose is dissipated: D = E_spring,before - E_spring,after.
+TEST(ContactLawCaps, NormalUnloadingAtRestDissipatesTheReleasedSpringEnergy) {
   const ContactLaw law{Material{}};
   ShearSetup s;
+  s.dt_s = 1e-4;
   const PairStiffness k = law.pair(s.radius_m, s.radius_m);
   ContactHistory h;
-  const ContactKinematics slide = s.kinematics(0.01 * s.t, Vec3::Zero());
-  for (int i = 0; i < 5000; ++i) law.evaluate(k, slide, s.dt_s, h);
-  ContactKinematics lighter = s.kinematics(Vec3::Zero(), Vec3::Zero());
-  lighter.overlap_m = 0.25 * s.overlap_m;
-  const ContactResult r = law.evaluate(k, lighter, s.dt_s, h);
-  const double cap = k.kn * lighter.overlap_m * k.tan_mu;
-  EXPECT_NEAR(h.shear_force.norm(), cap, 1e-12 * cap)
-      << "shear after the normal force dropped: expected the new cap " << cap << " N";
-  EXPECT_TRUE(r.sliding);
-  EXPECT_GT(r.dissipated_J, 0.0) << "the drop onto the smaller cap dissipates";
+  // Load both springs onto their caps.
+  const ContactKinematics load = s.kinematics(1e-3 * s.t, 20.0 * s.t.cross(s.n));
+  for (int i = 0; i < 20000; ++i) law.evaluate(k, load, s.dt_s, h);
+  const double fn0 = k.kn * s.overlap_m;
+  ASSERT_NEAR(h.shear_force.norm(), fn0 * k.tan_mu, 1e-12 * fn0) << "shear not at its cap";
+  ASSERT_NEAR(h.rolling_moment.norm(), fn0 * k.roll_cap_arm, 1e-12 * fn0 * k.roll_cap_arm)
+      << "rolling moment not at its cap";
+  auto spring_energy = [&](const ContactHistory& hh) {
+    return 0.5 * hh.shear_force.squaredNorm() / k.ks + 0.5 * hh.rolling_moment.squaredNorm() / k.kr;
+  };
+  const double stored_before = spring_energy(h);
+  // Unload the overlap to a quarter in 50 steps, nothing else moving.
+  double dissipated = 0;
+  for (int step = 1; step <= 50; ++step) {
+    ContactKinematics rest = s.kinematics(Vec3::Zero(), Vec3::Zero());
+    rest.overlap_m = s.overlap_m * (1.0 - 0.75 * step / 50.0);
+    const ContactResult r = law.evaluate(k, rest, s.dt_s, h);
+    ASSERT_TRUE(r.sliding && r.rolling_plastic) << "step " << step << ": both caps shrink";
+    const double fn = k.kn * rest.overlap_m;
+    ASSERT_NEAR(h.shear_force.norm(), fn * k.tan_mu, 1e-12 * fn) << "step " << step;
+    ASSERT_NEAR(h.rolling_moment.norm(), fn * k.roll_cap_arm, 1e-12 * fn * k.roll_cap_arm);
+    dissipated += r.dissipated_J;
+  }
+  const double released = stored_before - spring_energy(h);
+  EXPECT_NEAR(dissipated, released, 1e-9 * released)
+      << "springs released " << released << " J with no work done on them, booked as dissipated "
+      << dissipated << " J";
 }
 
 TEST(ContactLawRolling, SpringThenCapThenElasticUnloading) {
@@ -187,10 +201,8 @@ TEST(ContactLawRolling, SpringThenCapThenElasticUnloading) {
               << "step " << step << ": moment expected at the cap eta_r rbar |F_n| = " << cap;
           ASSERT_LT((m + cap * s.t).norm(), 1e-9 * cap) << "the moment opposes the rolling";
           ASSERT_TRUE(r.rolling_plastic);
-          const double plastic = theta - roll_onset;  // same tolerance as for sliding
-          const double expected_dissipation = cap * plastic;
-          ASSERT_NEAR(dissipated, expected_dissipation,
-                      1e-9 * expected_dissipation + 0.6 * k.kr * dtheta * plastic)
+          const double expected_dissipation = cap * (theta - roll_onset);
+          ASSERT_NEAR(dissipated, expected_dissipation, 1e-9 * expected_dissipation)
               << "rolling dissipation expected cap x plastic rotation";
           ++plastic_steps;
         }

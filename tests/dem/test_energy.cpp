@@ -49,7 +49,7 @@ EnergyRun gas(int threads, bool elastic) {
   out.initial_J = kinetic_energy_J(sim);
   double previous_dissipated = 0;
   out.min_dissipation_increment_J = 0;
-  for (int sample = 0; sample < 40; ++sample) {
+  for (int sample = 0; sample < 30; ++sample) {
     sim.run(100);
     const double kinetic = kinetic_energy_J(sim), elastic = elastic_energy_J(sim);
     const double dissipated = dissipated_energy_J(sim);

@@ -124,14 +124,17 @@ struct MovedContacts {
 };
 
 MovedContacts moved_contacts(int threads) {
-  test::ThreadCount scope(threads);
   test::SampleSpec spec;
   spec.particles = 200;
   spec.solid_fraction = 0.3;
   spec.servo_max_speed_m_s = 1.0;
   spec.max_overlap_ratio = 0.5;  // the random moves may push some overlaps past 0.1 r
   Simulation sim = test::servo_sample(spec, Material{});
-  sim.run(2500);
+  {
+    test::ThreadCount one(1);  // preparation; the checked steps below run at `threads`
+    sim.run(2500);
+  }
+  test::ThreadCount scope(threads);
   double r_min = 1e300;
   for (double r : sim.particles().radius) r_min = std::min(r_min, r);
   const double skin = sim.settings().skin_factor * r_min;
@@ -180,6 +183,7 @@ TEST(VerletList, EngineFindsEveryContactAfterMovesWithinTheSkin) {
 // A run that rebuilds its lists at every step must give exactly the same result as one that
 // rebuilds only when needed: the springs (pair and wall) survive the rebuilds.
 std::vector<Vec3> compaction(bool rebuild_every_step, std::int64_t& builds) {
+  test::ThreadCount one_thread(1);
   test::SampleSpec spec;
   spec.particles = 150;
   spec.solid_fraction = 0.3;
@@ -209,6 +213,37 @@ TEST(VerletList, RebuildingEveryStepChangesNothing) {
   EXPECT_EQ(max_diff, 0.0) << "rebuilding the lists changed the result (history lost or list "
                               "incomplete); max difference "
                            << max_diff;
+}
+
+// A Simulation rebuilt from a saved state (particles, walls, contact springs) continues exactly
+// like the original: restore() carries the springs onto its fresh lists.
+TEST(VerletList, RestoreContinuesTheRunExactly) {
+  test::ThreadCount one_thread(1);
+  test::SampleSpec spec;
+  spec.particles = 150;
+  spec.solid_fraction = 0.3;
+  spec.servo_max_speed_m_s = 1.0;
+  Simulation original = test::servo_sample(spec, Material{});
+  original.walls().friction_tan = 0.3;
+  original.run(2000);
+  ASSERT_GT(contact_count(original), 100);
+  Simulation copy(original.particles(), original.walls(), original.law().material(),
+                  original.settings());
+  copy.restore(original.pairs(), original.wall_contacts(), original.steps_done(),
+               original.time_s());
+  EXPECT_EQ(copy.steps_done(), original.steps_done());
+  EXPECT_EQ(copy.time_step_s(), original.time_step_s());
+  Simulation fresh(original.particles(), original.walls(), original.law().material(),
+                   original.settings());  // contrast: same state without the springs
+  original.run(500);
+  copy.run(500);
+  fresh.run(500);
+  EXPECT_EQ(copy.particles().position, original.particles().position)
+      << "the restored run departs from the original";
+  for (int w = 0; w < 6; ++w)
+    EXPECT_EQ(copy.walls().walls[w].position_m, original.walls().walls[w].position_m);
+  EXPECT_NE(fresh.particles().position, original.particles().position)
+      << "contrast: dropping the springs should change the run";
 }
 
 }  // namespace

@@ -61,6 +61,7 @@ constexpr int kRotationSteps = 3000;
 // The engine drives the pair: before every step the positions, velocities and angular
 // velocities are set by hand, so the step sees exactly the imposed motion.
 TEST(Objectivity, EngineCarriesSpringsWithARigidRotation) {
+  test::ThreadCount one_thread(1);
   const RotatingPair pair;
   const Material material;
   EngineSettings settings;
@@ -185,13 +186,16 @@ struct BalanceResult {
 };
 
 BalanceResult balance(int threads) {
-  test::ThreadCount scope(threads);
   test::SampleSpec spec;
   spec.particles = 150;
   spec.solid_fraction = 0.3;
   spec.servo_max_speed_m_s = 1.0;
   Simulation sim = test::servo_sample(spec, Material{});
-  sim.run(3000);
+  {
+    test::ThreadCount one(1);  // preparation; the checked steps below run at `threads`
+    sim.run(3000);
+  }
+  test::ThreadCount scope(threads);
   const double side = sim.walls().length_m(0);
   for (Wall& w : sim.walls().walls) {
     w.control = WallControl::fixed;

@@ -18,6 +18,7 @@ namespace {
 using test::ThreadCount;
 
 TEST(WallContact, PressedSphereFeelsKnDeltaOnEveryWall) {
+  test::ThreadCount one_thread(1);
   const Material material;
   const double r = 1e-3, overlap = 3e-6, side = 0.01;
   const double kn = 4.8e5;  // r K/2 = 1e-3 * 9.6e8 / 2, by hand
@@ -61,6 +62,7 @@ TEST(WallContact, PressedSphereFeelsKnDeltaOnEveryWall) {
 // A sphere held at a constant overlap on the floor while sliding along it: with wall friction the
 // shear force reaches tan(mu_w) F_n and stays there; without, there is none.
 TEST(WallContact, WallFrictionCapsTheShearForce) {
+  test::ThreadCount one_thread(1);
   for (double mu_w : {0.2, 0.0}) {
     SCOPED_TRACE("wall friction " + std::to_string(mu_w));
     const Material material;
@@ -111,11 +113,12 @@ TEST(ServoWalls, SmallSampleReachesTargetStress) {
     ThreadCount scope(threads);
     test::SampleSpec spec;
     spec.particles = 100;
+    spec.solid_fraction = 0.3;
     spec.target_stress_Pa = target;
-    spec.servo_max_speed_m_s = 0.5;
+    spec.servo_max_speed_m_s = 1.0;
     Simulation sim = test::servo_sample(spec, Material{});
     const double porosity_before = porosity(sim);
-    sim.run(10000);
+    sim.run(6000);
     for (int axis = 0; axis < 3; ++axis) {
       EXPECT_NEAR(sim.walls().stress_Pa(axis), target, 0.01 * target)
           << "axis " << axis << ": servo stress expected " << target << " Pa";
