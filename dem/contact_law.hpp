@@ -142,6 +142,40 @@ inline double cap_spring(Vec3& spring, double cap, double stiffness, bool& at_ca
   return stiffness > 0 ? cap * (trial - cap) / stiffness : 0.0;
 }
 
+// The two springs of a contact carried together: the same arithmetic as carry_with_pair() on
+// each, with the two rescales sharing one packed division and square root.
+inline void carry_with_pair(Vec3& shear, Vec3& moment, const Vec3& rotation, const Vec3& n_new) {
+  Vec3 ws = shear + rotation.cross(shear);
+  Vec3 wm = moment + rotation.cross(moment);
+  ws -= ws.dot(n_new) * n_new;
+  wm -= wm.dot(n_new) * n_new;
+  const Eigen::Array2d magnitude2(shear.squaredNorm(), moment.squaredNorm());
+  const Eigen::Array2d w2(ws.squaredNorm(), wm.squaredNorm());
+  // A zero spring stays zero (w2 = 0 then too); the ratio is only taken where w2 > 0.
+  const Eigen::Array2d scale = (w2 > 0).select((magnitude2 / w2).sqrt(), 0.0);
+  shear = ws * scale[0];
+  moment = wm * scale[1];
+}
+
+// The two caps of a contact together, branch-free: the same arithmetic as cap_spring() on each,
+// sharing one packed square root and division. Returns the plastic work of both.
+inline double cap_springs(Vec3& shear, Vec3& moment, double shear_cap, double moment_cap,
+                          double ks, double kr, bool& sliding, bool& rolling_plastic) {
+  const Eigen::Array2d trial2(shear.squaredNorm(), moment.squaredNorm());
+  const Eigen::Array2d cap(shear_cap, moment_cap);
+  const Eigen::Array2d stiffness(ks, kr);
+  const auto at_cap = trial2 > cap * cap;
+  sliding = at_cap[0];
+  rolling_plastic = at_cap[1];
+  const Eigen::Array2d trial = trial2.sqrt();
+  const Eigen::Array2d scale = at_cap.select(cap / trial, 1.0);
+  const Eigen::Array2d work =
+      (at_cap && stiffness > 0).select(cap * (trial - cap) / stiffness, 0.0);
+  shear *= scale[0];
+  moment *= scale[1];
+  return work[0] + work[1];
+}
+
 inline ContactResult ContactLaw::evaluate(const PairStiffness& k, const ContactKinematics& kin,
                                           double dt_s, ContactHistory& h) const {
   ContactResult out;
@@ -149,19 +183,16 @@ inline ContactResult ContactLaw::evaluate(const PairStiffness& k, const ContactK
   out.normal_force = fn;
   if (h.normal.squaredNorm() > 0) {
     const Vec3 rotation = h.normal.cross(kin.normal) + (kin.spin_rad_s * dt_s) * kin.normal;
-    h.shear_force = carry_with_pair(h.shear_force, rotation, kin.normal);
-    h.rolling_moment = carry_with_pair(h.rolling_moment, rotation, kin.normal);
+    carry_with_pair(h.shear_force, h.rolling_moment, rotation, kin.normal);
   }
-
   h.shear_force -= k.ks * dt_s * kin.tangential_velocity;
-  out.dissipated_J += cap_spring(h.shear_force, fn * k.tan_mu, k.ks, out.sliding);
-
   if (k.kr > 0) {
     h.rolling_moment -= k.kr * dt_s * kin.rolling_velocity;
-    out.dissipated_J += cap_spring(h.rolling_moment, fn * k.roll_cap_arm, k.kr, out.rolling_plastic);
   } else {
     h.rolling_moment.setZero();
   }
+  out.dissipated_J = cap_springs(h.shear_force, h.rolling_moment, fn * k.tan_mu,
+                                 fn * k.roll_cap_arm, k.ks, k.kr, out.sliding, out.rolling_plastic);
   h.normal = kin.normal;
   out.force_on_b = fn * kin.normal + h.shear_force;
   out.rolling_moment_on_b = h.rolling_moment;

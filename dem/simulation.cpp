@@ -86,7 +86,16 @@ void Simulation::set_damping(double lambda) {
 void Simulation::rebuild_lists() {
   pairs_ = build_pair_list(particles_, skin_m_, pairs_);
   wall_list_ = build_wall_list(particles_, walls_, skin_m_, wall_list_);
-  pair_out_.resize(pairs_.size());
+  contributions_.resize(2 * pairs_.size());
+  contribution_slots_.resize(pairs_.size());
+  for (std::size_t i = 0; i < particles_.size(); ++i) {
+    const std::int32_t begin = pairs_.first[i] + pairs_.b_first[i];
+    for (std::int32_t q = pairs_.first[i]; q < pairs_.first[i + 1]; ++q)
+      contribution_slots_[q][0] = begin + (q - pairs_.first[i]);
+    const std::int32_t b_begin = pairs_.first[i + 1] + pairs_.b_first[i];
+    for (std::int32_t k = pairs_.b_first[i]; k < pairs_.b_first[i + 1]; ++k)
+      contribution_slots_[pairs_.b_pairs[k]][1] = b_begin + (k - pairs_.b_first[i]);
+  }
   wall_force_on_particle_.resize(wall_list_.size());
   wall_entry_kn_.resize(wall_list_.size());
   position_at_build_ = particles_.position;
@@ -143,7 +152,8 @@ void Simulation::compute_pair_forces() {
   const std::int32_t* pa = pairs_.a.data();
   const std::int32_t* pb = pairs_.b.data();
   ContactHistory* hist = pairs_.history.data();
-  PairOutput* out = pair_out_.data();
+  ContactContribution* to = contributions_.data();
+  const std::array<std::int32_t, 2>* slot = contribution_slots_.data();
   const double dt = dt_;
   const ContactLaw& law = law_;
   const double max_ratio = settings_.max_overlap_ratio;
@@ -152,16 +162,14 @@ void Simulation::compute_pair_forces() {
 #pragma omp parallel for schedule(static) reduction(max : worst)
   for (std::int64_t q = 0; q < n_pairs; ++q) {
     const std::int32_t a = pa[q], b = pb[q];
+    ContactContribution& to_a = to[slot[q][0]];
+    ContactContribution& to_b = to[slot[q][1]];
     const Vec3 d = x[b] - x[a];
     const double reach = r[a] + r[b];
     const double dist2 = d.squaredNorm();
-    PairOutput& o = out[q];
     if (dist2 >= reach * reach) {
       hist[q] = ContactHistory{};
-      o.force_on_b.setZero();
-      o.torque_on_a.setZero();
-      o.torque_on_b.setZero();
-      o.dissipated_J = 0;
+      to_a = to_b = ContactContribution{Vec3::Zero(), Vec3::Zero(), 0.0};
       continue;
     }
     const double dist = std::sqrt(dist2);
@@ -175,10 +183,10 @@ void Simulation::compute_pair_forces() {
     const ContactResult res = law.evaluate(k, kin, dt, hist[q]);
     // Torques: the shear force acts at the contact point; the rolling moment directly.
     const Vec3 shear = res.force_on_b - res.normal_force * n;
-    o.force_on_b = res.force_on_b;
-    o.torque_on_a = la * n.cross(-shear) - res.rolling_moment_on_b;
-    o.torque_on_b = -lb * n.cross(shear) + res.rolling_moment_on_b;
-    o.dissipated_J = res.dissipated_J;
+    to_a = {-res.force_on_b, la * n.cross(-shear) - res.rolling_moment_on_b,
+            0.5 * res.dissipated_J};
+    to_b = {res.force_on_b, -lb * n.cross(shear) + res.rolling_moment_on_b,
+            0.5 * res.dissipated_J};
   }
   if (worst > 0) {
     double ratio = 0;
@@ -198,7 +206,7 @@ void Simulation::integrate_particles() {
   Particles& p = particles_;
   const PairList& pl = pairs_;
   WallContactList& wl = wall_list_;
-  const PairOutput* out = pair_out_.data();
+  const ContactContribution* from = contributions_.data();
   const double dt = dt_;
   const double lambda = settings_.damping;
   const double wall_tan = walls_.friction_tan;
@@ -210,16 +218,11 @@ void Simulation::integrate_particles() {
   for (std::int64_t i = 0; i < n; ++i) {
     Vec3 f = Vec3::Zero(), t = Vec3::Zero();
     double dissipated = 0;
-    for (std::int32_t q = pl.first[i]; q < pl.first[i + 1]; ++q) {
-      f -= out[q].force_on_b;
-      t += out[q].torque_on_a;
-      dissipated += 0.5 * out[q].dissipated_J;
-    }
-    for (std::int32_t k = pl.b_first[i]; k < pl.b_first[i + 1]; ++k) {
-      const std::int32_t q = pl.b_pairs[k];
-      f += out[q].force_on_b;
-      t += out[q].torque_on_b;
-      dissipated += 0.5 * out[q].dissipated_J;
+    const std::int32_t end = pl.first[i + 1] + pl.b_first[i + 1];
+    for (std::int32_t s = pl.first[i] + pl.b_first[i]; s < end; ++s) {
+      f += from[s].force;
+      t += from[s].torque;
+      dissipated += from[s].dissipated_J;
     }
     // Wall contacts: the wall is body "b", its normal from the sphere to the wall is -inward.
     for (std::int32_t e = wl.first[i]; e < wl.first[i + 1]; ++e) {

@@ -31,13 +31,13 @@ struct InstabilityError : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-// Per-pair result of the force pass, gathered per particle in a fixed order (thread-count
-// independent, no atomics).
-struct PairOutput {
-  Vec3 force_on_b;
-  Vec3 torque_on_a;
-  Vec3 torque_on_b;
-  double dissipated_J;
+// What one contact adds to one of its spheres. The force pass writes one per sphere of each
+// listed pair; the integration sums each sphere's in a fixed order (its pairs as `a`, then its
+// pairs as `b`), so the result does not depend on the thread count and needs no atomics.
+struct ContactContribution {
+  Vec3 force;           // [N]
+  Vec3 torque;          // [N m]
+  double dissipated_J;  // this sphere's half of the contact's plastic work
 };
 
 // Where the time of step() goes [s], for benchmarks.
@@ -108,7 +108,10 @@ class Simulation {
 
   PairList pairs_;
   WallContactList wall_list_;
-  std::vector<PairOutput> pair_out_;
+  // Per sphere i, slots [first[i] + b_first[i], first[i+1] + b_first[i+1]) of the pair list;
+  // per pair, the slots of its two spheres.
+  std::vector<ContactContribution> contributions_;
+  std::vector<std::array<std::int32_t, 2>> contribution_slots_;
   std::vector<Vec3> wall_force_on_particle_;  // per wall entry, force on the wall [N]
   std::vector<double> wall_entry_kn_;         // per wall entry, k_n if in contact, else 0
   std::vector<Vec3> position_at_build_;

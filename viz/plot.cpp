@@ -31,6 +31,13 @@ std::string number(double x) {
   return buf;
 }
 
+// For legends: four significant digits.
+std::string label_number(double x) {
+  char buf[40];
+  std::snprintf(buf, sizeof buf, "%.4g", x);
+  return buf;
+}
+
 // A gnuplot double-quoted string.
 std::string quoted(const std::string& s) {
   std::string out = "\"";
@@ -224,20 +231,20 @@ bool write_curve_plot(const std::string& png_path, const workflows::Curve& curve
     const double q_end = q0 + *marks.E50_MPa * 1e3 * (e_end - e0);
     const int b = data.add({{100 * e0, 100 * e_end}, {q0, q_end}});
     q_plot << ", \\\n     data index " << b << " using 1:2 with lines dt 2 lw 2 lc rgb \"#c0392b\""
-           << " title " << quoted("E50 = " + number(*marks.E50_MPa) + " MPa");
+           << " title " << quoted("E50 = " + label_number(*marks.E50_MPa) + " MPa");
   }
   if (marks.q_peak_kPa && marks.axial_strain_at_peak) {
     const int b = data.add({{100 * *marks.axial_strain_at_peak}, {*marks.q_peak_kPa}});
     q_plot << ", \\\n     data index " << b << " using 1:2 with points pt 7 ps 1.6 lc rgb \"#e67e22\""
            << " title "
-           << quoted("peak q = " + number(*marks.q_peak_kPa) + " kPa at " +
-                     number(100 * *marks.axial_strain_at_peak) + " %");
+           << quoted("peak q = " + label_number(*marks.q_peak_kPa) + " kPa at " +
+                     label_number(100 * *marks.axial_strain_at_peak) + " %");
   }
   if (marks.q_residual_kPa) {
     const double from = *ea_min + 0.75 * (*ea_max - *ea_min);
     const int b = data.add({{100 * from, 100 * *ea_max}, {*marks.q_residual_kPa, *marks.q_residual_kPa}});
     q_plot << ", \\\n     data index " << b << " using 1:2 with lines dt 3 lw 3 lc rgb \"#27ae60\""
-           << " title " << quoted("residual q = " + number(*marks.q_residual_kPa) + " kPa");
+           << " title " << quoted("residual q = " + label_number(*marks.q_residual_kPa) + " kPa");
   }
   const std::optional<double> dilation_at =
       marks.axial_strain_at_max_dilation ? marks.axial_strain_at_max_dilation
@@ -253,7 +260,7 @@ bool write_curve_plot(const std::string& png_path, const workflows::Curve& curve
                              100 * (ev + slope * (x1 - *dilation_at))}});
     v_plot << ", \\\n     data index " << b << " using 1:2 with lines dt 2 lw 2 lc rgb \"#c0392b\""
            << " title "
-           << quoted("psi = " + number(*marks.psi_deg) + " deg (slope " + number(slope) + ")");
+           << quoted("psi = " + label_number(*marks.psi_deg) + " deg (slope " + label_number(slope) + ")");
   }
 
   std::ostringstream body;

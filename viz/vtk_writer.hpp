@@ -5,9 +5,10 @@
 // Files in the dump folder (all written to a temporary name, then renamed):
 //   particles_NNNN.vtp  one vertex per sphere; point data radius, velocity, angular_velocity,
 //                       displacement (since set_reference), rotation, coordination, id
-//   forces_NNNN.vtp     one line per contact in contact; cell data (and the same as point data
-//                       on the line's two own end points, for ParaView's Tube "Vary Radius")
-//                       normal_force, shear_force, rolling_moment, sliding, rolling_plastic, wall
+//   forces_NNNN.vtp     one line per contact in contact, each with its own two end points;
+//                       cell data normal_force, shear_force, rolling_moment, sliding,
+//                       rolling_plastic, wall; normal_force and wall also as point data (on both
+//                       ends), which ParaView's Tube "Vary Radius" needs
 //   walls_NNNN.vtp      the six walls as quads; cell data normal_stress_kPa, normal_force_N,
 //                       contacts, wall
 //   particles.pvd, forces.pvd, walls.pvd   the series, timestep = axial strain
@@ -33,7 +34,9 @@ namespace viz {
 // are evaluated there: they are then the forces behind Particles::force and Wall::normal_force_N
 // (the sum of normal_force over a wall's contacts is that wall's normal_force_N to round-off),
 // and a contact at its Coulomb cap reads as sliding. Before any step the current configuration
-// is used. Lines are drawn between the current centres.
+// is used. Lines are drawn between the current centres. A wall whose control or velocity was
+// changed after the last step (workflows::shear before its first row) is placed back with the
+// new velocity: off by the change x dt, a tiny error at that one dump.
 //   pairs (overlap u = r_a + r_b - d > 0):  F_n = k_n u, k_n from ContactLaw::pair
 //   walls (u = r - gap > 0):                F_n = k_n u, k_n from ContactLaw::wall
 //   sliding:         |F_s| >= |F_n| tan(mu) (1 - 1e-9)
@@ -71,7 +74,8 @@ class VtkDumper {
  public:
   // Writes into `folder` (created if needed). If the folder already holds a series (a resumed
   // run), its entries are read back from the .pvd files (those listed in all three whose files
-  // exist) and kept, and so is reference.vtp.
+  // exist) and kept, and so is reference.vtp. Throws std::runtime_error if the folder cannot be
+  // created or a .pvd there cannot be parsed.
   explicit VtkDumper(std::string folder);
 
   // Displacements are measured from these positions (matched by id); also saved to

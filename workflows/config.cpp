@@ -203,4 +203,16 @@ nlohmann::json to_json(const RunConfig& c) {
   return j;
 }
 
+RunConfig config_from_json(const nlohmann::json& j, const std::string& name) {
+  std::vector<std::string> overrides;
+  for (const auto& [section, keys] : j.items()) {
+    if (!keys.is_object()) continue;  // "source"
+    for (const auto& [key, value] : keys.items())
+      overrides.push_back(section + "." + key + "=" + value.dump());
+  }
+  RunConfig c = parse_config("", name, overrides);
+  if (j.contains("source") && j["source"].is_string()) c.source = j["source"].get<std::string>();
+  return c;
+}
+
 }  // namespace workflows

@@ -60,6 +60,8 @@ RunConfig parse_config(const std::string& toml_text, const std::string& name,
 void validate(const RunConfig& config);
 // The fully resolved configuration, for provenance in every output file.
 nlohmann::json to_json(const RunConfig& config);
+// Back from to_json's output (e.g. read from a run's files); `name` says where it came from.
+RunConfig config_from_json(const nlohmann::json& j, const std::string& name);
 
 struct ConfigError : std::invalid_argument {
   using std::invalid_argument::invalid_argument;

@@ -41,9 +41,10 @@ namespace workflows {
 
 struct MacroOptions {
   // Initial (quasi-elastic) range for E0 and nu: from the first row up to the first row where the
-  // smoothed q reaches this fraction of q_peak. 0.3 keeps well below the onset of strong
-  // curvature of a dense sand's stress-strain curve while holding enough lab/DEM rows to fit.
-  double initial_range_fraction_of_peak = 0.3;
+  // smoothed q reaches this fraction of q_peak. 0.1: a dense sand (and a dense DEM sample)
+  // yields early, so a wider range averages plastic contraction into nu and E0; the triaxial
+  // test records every 1e-4 of strain over its first 1 % so this range holds enough rows.
+  double initial_range_fraction_of_peak = 0.1;
   // The initial range is extended to at least this many rows, so the line fit is never
   // decided by one or two samples. (A 300-row DEM curve to 20 % strain has only ~5 rows below
   // 0.3 q_peak: E0 there is a secant-like average, below the true initial tangent.)

@@ -2,9 +2,12 @@
 #include <omp.h>
 
 #include <CLI/CLI.hpp>
+#include <csignal>
 #include <cstdio>
 #include <iostream>
 
+#include "viz/plot.hpp"
+#include "viz/vtk_writer.hpp"
 #include "workflows/bench.hpp"
 #include "workflows/config.hpp"
 #include "workflows/state_io.hpp"
@@ -12,6 +15,10 @@
 #include "workflows/triaxial_output.hpp"
 
 namespace {
+
+// Set by SIGINT/SIGTERM; the shear loop polls it, checkpoints and stops cleanly.
+volatile std::sig_atomic_t stop_requested = 0;
+extern "C" void on_stop_signal(int) { stop_requested = 1; }
 
 // Options every run shares: the config file and its overrides.
 struct CommonOptions {
@@ -24,24 +31,99 @@ void add_common(CLI::App* app, CommonOptions& o) {
   app->add_option("--set", o.overrides, "override a config value: section.key=value (repeatable)");
 }
 
-int run_triaxial_command(const CommonOptions& common, const std::string& out_dir,
-                         const std::vector<std::string>& extra, bool save_sample) {
-  std::vector<std::string> overrides = extra;
-  overrides.insert(overrides.end(), common.overrides.begin(), common.overrides.end());
-  const workflows::RunConfig config = workflows::load_config(common.config_path, overrides);
-  workflows::ensure_output_dir(out_dir);
-  workflows::ShearObserver observer;
-  workflows::TriaxialRun run = workflows::run_triaxial(config, observer);
-  if (save_sample) workflows::save_sample(out_dir + "/sample.h5", *run.sim, config);
-  workflows::write_triaxial_outputs(out_dir, config, run);
-  const auto& m = run.result.macro;
+void print_summary(const workflows::TriaxialResult& r, const std::string& out_dir) {
+  const auto& m = r.macro;
   std::printf(
       "E50 %.1f MPa  E0 %.1f MPa  nu %.3f  phi_peak %.2f deg  psi %.2f deg  q_peak %.1f kPa  "
-      "q_residual %.1f kPa  porosity %.3f  (%lld steps, %.1f s, %.3g particle-steps/s)\n",
+      "q_residual %.1f kPa  porosity %.3f  max sigma3 deviation %.2f %%  (%lld steps, %.1f s, "
+      "%.3g particle-steps/s)\n",
       m.E_MPa, m.E0_MPa, m.nu, m.phi_peak_deg, m.psi_deg, m.q_peak_kPa, m.q_residual_kPa,
-      run.result.porosity_before_shear, (long long)run.result.steps, run.result.wall_s,
-      run.result.particle_steps_per_s);
-  std::printf("outputs: %s/{curve.csv, macro.json, run.h5}\n", out_dir.c_str());
+      r.porosity_before_shear, 100 * r.max_sigma3_deviation, (long long)r.steps, r.wall_s,
+      r.particle_steps_per_s);
+  std::printf("outputs: %s/{curve.csv, macro.json, run.h5, curves.png}\n", out_dir.c_str());
+}
+
+struct TriaxialCommand {
+  CommonOptions common;
+  std::string out_dir, resume_dir;
+  std::vector<std::string> extra;  // overrides from the dedicated flags
+  bool save_sample = false;
+  double checkpoint_every_strain = 0;
+  double vtk_every_strain = 0;
+};
+
+void write_plot(const workflows::TriaxialResult& r, const std::string& out_dir) {
+  viz::PlotMarks marks;
+  marks.title = "triaxial, sigma3 = " + std::to_string(int(r.curve.sigma3_kPa.front() + 0.5)) + " kPa";
+  marks.E50_MPa = r.macro.E_MPa;
+  marks.q_peak_kPa = r.macro.q_peak_kPa;
+  marks.axial_strain_at_peak = r.macro.axial_strain_at_peak;
+  marks.q_residual_kPa = r.macro.q_residual_kPa;
+  marks.psi_deg = r.macro.psi_deg;
+  std::string error;
+  if (!viz::write_curve_plot(out_dir + "/curves.png", r.curve, marks, &error))
+    std::fprintf(stderr, "demcal: %s\n", error.c_str());
+}
+
+int run_triaxial_command(const TriaxialCommand& cmd) {
+  std::signal(SIGINT, on_stop_signal);
+  std::signal(SIGTERM, on_stop_signal);
+  const bool resuming = !cmd.resume_dir.empty();
+  const std::string out_dir = resuming ? cmd.resume_dir : cmd.out_dir;
+  if (out_dir.empty()) throw std::invalid_argument("triaxial needs --out DIR (or --resume DIR)");
+  workflows::ensure_output_dir(out_dir);
+
+  workflows::RunConfig config;
+  workflows::Checkpoint checkpoint;
+  if (resuming) {
+    checkpoint = workflows::read_checkpoint(out_dir);
+    config = checkpoint.config;
+  } else {
+    std::vector<std::string> overrides = cmd.extra;
+    overrides.insert(overrides.end(), cmd.common.overrides.begin(), cmd.common.overrides.end());
+    config = workflows::load_config(cmd.common.config_path, overrides);
+  }
+  workflows::ShearHooks hooks;
+  hooks.checkpoint_every_strain = cmd.checkpoint_every_strain > 0 ? cmd.checkpoint_every_strain
+                                                                  : config.output.checkpoint_every_strain;
+  hooks.checkpoint = [&](const dem::Simulation& sim, const workflows::ShearProgress& p) {
+    workflows::write_checkpoint(out_dir, config, sim, p);
+  };
+  hooks.stop_requested = &stop_requested;
+  const double vtk_every = cmd.vtk_every_strain > 0 ? cmd.vtk_every_strain : config.output.vtk_every_strain;
+  if (vtk_every > 0) {
+    auto dumper = std::make_shared<viz::VtkDumper>(out_dir + "/vtk");
+    auto dump = viz::observer(dumper, {vtk_every, true});
+    // Displacements are measured from the start of shear (kept across a resume).
+    hooks.observer = [dumper, dump](const dem::Simulation& sim, const workflows::Curve& c, bool final) {
+      if (!dumper->has_reference()) dumper->set_reference(sim.particles());
+      dump(sim, c, final);
+    };
+  }
+  try {
+    workflows::TriaxialRun run;
+    if (resuming) {
+      if (config.threads > 0) omp_set_num_threads(config.threads);
+      run.sim = std::move(checkpoint.sim);
+      run.result = workflows::shear(*run.sim, config, hooks, false, &checkpoint.progress);
+      run.result.steps = run.sim->steps_done();
+      run.result.wall_s = run.result.shear_wall_s;
+      run.result.particle_steps_per_s =
+          double(run.sim->particles().size()) * double(run.result.shear_steps) / run.result.wall_s;
+    } else {
+      run = workflows::run_triaxial(config, hooks);
+      if (cmd.save_sample) workflows::save_sample(out_dir + "/sample.h5", *run.sim, config);
+    }
+    workflows::write_triaxial_outputs(out_dir, config, run);
+    write_plot(run.result, out_dir);
+    print_summary(run.result, out_dir);
+  } catch (const workflows::Interrupted& e) {
+    std::fprintf(stderr,
+                 "demcal: %s; the state is saved in %s/run.h5.\n"
+                 "        resume with: demcal triaxial --resume %s\n",
+                 e.what(), out_dir.c_str(), out_dir.c_str());
+    return 130;
+  }
   return 0;
 }
 
@@ -54,22 +136,25 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", DEMCAL_VERSION);
 
   // ---- triaxial ----
-  CommonOptions tri_common;
-  std::string tri_out;
+  TriaxialCommand tri_cmd;
   double confinement_kPa = 0, max_strain = 0;
   std::int64_t particles = 0;
   std::uint64_t seed = 0;
   int threads = 0;
-  bool save_sample = false;
   auto* tri = app.add_subcommand("triaxial", "run one drained triaxial compression test");
-  add_common(tri, tri_common);
-  tri->add_option("--out", tri_out, "output folder")->required();
+  add_common(tri, tri_cmd.common);
+  tri->add_option("--out", tri_cmd.out_dir, "output folder");
+  tri->add_option("--resume", tri_cmd.resume_dir, "continue the interrupted run in this folder");
   auto* o_conf = tri->add_option("--confinement-kPa", confinement_kPa, "confining pressure [kPa]");
   auto* o_part = tri->add_option("--particles", particles, "number of spheres");
   auto* o_seed = tri->add_option("--seed", seed, "random seed of the sample");
   auto* o_thr = tri->add_option("--threads", threads, "OpenMP threads (0 = all)");
   auto* o_max = tri->add_option("--max-axial-strain", max_strain, "end of the shear (fraction)");
-  tri->add_flag("--save-sample", save_sample, "also write the prepared sample to OUT/sample.h5");
+  tri->add_option("--checkpoint-every-strain", tri_cmd.checkpoint_every_strain,
+                  "write a restartable checkpoint to OUT/run.h5 every X of axial strain");
+  tri->add_option("--vtk-every-strain", tri_cmd.vtk_every_strain,
+                  "write ParaView files (OUT/vtk/) every X of axial strain, at the peak and the end");
+  tri->add_flag("--save-sample", tri_cmd.save_sample, "also write the prepared sample to OUT/sample.h5");
 
   // ---- bench ----
   CommonOptions bench_common;
@@ -88,13 +173,13 @@ int main(int argc, char** argv) {
 
   try {
     if (*tri) {
-      std::vector<std::string> extra;
+      auto& extra = tri_cmd.extra;
       if (*o_conf) extra.push_back("triaxial.confinement_kPa=" + std::to_string(confinement_kPa));
       if (*o_part) extra.push_back("sample.particles=" + std::to_string(particles));
       if (*o_seed) extra.push_back("sample.seed=" + std::to_string(seed));
       if (*o_thr) extra.push_back("engine.threads=" + std::to_string(threads));
       if (*o_max) extra.push_back("triaxial.max_axial_strain=" + std::to_string(max_strain));
-      return run_triaxial_command(tri_common, tri_out, extra, save_sample);
+      return run_triaxial_command(tri_cmd);
     }
     if (*bench) {
       const workflows::RunConfig config =

@@ -132,33 +132,38 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   return sim;
 }
 
-TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearObserver& observer,
-                     bool quiet) {
+TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearHooks& hooks,
+                     bool quiet, const ShearProgress* resume) {
   const auto t0 = std::chrono::steady_clock::now();
-  const std::int64_t steps0 = sim.steps_done();
   TriaxialResult r;
   const double sigma3_Pa = config.triaxial.confinement_kPa * 1e3;
   const double rate = strain_rate_per_s(config);
   r.strain_rate_per_s = rate;
   r.time_step_s = sim.time_step_s();
-  r.porosity_before_shear = dem::porosity(sim);
-  r.coordination_before_shear = dem::coordination_number(sim);
 
-  for (int axis : kLateral) set_servo(sim, axis, sigma3_Pa);
-  const double h0 = sim.walls().length_m(kAxial);
-  const double v0 = sim.walls().volume_m3();
-  for (int side = 0; side < 2; ++side) {
-    dem::Wall& w = sim.walls().walls[dem::WallBox::index(kAxial, side)];
-    w.control = dem::WallControl::velocity;
-    w.velocity_m_s = (side == 0 ? 0.5 : -0.5) * rate * h0;
+  ShearProgress sp;
+  if (resume) {
+    sp = *resume;  // walls, servo memory and springs come with the restored state
+  } else {
+    sp.steps_at_start = sim.steps_done();
+    sp.porosity_before_shear = dem::porosity(sim);
+    sp.coordination_before_shear = dem::coordination_number(sim);
+    for (int axis : kLateral) set_servo(sim, axis, sigma3_Pa);
+    sp.initial_height_m = sim.walls().length_m(kAxial);
+    sp.initial_volume_m3 = sim.walls().volume_m3();
+    for (int side = 0; side < 2; ++side) {
+      dem::Wall& w = sim.walls().walls[dem::WallBox::index(kAxial, side)];
+      w.control = dem::WallControl::velocity;
+      w.velocity_m_s = (side == 0 ? 0.5 : -0.5) * rate * sp.initial_height_m;
+    }
+    // Lateral walls must be able to follow dilation at several times the axial rate.
+    set_servo_speed(sim, 10 * rate);
   }
-  // Lateral walls must be able to follow dilation at several times the axial rate.
-  set_servo_speed(sim, 10 * rate);
-
+  const double h0 = sp.initial_height_m, v0 = sp.initial_volume_m3;
   const double eps_max = config.triaxial.max_axial_strain;
   const double record_every = config.triaxial.record_every_strain;
   const double steps_estimate = eps_max / (rate * sim.time_step_s());
-  Curve& c = r.curve;
+  Curve& c = sp.curve;
   auto record = [&](double eps_a) {
     const dem::WallBox& box = sim.walls();
     const double s1 = box.stress_Pa(kAxial) / 1e3;
@@ -169,37 +174,54 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearO
     c.sigma1_kPa.push_back(s1);
     c.sigma3_kPa.push_back(s3);
     for (int axis : kLateral)
-      r.max_sigma3_deviation =
-          std::max(r.max_sigma3_deviation, std::abs(box.stress_Pa(axis) / sigma3_Pa - 1));
+      sp.max_sigma3_deviation =
+          std::max(sp.max_sigma3_deviation, std::abs(box.stress_Pa(axis) / sigma3_Pa - 1));
   };
-  record(0);
-  if (observer) observer(sim, c, false);
+  if (!resume) {
+    record(0);
+    sp.next_record_strain = std::min(record_every, 1e-4);
+    if (hooks.observer) hooks.observer(sim, c, false);
+  }
+  const double every = hooks.checkpoint_every_strain;
+  double next_checkpoint = every > 0 ? (std::floor(c.axial_strain.back() / every) + 1) * every : 2;
   Progress progress("shear", quiet);
-  double next_record = record_every;
-  double eps_a = 0;
+  double eps_a = c.axial_strain.back();
   while (eps_a < eps_max - 1e-12) {
     sim.step();
     eps_a = (h0 - sim.walls().length_m(kAxial)) / h0;
-    if (eps_a + 1e-12 >= next_record || eps_a >= eps_max - 1e-12) {
+    if (eps_a + 1e-12 >= sp.next_record_strain || eps_a >= eps_max - 1e-12) {
       record(eps_a);
-      next_record += record_every;
+      // Finer rows over the first 1 % of strain, where E0 and nu are measured.
+      sp.next_record_strain += eps_a < 0.01 ? std::min(record_every, 1e-4) : record_every;
       const bool final = eps_a >= eps_max - 1e-12;
-      if (observer) observer(sim, c, final);
-      progress.update(double(sim.steps_done() - steps0) / steps_estimate,
+      if (hooks.observer) hooks.observer(sim, c, final);
+      if (hooks.checkpoint && eps_a >= next_checkpoint && !final) {
+        hooks.checkpoint(sim, sp);
+        next_checkpoint += every;
+      }
+      progress.update(double(sim.steps_done() - sp.steps_at_start) / steps_estimate,
                       "eps_a " + std::to_string(eps_a).substr(0, 6) + "  q " +
                           std::to_string(int(c.q_kPa.back())) + " kPa");
+    }
+    if (hooks.stop_requested && *hooks.stop_requested) {
+      if (hooks.checkpoint) hooks.checkpoint(sim, sp);
+      throw Interrupted("interrupted at axial strain " + std::to_string(eps_a));
     }
   }
   progress.finish();
   MacroOptions mo;
   mo.confinement_kPa = config.triaxial.confinement_kPa;
+  r.curve = c;
   r.macro = extract_macro_properties(c, mo);
-  r.shear_steps = sim.steps_done() - steps0;
+  r.max_sigma3_deviation = sp.max_sigma3_deviation;
+  r.porosity_before_shear = sp.porosity_before_shear;
+  r.coordination_before_shear = sp.coordination_before_shear;
+  r.shear_steps = sim.steps_done() - sp.steps_at_start;
   r.shear_wall_s = seconds_since(t0);
   return r;
 }
 
-TriaxialRun run_triaxial(const RunConfig& config, const ShearObserver& observer, bool quiet) {
+TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool quiet) {
   if (config.threads > 0) omp_set_num_threads(config.threads);
   const auto t0 = std::chrono::steady_clock::now();
   TriaxialRun run;
@@ -220,7 +242,7 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearObserver& observer,
   set_servo_speed(sim, 20 * strain_rate_per_s(config));
   prep.steps += equilibrate(sim, config, 4'000'000);
   prep.coordination = dem::coordination_number(sim);
-  run.result = shear(sim, config, observer, quiet);
+  run.result = shear(sim, config, hooks, quiet);
   run.result.preparation = prep;
   run.result.steps = sim.steps_done();
   run.result.wall_s = seconds_since(t0);

@@ -2,9 +2,11 @@
 // The numerical triaxial test of the paper: a random cloud compacted isotropically by six
 // frictionless servo walls to the confinement, brought to equilibrium at the test friction, then
 // sheared at constant axial strain rate with the lateral walls holding sigma3.
+#include <csignal>
 #include <functional>
 #include <memory>
 #include <optional>
+#include <stdexcept>
 
 #include "dem/simulation.hpp"
 #include "workflows/config.hpp"
@@ -38,6 +40,31 @@ std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int
 using ShearObserver =
     std::function<void(const dem::Simulation&, const Curve&, bool final)>;
 
+// Everything the shear needs besides the engine state to continue after a restart.
+struct ShearProgress {
+  double initial_height_m = 0;
+  double initial_volume_m3 = 0;
+  double next_record_strain = 0;
+  std::int64_t steps_at_start = 0;
+  double max_sigma3_deviation = 0;
+  double porosity_before_shear = 0;
+  double coordination_before_shear = 0;
+  Curve curve;
+};
+
+struct ShearHooks {
+  ShearObserver observer;
+  // Called every `checkpoint_every_strain` of axial strain (0 = never) and when stopped.
+  std::function<void(const dem::Simulation&, const ShearProgress&)> checkpoint;
+  double checkpoint_every_strain = 0;
+  // Polled every step; when it turns true the shear checkpoints and throws Interrupted.
+  const volatile std::sig_atomic_t* stop_requested = nullptr;
+};
+
+struct Interrupted : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
 struct TriaxialResult {
   Curve curve;
   MacroProperties macro;
@@ -54,16 +81,17 @@ struct TriaxialResult {
   double particle_steps_per_s = 0;    // over the whole run
 };
 
-// Shears a prepared, equilibrated sample. `sim` is left in its final state.
-TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearObserver& observer,
-                     bool quiet = false);
+// Shears a prepared, equilibrated sample (or continues `resume`). `sim` is left in its final
+// state.
+TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearHooks& hooks,
+                     bool quiet = false, const ShearProgress* resume = nullptr);
 
 // Prepare (or load), set the test friction, equilibrate, shear.
 struct TriaxialRun {
   std::unique_ptr<dem::Simulation> sim;
   TriaxialResult result;
 };
-TriaxialRun run_triaxial(const RunConfig& config, const ShearObserver& observer = {},
+TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks = {},
                          bool quiet = false);
 
 }  // namespace workflows

@@ -9,6 +9,12 @@
 #include "workflows/state_io.hpp"
 
 namespace workflows {
+namespace {
+const std::vector<std::pair<std::string, std::vector<double> Curve::*>> kCurveColumns = {
+    {"axial_strain", &Curve::axial_strain}, {"volumetric_strain", &Curve::volumetric_strain},
+    {"q_kPa", &Curve::q_kPa},               {"sigma1_kPa", &Curve::sigma1_kPa},
+    {"sigma3_kPa", &Curve::sigma3_kPa}};
+}  // namespace
 
 void ensure_output_dir(const std::string& dir) {
   std::error_code ec;
@@ -85,12 +91,7 @@ void write_triaxial_outputs(const std::string& dir, const RunConfig& config, con
     H5File f(tmp, H5File::Mode::create);
     write_provenance(f, config);
     f.set_attribute("/", "kind", "demcal triaxial run");
-    const Curve& c = r.curve;
-    f.write("/curve/axial_strain", c.axial_strain);
-    f.write("/curve/volumetric_strain", c.volumetric_strain);
-    f.write("/curve/q_kPa", c.q_kPa);
-    f.write("/curve/sigma1_kPa", c.sigma1_kPa);
-    f.write("/curve/sigma3_kPa", c.sigma3_kPa);
+    for (const auto& [name, column] : kCurveColumns) f.write("/curve/" + name, r.curve.*column);
     f.set_attribute("/curve", "units", "strains as fractions (compression and contraction +); stresses kPa");
     f.create_group("/macro");
     for (const auto& [key, value] : macro.items())
@@ -100,6 +101,51 @@ void write_triaxial_outputs(const std::string& dir, const RunConfig& config, con
     f.set_attribute("/", "complete", "yes");
   }
   commit_file(tmp, path);
+}
+
+void write_checkpoint(const std::string& dir, const RunConfig& config, const dem::Simulation& sim,
+                      const ShearProgress& p) {
+  const std::string path = dir + "/run.h5", tmp = path + ".tmp";
+  {
+    H5File f(tmp, H5File::Mode::create);
+    write_provenance(f, config);
+    f.set_attribute("/", "kind", "demcal triaxial checkpoint");
+    f.set_attribute("/", "complete", "no");
+    for (const auto& [name, column] : kCurveColumns) f.write("/checkpoint/curve/" + name, p.curve.*column);
+    const std::string g = "/checkpoint";
+    f.set_attribute(g, "initial_height_m", p.initial_height_m);
+    f.set_attribute(g, "initial_volume_m3", p.initial_volume_m3);
+    f.set_attribute(g, "next_record_strain", p.next_record_strain);
+    f.set_attribute(g, "steps_at_start", double(p.steps_at_start));
+    f.set_attribute(g, "max_sigma3_deviation", p.max_sigma3_deviation);
+    f.set_attribute(g, "porosity_before_shear", p.porosity_before_shear);
+    f.set_attribute(g, "coordination_before_shear", p.coordination_before_shear);
+    write_state(f, "/checkpoint/state", sim);
+  }
+  commit_file(tmp, path);
+}
+
+Checkpoint read_checkpoint(const std::string& dir) {
+  const std::string path = dir + "/run.h5";
+  H5File f(path, H5File::Mode::read);
+  if (!f.exists("/checkpoint"))
+    throw std::runtime_error(path + ": holds no checkpoint (the run finished, or was not started "
+                             "with --checkpoint-every-strain and not interrupted)");
+  Checkpoint c;
+  c.config = config_from_json(nlohmann::json::parse(f.string_attribute("/", "config_json")), path);
+  const std::string g = "/checkpoint";
+  for (const auto& [name, column] : kCurveColumns)
+    c.progress.curve.*column = f.read_doubles(g + "/curve/" + name);
+  if (c.progress.curve.size() == 0) throw std::runtime_error(path + ": checkpoint curve is empty");
+  c.progress.initial_height_m = f.number_attribute(g, "initial_height_m");
+  c.progress.initial_volume_m3 = f.number_attribute(g, "initial_volume_m3");
+  c.progress.next_record_strain = f.number_attribute(g, "next_record_strain");
+  c.progress.steps_at_start = std::int64_t(f.number_attribute(g, "steps_at_start"));
+  c.progress.max_sigma3_deviation = f.number_attribute(g, "max_sigma3_deviation");
+  c.progress.porosity_before_shear = f.number_attribute(g, "porosity_before_shear");
+  c.progress.coordination_before_shear = f.number_attribute(g, "coordination_before_shear");
+  c.sim = std::make_unique<dem::Simulation>(read_state(f, "/checkpoint/state", c.config));
+  return c;
 }
 
 }  // namespace workflows

@@ -13,6 +13,15 @@ void ensure_output_dir(const std::string& dir);
 nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std::size_t particles);
 void write_curve_csv(const std::string& path, const Curve& curve);
 void write_triaxial_outputs(const std::string& dir, const RunConfig& config, const TriaxialRun& run);
+// A checkpoint of a shear in DIR/run.h5 (marked incomplete until the run ends), and back.
+void write_checkpoint(const std::string& dir, const RunConfig& config, const dem::Simulation& sim,
+                      const ShearProgress& progress);
+struct Checkpoint {
+  RunConfig config;
+  std::unique_ptr<dem::Simulation> sim;
+  ShearProgress progress;
+};
+Checkpoint read_checkpoint(const std::string& dir);
 // Writes any text file atomically (temporary name, then rename).
 void write_text_file(const std::string& path, const std::string& text);
 

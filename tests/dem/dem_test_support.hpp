@@ -4,8 +4,8 @@
 #include <omp.h>
 
 #include <cmath>
-#include <numbers>
 #include <cstdint>
+#include <numbers>
 #include <random>
 #include <vector>
 
@@ -90,6 +90,8 @@ inline void randomise_velocities(Particles& p, double v_max_m_s, double w_max_ra
 }
 
 // Relative difference |a - b| / |b|.
-inline double relative_error(double a, double b) { return std::abs(a - b) / std::abs(b); }
+inline double relative_error(double a, double b) {
+  return std::abs(a - b) / std::abs(b);
+}
 
 }  // namespace dem::test

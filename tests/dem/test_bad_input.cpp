@@ -134,8 +134,7 @@ TEST(Instability, NonFiniteStateThrowsNamingTheStep) {
       Simulation sim(two_apart(), cubic_box(0.01), Material{}, EngineSettings{});
       sim.run(10);
       sim.particles().velocity[which].y() = bad;
-      expect_throw_naming<InstabilityError>([&] { sim.step(); }, "step 10",
-                                            "non-finite velocity");
+      expect_throw_naming<InstabilityError>([&] { sim.step(); }, "step 10", "non-finite velocity");
     }
   }
 }
@@ -156,28 +155,28 @@ TEST(Instability, NonFiniteStateInAManyParticleRunThrows) {
 TEST(Instability, OverlapBeyondTheBoundThrows) {
   test::ThreadCount one_thread(1);
   const double r = 1e-3;
-  for (double ratio : {0.2, 0.5}) {
-    SCOPED_TRACE("overlap ratio " + std::to_string(ratio));
-    Simulation sim(test::two_spheres(r, Vec3(4e-3, 5e-3, 5e-3), r,
-                                     Vec3(4e-3 + (2 - ratio) * r, 5e-3, 5e-3), 2650.0),
-                   cubic_box(0.01), Material{}, EngineSettings{});
-    expect_throw_naming<InstabilityError>([&] { sim.step(); }, "step 0", "overlap");
+  auto pair_with_overlap = [&](double ratio) {
+    return test::two_spheres(r, Vec3(4e-3, 5e-3, 5e-3), r, Vec3(4e-3 + (2 - ratio) * r, 5e-3, 5e-3),
+                             2650.0);
+  };
+  for (const char* ratio : {"0.2", "0.5"}) {
+    SCOPED_TRACE(std::string("overlap ratio ") + ratio);
+    Simulation sim(pair_with_overlap(std::stod(ratio)), cubic_box(0.01), Material{},
+                   EngineSettings{});
     try {
-      Simulation again(test::two_spheres(r, Vec3(4e-3, 5e-3, 5e-3), r,
-                                         Vec3(4e-3 + (2 - ratio) * r, 5e-3, 5e-3), 2650.0),
-                       cubic_box(0.01), Material{}, EngineSettings{});
-      again.step();
+      sim.step();
+      ADD_FAILURE() << "an overlap of " << ratio << " r must throw InstabilityError";
     } catch (const InstabilityError& e) {
-      EXPECT_NE(std::string(e.what()).find(std::to_string(ratio).substr(0, 3)), std::string::npos)
-          << "the message should give the overlap ratio reached, got: " << e.what();
+      const std::string m = e.what();
+      EXPECT_NE(m.find("step 0"), std::string::npos) << "message should name the step: " << m;
+      EXPECT_NE(m.find(std::string("reached ") + ratio), std::string::npos)
+          << "message should give the overlap ratio reached: " << m;
+      EXPECT_NE(m.find("max_overlap_ratio"), std::string::npos)
+          << "message should name the bound's key: " << m;
     }
   }
   // Just inside the bound: no throw.
-  EngineSettings s;
-  s.max_overlap_ratio = 0.1;
-  Simulation ok(test::two_spheres(r, Vec3(4e-3, 5e-3, 5e-3), r,
-                                  Vec3(4e-3 + 1.91 * r, 5e-3, 5e-3), 2650.0),
-                cubic_box(0.01), Material{}, s);
+  Simulation ok(pair_with_overlap(0.09), cubic_box(0.01), Material{}, EngineSettings{});
   EXPECT_NO_THROW(ok.step()) << "overlap 0.09 r is within engine.max_overlap_ratio = 0.1";
 }
 

@@ -32,8 +32,8 @@ CollisionResult head_on_collision(double damping) {
   const double r_a = 1.0e-3, r_b = 0.6e-3, gap = 1.0e-6;
   const Vec3 n = Vec3(1.0, 2.0, 2.0) / 3.0;
   const Vec3 x_a = Vec3::Constant(0.05);
-  Particles p = test::two_spheres(r_a, x_a, r_b, x_a + (r_a + r_b + gap) * n,
-                                  material.density_kg_m3);
+  Particles p =
+      test::two_spheres(r_a, x_a, r_b, x_a + (r_a + r_b + gap) * n, material.density_kg_m3);
   p.velocity[0] = 0.10 * n;
   p.velocity[1] = -0.15 * n;
   const double m_a = p.mass[0], m_b = p.mass[1];
@@ -47,7 +47,8 @@ CollisionResult head_on_collision(double damping) {
   settings.time_step_s = out.expected_contact_time_s / 2000;
   Simulation sim(std::move(p), cubic_box(0.1), material, settings);
 
-  const Vec3 momentum_before = m_a * sim.particles().velocity[0] + m_b * sim.particles().velocity[1];
+  const Vec3 momentum_before =
+      m_a * sim.particles().velocity[0] + m_b * sim.particles().velocity[1];
   const double approach = (sim.particles().velocity[1] - sim.particles().velocity[0]).dot(n);
   out.kinetic_before_J = kinetic_energy_J(sim);
   std::int64_t contact_steps = 0;
@@ -78,8 +79,8 @@ TEST(Collision, HeadOnUndampedMatchesTheLinearSpring) {
       << r.contact_time_s << " s";
   EXPECT_NEAR(r.restitution, 1.0, 1e-3)
       << "restitution without damping: expected 1, got " << r.restitution;
-  EXPECT_LT(r.momentum_error, 1e-12) << "momentum not conserved: relative change "
-                                     << r.momentum_error;
+  EXPECT_LT(r.momentum_error, 1e-12)
+      << "momentum not conserved: relative change " << r.momentum_error;
   // Round-off in the tangential projection of an oblique normal may spin the spheres a little;
   // a physical spin would be of order v/r = 100 rad/s.
   EXPECT_LT(r.max_angular_speed, 1e-6) << "a head-on collision must not spin the spheres";
@@ -106,9 +107,9 @@ TEST(Collision, EngineUsesTheMeanRadiusStiffness) {
   const Vec3 x_a = Vec3::Constant(0.05);
   EngineSettings settings;
   settings.damping = 0;
-  Simulation sim(test::two_spheres(r_a, x_a, r_b, x_a + (r_a + r_b - overlap) * n,
-                                   material.density_kg_m3),
-                 cubic_box(0.1), material, settings);
+  Simulation sim(
+      test::two_spheres(r_a, x_a, r_b, x_a + (r_a + r_b - overlap) * n, material.density_kg_m3),
+      cubic_box(0.1), material, settings);
   sim.step();
   const double kn_by_hand = 3.6e5;
   const Vec3 expected = kn_by_hand * overlap * n;  // on B, along A -> B
@@ -138,8 +139,7 @@ TEST(Collision, ObliqueSpinningImpactBooksTheEnergyItLoses) {
     material.beta_r = c.beta_r;
     const double r_a = 1e-3, r_b = 0.8e-3;
     const Vec3 x_a = Vec3::Constant(0.05);
-    Particles p = test::two_spheres(r_a, x_a, r_b,
-                                    x_a + Vec3(r_a + r_b + 1e-7, 0.5 * r_a, 0.0),
+    Particles p = test::two_spheres(r_a, x_a, r_b, x_a + Vec3(r_a + r_b + 1e-7, 0.5 * r_a, 0.0),
                                     material.density_kg_m3);
     p.velocity[0] = Vec3(1.0, 0.0, 0.0);
     p.velocity[1] = Vec3(-1.0, 0.3, 0.0);

@@ -23,7 +23,8 @@ struct ShearSetup {
   double overlap_m = 1e-5;
   double dt_s = 1e-5;
 
-  ContactKinematics kinematics(const Vec3& tangential_velocity, const Vec3& rolling_velocity) const {
+  ContactKinematics kinematics(const Vec3& tangential_velocity,
+                               const Vec3& rolling_velocity) const {
     ContactKinematics k;
     k.normal = n;
     k.overlap_m = overlap_m;
@@ -46,7 +47,7 @@ TEST(ContactLawShear, SpringThenCoulombSlidingThenElasticUnloading) {
     const double cap = fn * std::tan(mu_deg * kDeg);
     const double u = 0.01;  // imposed tangential speed of B relative to A [m/s]
     const double du = u * s.dt_s;
-    const double slip_onset = cap / k.ks;  // displacement at which the slider starts
+    const double slip_onset = cap / k.ks;               // displacement at which the slider starts
     const int load_steps = int(2.0 * slip_onset / du);  // half elastic, half sliding
 
     ContactHistory h;
@@ -87,7 +88,8 @@ TEST(ContactLawShear, SpringThenCoulombSlidingThenElasticUnloading) {
     ASSERT_GT(elastic_steps, 100);
     ASSERT_GT(sliding_steps, 100);
     // Energy put in by the imposed motion = stored + dissipated (trapezoid rule on the work).
-    const double stored = elastic_energy_J(k, s.overlap_m, h) - 0.5 * k.kn * s.overlap_m * s.overlap_m;
+    const double stored =
+        elastic_energy_J(k, s.overlap_m, h) - 0.5 * k.kn * s.overlap_m * s.overlap_m;
     EXPECT_NEAR(stored, 0.5 * cap * cap / k.ks, 1e-9 * stored) << "stored shear energy at the cap";
     EXPECT_NEAR(work_in, stored + dissipated, 1e-3 * work_in)
         << "work in " << work_in << " J vs stored + dissipated " << stored + dissipated << " J";
@@ -191,8 +193,9 @@ TEST(ContactLawRolling, SpringThenCapThenElasticUnloading) {
         if (k.kr * theta < cap * (1 - 1e-12)) {
           const Vec3 expected = -k.kr * theta * s.t;
           ASSERT_LT((m - expected).norm(), 1e-9 * expected.norm())
-              << "step " << step << ": elastic moment expected -k_r theta = "
-              << expected.transpose() << ", got " << m.transpose();
+              << "step " << step
+              << ": elastic moment expected -k_r theta = " << expected.transpose() << ", got "
+              << m.transpose();
           ASSERT_FALSE(r.rolling_plastic);
           ASSERT_EQ(r.dissipated_J, 0.0);
           ++elastic_steps;

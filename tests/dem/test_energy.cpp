@@ -15,7 +15,7 @@ namespace {
 
 struct EnergyRun {
   double initial_J = 0;
-  double max_balance_error_J = 0;    // max |E_k + E_e + D - E_0|
+  double max_balance_error_J = 0;  // max |E_k + E_e + D - E_0|
   double min_dissipation_increment_J = 0;
   double final_dissipated_J = 0;
   double max_elastic_J = 0;
@@ -88,7 +88,8 @@ TEST(Energy, UndampedRunConservesKineticPlusElasticPlusDissipated) {
     // The run must exercise the law: contacts, stored energy and friction/rolling losses.
     EXPECT_GT(r->max_contacts, 5) << "too few collisions";
     EXPECT_GT(r->max_elastic_J, 0.0);
-    EXPECT_GT(r->final_dissipated_J, 0.05 * r->initial_J) << "friction and rolling should dissipate";
+    EXPECT_GT(r->final_dissipated_J, 0.05 * r->initial_J)
+        << "friction and rolling should dissipate";
   }
   EXPECT_EQ(one.totals, two.totals) << "1 and 2 threads differ";
   EXPECT_EQ(one.positions, two.positions) << "1 and 2 threads differ";

@@ -101,9 +101,9 @@ TEST(VerletList, HistoryCarriedForPersistingPairsOnly) {
   for (std::size_t q = 0; q < fresh.size(); ++q) {
     const auto it = tag.find({fresh.a[q], fresh.b[q]});
     if (it != tag.end()) {
-      EXPECT_EQ(fresh.history[q].shear_force, it->second) << "pair " << fresh.a[q] << "-" << fresh.b[q];
-      EXPECT_EQ(fresh.history[q].rolling_moment,
-                Vec3(1.0, double(fresh.b[q]), double(fresh.a[q])));
+      EXPECT_EQ(fresh.history[q].shear_force, it->second)
+          << "pair " << fresh.a[q] << "-" << fresh.b[q];
+      EXPECT_EQ(fresh.history[q].rolling_moment, Vec3(1.0, double(fresh.b[q]), double(fresh.a[q])));
       ++carried;
     } else {
       EXPECT_EQ(fresh.history[q].shear_force, Vec3::Zero()) << "new pair must start unloaded";

@@ -31,8 +31,8 @@ struct RotatingPair {
     return Eigen::AngleAxisd(omega.norm() * t_s, omega.normalized()).toRotationMatrix();
   }
   // Loading: B slides along t1 (speed u at the contact point) and rolls about t2 relative to A.
-  double u = 0.3;          // [m/s]
-  double rolling = 5000;   // [rad/s]
+  double u = 0.3;         // [m/s]
+  double rolling = 5000;  // [rad/s]
 };
 
 struct SpringDrift {
@@ -42,7 +42,7 @@ struct SpringDrift {
   double moment_normal = 0;     // max |M . n| / |M|
   double shear_corotation = 0;  // max |F_s - R F_s0| / |F_s0|
   double moment_corotation = 0;
-  double normal_force = 0;      // max | F . n / (k_n delta) - 1 |
+  double normal_force = 0;  // max | F . n / (k_n delta) - 1 |
 };
 
 void record(SpringDrift& d, const Vec3& fs, const Vec3& m, const Vec3& fs0, const Vec3& m0,
@@ -66,9 +66,9 @@ TEST(Objectivity, EngineCarriesSpringsWithARigidRotation) {
   const Material material;
   EngineSettings settings;
   settings.damping = 0;
-  Simulation sim(test::two_spheres(pair.r_a, pair.x_a0(), pair.r_b, pair.x_b0(),
-                                   material.density_kg_m3),
-                 cubic_box(0.1), material, settings);
+  Simulation sim(
+      test::two_spheres(pair.r_a, pair.x_a0(), pair.r_b, pair.x_b0(), material.density_kg_m3),
+      cubic_box(0.1), material, settings);
   const double dt = sim.time_step_s();
   const PairStiffness k = sim.law().pair(pair.r_a, pair.r_b);
   const double fn = k.kn * pair.overlap;

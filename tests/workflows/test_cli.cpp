@@ -1,0 +1,111 @@
+// The demcal command line: exit codes and messages on bad input, and kill -9 / resume.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <thread>
+
+#include "workflows/hdf5_file.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+
+struct Result {
+  int exit_code;
+  std::string output;
+};
+
+Result run(const std::string& args) {
+  const fs::path log = fs::temp_directory_path() / "demcal_cli_test.log";
+  const std::string cmd = std::string(DEMCAL_BINARY) + " " + args + " > " + log.string() + " 2>&1";
+  const int status = std::system(cmd.c_str());
+  std::ifstream in(log);
+  std::stringstream s;
+  s << in.rdbuf();
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, s.str()};
+}
+
+std::string read(const fs::path& p) {
+  std::ifstream in(p);
+  std::stringstream s;
+  s << in.rdbuf();
+  return s.str();
+}
+
+TEST(Cli, HelpListsTheSubcommands) {
+  const Result r = run("--help");
+  EXPECT_EQ(r.exit_code, 0);
+  EXPECT_NE(r.output.find("triaxial"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("bench"), std::string::npos) << r.output;
+}
+
+TEST(Cli, BadInputExitsNonZeroNamingTheProblem) {
+  const fs::path dir = fs::temp_directory_path() / "demcal_cli_bad";
+  Result r = run("triaxial --set material.mu_deg=95 --out " + dir.string());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("mu_deg"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("[0, 90)"), std::string::npos) << r.output;
+
+  r = run("triaxial --set material.kn=1 --out " + dir.string());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("unknown key"), std::string::npos) << r.output;
+
+  r = run("triaxial --config /nonexistent/x.toml --out " + dir.string());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("/nonexistent/x.toml"), std::string::npos) << r.output;
+
+  r = run("triaxial --particles 100 --out /proc/demcal-cannot-write");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("/proc/demcal-cannot-write"), std::string::npos) << r.output;
+
+  r = run("triaxial --particles 100 --set engine.time_step_s=1 --out " + dir.string());
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("unstable"), std::string::npos) << r.output;
+}
+
+bool has_checkpoint(const fs::path& h5) {
+  if (!fs::exists(h5)) return false;
+  try {
+    workflows::H5File f(h5.string(), workflows::H5File::Mode::read);
+    return f.exists("/checkpoint");
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+
+TEST(Cli, KilledRunResumesToTheSameCurve) {
+  const fs::path dir = fs::temp_directory_path() / "demcal_cli_resume";
+  fs::remove_all(dir);
+  const std::string args =
+      "triaxial --particles 200 --max-axial-strain 0.02 --checkpoint-every-strain 0.004 "
+      "--threads 1 --set sample.seed=3 --out ";
+  ASSERT_EQ(run(args + (dir / "full").string()).exit_code, 0);
+
+  const fs::path killed = dir / "killed";
+  const fs::path pid_file = dir / "pid";
+  const std::string bg = std::string(DEMCAL_BINARY) + " " + args + killed.string() +
+                         " > /dev/null 2>&1 & echo $! > " + pid_file.string();
+  ASSERT_EQ(std::system(bg.c_str()), 0);
+  bool found = false;
+  for (int i = 0; i < 6000 && !found; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    found = has_checkpoint(killed / "run.h5");
+  }
+  ASSERT_TRUE(found) << "no checkpoint appeared";
+  const std::string pid = read(pid_file);
+  ASSERT_EQ(std::system(("kill -9 " + pid).c_str()), 0) << "the run ended before it could be killed";
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  ASSERT_FALSE(fs::exists(killed / "curve.csv")) << "the run finished before the kill";
+
+  const Result resumed = run("triaxial --resume " + killed.string());
+  ASSERT_EQ(resumed.exit_code, 0) << resumed.output;
+  EXPECT_EQ(read(dir / "full" / "curve.csv"), read(killed / "curve.csv"))
+      << "the resumed curve differs from the uninterrupted one";
+}
+
+}  // namespace
