@@ -11,6 +11,14 @@ endif()
 # -O3 without -ffast-math: results must not depend on reassociation (1-vs-2-thread identity).
 set(CMAKE_CXX_FLAGS_RELEASE "-O3 -DNDEBUG -march=x86-64-v3")
 add_compile_options(-Wall -Wextra)
+# make test-sanitize: AddressSanitizer + UndefinedBehaviorSanitizer on every target; any UB
+# report aborts (no recovery), so a test that triggers one fails.
+option(DEMCAL_SANITIZE "Build with -fsanitize=address,undefined" OFF)
+if(DEMCAL_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
 
 find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED)
@@ -39,3 +47,9 @@ add_subdirectory(workflows)
 
 enable_testing()
 add_subdirectory(tests)
+
+# make fuzz: libFuzzer targets for the readers (clang only; see tests/fuzz/CMakeLists.txt).
+option(DEMCAL_FUZZ "Build the libFuzzer targets in tests/fuzz (needs clang)" OFF)
+if(DEMCAL_FUZZ)
+  add_subdirectory(tests/fuzz)
+endif()

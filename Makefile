@@ -28,3 +28,35 @@ bench: build
 
 clean:
 	rm -rf $(BUILD)
+
+# --- Sanitizers and fuzzing (separate build trees; `make test` is untouched) -----------------
+# At most 2 jobs: these builds are heavy and the machines are small and shared.
+SANITIZE_BUILD ?= build-sanitize
+FUZZ_BUILD     ?= build-fuzz
+FUZZ_SECONDS   ?= 60
+SLOW_JOBS      ?= $(shell n=$$(nproc); echo $$(( n < 2 ? n : 2 )))
+SANITIZER_ENV  := ASAN_OPTIONS=detect_leaks=1 \
+                  UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+                  LSAN_OPTIONS=suppressions=$(CURDIR)/tests/fuzz/lsan.supp:print_suppressions=0
+
+.PHONY: test-sanitize fuzz fuzz-build
+
+# ASan + UBSan with GCC, -O1 with assertions on; builds and runs the whole ctest suite.
+test-sanitize: deps
+	@cmake -S . -B $(SANITIZE_BUILD) -G Ninja -DCMAKE_C_COMPILER=gcc -DCMAKE_CXX_COMPILER=g++ \
+	  -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_FLAGS_DEBUG="-O1 -g" -DDEMCAL_SANITIZE=ON > /dev/null
+	@$(SANITIZER_ENV) cmake --build $(SANITIZE_BUILD) -j $(SLOW_JOBS)
+	@cd $(SANITIZE_BUILD) && $(SANITIZER_ENV) ctest --output-on-failure -j $(SLOW_JOBS) --timeout 1800
+
+# libFuzzer targets (clang 14) for the config loader, the measured-data readers and the HDF5
+# sample reader, with ASan + UBSan; only the libraries they need are compiled.
+fuzz-build: deps
+	@bash .ci/install-deps --fuzz
+	@cmake -S . -B $(FUZZ_BUILD) -G Ninja -DCMAKE_C_COMPILER=clang -DCMAKE_CXX_COMPILER=clang++ \
+	  -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_FLAGS_DEBUG="-O1 -g" -DDEMCAL_SANITIZE=ON \
+	  -DDEMCAL_FUZZ=ON > /dev/null
+	@cmake --build $(FUZZ_BUILD) -j $(SLOW_JOBS) --target demcal_fuzzers
+
+# Runs each fuzzer for FUZZ_SECONDS; fails on the first crash, leak or UB report.
+fuzz: fuzz-build
+	@$(SANITIZER_ENV) bash tests/fuzz/run.sh $(FUZZ_BUILD) $(FUZZ_SECONDS)

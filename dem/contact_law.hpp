@@ -14,12 +14,70 @@
 // The law is data plus a pure function: ContactLaw holds the run's parameters, PairStiffness
 // the per-pair coefficients, ContactKinematics what the engine measured this step, ContactHistory
 // the springs; evaluate() returns forces and updates only the history.
+//
+// The law is written once for a scalar type T: `double` for one contact (PairStiffness, ... are
+// the T = double structs), or `Pack`, a SIMD pack of doubles holding several contacts side by
+// side, for the engine's pair loop. Its conditions are selects, not branches, so that every lane
+// runs the same arithmetic: a contact's result does not depend on the lane or batch it is in.
 #include <cmath>
+#include <experimental/simd>
 #include <numbers>
 
 #include "dem/vec.hpp"
 
 namespace dem {
+
+// ---- Scalars: one contact (double) or a pack of contacts ------------------------------------
+
+// Doubles in a SIMD register (4 with AVX2); lane k holds contact k of a batch.
+using Pack = std::experimental::native_simd<double>;
+
+// A 3-vector of packs: component c of every contact in the batch.
+struct PackVec3 {
+  Pack x, y, z;
+};
+inline PackVec3 operator+(const PackVec3& a, const PackVec3& b) { return {a.x + b.x, a.y + b.y, a.z + b.z}; }
+inline PackVec3 operator-(const PackVec3& a, const PackVec3& b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+inline PackVec3 operator-(const PackVec3& a) { return {-a.x, -a.y, -a.z}; }
+inline PackVec3 operator*(const Pack& s, const PackVec3& a) { return {s * a.x, s * a.y, s * a.z}; }
+inline PackVec3& operator+=(PackVec3& a, const PackVec3& b) { return a = a + b; }
+inline PackVec3& operator-=(PackVec3& a, const PackVec3& b) { return a = a - b; }
+
+template <class T> struct ScalarTraits;
+template <> struct ScalarTraits<double> {
+  using Vector = Vec3;
+  using Mask = bool;
+};
+template <> struct ScalarTraits<Pack> {
+  using Vector = PackVec3;
+  using Mask = Pack::mask_type;
+};
+template <class T> using VectorOf = typename ScalarTraits<T>::Vector;
+template <class T> using MaskOf = typename ScalarTraits<T>::Mask;
+
+inline double dot(const Vec3& a, const Vec3& b) { return a.dot(b); }
+inline Vec3 cross(const Vec3& a, const Vec3& b) { return a.cross(b); }
+inline Pack dot(const PackVec3& a, const PackVec3& b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+inline PackVec3 cross(const PackVec3& a, const PackVec3& b) {
+  return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
+}
+template <class V> auto squared_norm(const V& a) { return dot(a, a); }
+
+// c ? a : b, lane by lane for packs.
+inline double select(bool c, double a, double b) { return c ? a : b; }
+inline Vec3 select(bool c, const Vec3& a, const Vec3& b) { return c ? a : b; }
+inline Pack select(const Pack::mask_type& c, const Pack& a, Pack b) {
+  std::experimental::where(c, b) = a;
+  return b;
+}
+inline PackVec3 select(const Pack::mask_type& c, const PackVec3& a, const PackVec3& b) {
+  return {select(c, a.x, b.x), select(c, a.y, b.y), select(c, a.z, b.z)};
+}
+inline bool none_of(bool c) { return !c; }
+using std::experimental::none_of;
+template <class T> VectorOf<T> zero_vector() { return VectorOf<T>{T(0), T(0), T(0)}; }
+
+// ---- The law's data ---------------------------------------------------------------------------
 
 // Local parameters of one material, as in the paper's Table B.
 struct Material {
@@ -32,38 +90,42 @@ struct Material {
 };
 
 // Per-pair coefficients, computed once from the two spheres.
-struct PairStiffness {
-  double kn = 0;           // [N/m]
-  double ks = 0;           // [N/m]
-  double kr = 0;           // [N m/rad]
-  double tan_mu = 0;       // Coulomb coefficient [-]
-  double roll_cap_arm = 0; // eta_r * r [m]: the rolling cap is roll_cap_arm * |F_n|
+template <class T> struct PairStiffnessOf {
+  T kn = T(0);           // [N/m]
+  T ks = T(0);           // [N/m]
+  T kr = T(0);           // [N m/rad]
+  T tan_mu = T(0);       // Coulomb coefficient [-]
+  T roll_cap_arm = T(0); // eta_r * r [m]: the rolling cap is roll_cap_arm * |F_n|
 };
+using PairStiffness = PairStiffnessOf<double>;
 
 // What the engine measured for a pair this step. n points from A to B.
-struct ContactKinematics {
-  Vec3 normal;                 // unit, A -> B
-  double overlap_m = 0;        // rA + rB - distance, > 0 when in contact
-  Vec3 tangential_velocity;    // (v_B - v_A) at the contact point, tangential part [m/s]
-  Vec3 rolling_velocity;       // (w_B - w_A), tangential part [rad/s]
-  double spin_rad_s = 0;       // mean spin of the pair about the normal, (w_A + w_B)/2 . n
+template <class T> struct ContactKinematicsOf {
+  VectorOf<T> normal;               // unit, A -> B
+  T overlap_m = T(0);               // rA + rB - distance, > 0 when in contact
+  VectorOf<T> tangential_velocity;  // (v_B - v_A) at the contact point, tangential part [m/s]
+  VectorOf<T> rolling_velocity;     // (w_B - w_A), tangential part [rad/s]
+  T spin_rad_s = T(0);              // mean spin of the pair about the normal, (w_A + w_B)/2 . n
 };
+using ContactKinematics = ContactKinematicsOf<double>;
 
 // The springs of one pair, carried from step to step.
-struct ContactHistory {
-  Vec3 shear_force = Vec3::Zero();     // on B [N]
-  Vec3 rolling_moment = Vec3::Zero();  // on B [N m]
-  Vec3 normal = Vec3::Zero();          // contact normal at the last step; zero = new contact
+template <class T> struct ContactHistoryOf {
+  VectorOf<T> shear_force = zero_vector<T>();     // on B [N]
+  VectorOf<T> rolling_moment = zero_vector<T>();  // on B [N m]
+  VectorOf<T> normal = zero_vector<T>();          // contact normal at the last step; zero = new
 };
+using ContactHistory = ContactHistoryOf<double>;
 
-struct ContactResult {
-  Vec3 force_on_b;            // normal + shear, on B; A gets the opposite [N]
-  Vec3 rolling_moment_on_b;   // on B; A gets the opposite [N m]
-  double normal_force = 0;    // |F_n| [N]
-  double dissipated_J = 0;    // sliding + rolling plastic work this step [J]
-  bool sliding = false;
-  bool rolling_plastic = false;
+template <class T> struct ContactResultOf {
+  VectorOf<T> force_on_b;           // normal + shear, on B; A gets the opposite [N]
+  VectorOf<T> rolling_moment_on_b;  // on B; A gets the opposite [N m]
+  T normal_force = T(0);            // |F_n| [N]
+  T dissipated_J = T(0);            // sliding + rolling plastic work this step [J]
+  MaskOf<T> sliding = MaskOf<T>(false);
+  MaskOf<T> rolling_plastic = MaskOf<T>(false);
 };
+using ContactResult = ContactResultOf<double>;
 
 // Harmonic combination of the paper: r * K_A K_B / (K_A + K_B), r the mean radius.
 inline double combine_stiffness(double mean_radius_m, double K_a, double K_b) {
@@ -83,116 +145,129 @@ class ContactLaw {
     tan_mu_ = std::tan(mu_deg * std::numbers::pi / 180.0);
   }
 
-  // Sphere-sphere pair of one material.
+  // Sphere-sphere pair of one material (one pair, or a batch lane by lane).
   PairStiffness pair(double radius_a_m, double radius_b_m) const {
-    const double r = 0.5 * (radius_a_m + radius_b_m);
-    return with_radius(r, r * kn_same_material_Pa_);
+    return pair_of<double>(radius_a_m, radius_b_m);
+  }
+  PairStiffnessOf<Pack> pair(const Pack& radius_a_m, const Pack& radius_b_m) const {
+    return pair_of<Pack>(radius_a_m, radius_b_m);
   }
 
   // Sphere-wall: the wall acts as a sphere of the same material and radius (the paper does not
   // define it), so k_n = r K^n / 2 with the geometric overlap r - distance.
   PairStiffness wall(double radius_m, double wall_friction_tan) const {
-    PairStiffness s = with_radius(radius_m, radius_m * kn_same_material_Pa_);
-    s.tan_mu = wall_friction_tan;
-    s.kr = 0;  // walls carry no rolling moment
-    s.roll_cap_arm = 0;
-    return s;
+    return wall_of<double>(radius_m, wall_friction_tan);
+  }
+  PairStiffnessOf<Pack> wall(const Pack& radius_m, double wall_friction_tan) const {
+    return wall_of<Pack>(radius_m, wall_friction_tan);
   }
 
   // Advances the springs by one step dt_s and returns the forces. Pure but for `history`.
-  inline ContactResult evaluate(const PairStiffness& k, const ContactKinematics& kin, double dt_s,
-                                ContactHistory& history) const;
+  ContactResult evaluate(const PairStiffness& k, const ContactKinematics& kin, double dt_s,
+                         ContactHistory& history) const {
+    return evaluate_of<double>(k, kin, dt_s, history);
+  }
+  // The same for a batch of contacts, one per lane.
+  ContactResultOf<Pack> evaluate(const PairStiffnessOf<Pack>& k,
+                                 const ContactKinematicsOf<Pack>& kin, double dt_s,
+                                 ContactHistoryOf<Pack>& history) const {
+    return evaluate_of<Pack>(k, kin, dt_s, history);
+  }
 
  private:
-  PairStiffness with_radius(double r, double kn) const {
-    PairStiffness s;
+  template <class T> PairStiffnessOf<T> pair_of(const T& radius_a_m, const T& radius_b_m) const {
+    const T r = 0.5 * (radius_a_m + radius_b_m);
+    return with_radius<T>(r, r * kn_same_material_Pa_);
+  }
+  template <class T> PairStiffnessOf<T> wall_of(const T& radius_m, double wall_friction_tan) const {
+    PairStiffnessOf<T> s = with_radius<T>(radius_m, radius_m * kn_same_material_Pa_);
+    s.tan_mu = T(wall_friction_tan);
+    s.kr = T(0);  // walls carry no rolling moment
+    s.roll_cap_arm = T(0);
+    return s;
+  }
+  template <class T> PairStiffnessOf<T> with_radius(const T& r, const T& kn) const {
+    PairStiffnessOf<T> s;
     s.kn = kn;
     s.ks = material_.alpha * kn;
     s.kr = material_.beta_r * s.ks * r * r;
-    s.tan_mu = tan_mu_;
+    s.tan_mu = T(tan_mu_);
     s.roll_cap_arm = material_.eta_r * r;
     return s;
   }
+  template <class T>
+  ContactResultOf<T> evaluate_of(const PairStiffnessOf<T>& k, const ContactKinematicsOf<T>& kin,
+                                 double dt_s, ContactHistoryOf<T>& history) const;
 
   Material material_;
   double tan_mu_;
   double kn_same_material_Pa_;  // K K / (K + K): one material, so computed once
 };
 
+// ---- The law's steps --------------------------------------------------------------------------
+
 // Carries a tangential history vector with the pair's rigid motion: rotate it by the small
 // rotation vector (n_old x n_new + mean spin about the normal * dt), then put it back in the new
 // tangent plane at its old magnitude, so that a rigid rotation changes no force magnitude.
+template <class T>
+VectorOf<T> carry_with_pair(const VectorOf<T>& v, const VectorOf<T>& rotation,
+                            const VectorOf<T>& n_new) {
+  using std::sqrt;
+  VectorOf<T> w = v + cross(rotation, v);
+  w -= dot(w, n_new) * n_new;
+  const T w2 = squared_norm(w);
+  // A zero spring stays zero (then w2 = 0 too); the ratio is only used where w2 > 0.
+  return select(w2 > T(0), sqrt(squared_norm(v) / w2), T(0)) * w;
+}
 inline Vec3 carry_with_pair(const Vec3& v, const Vec3& rotation, const Vec3& n_new) {
-  const double magnitude2 = v.squaredNorm();
-  if (magnitude2 == 0.0) return v;
-  Vec3 w = v + rotation.cross(v);
-  w -= w.dot(n_new) * n_new;
-  const double w2 = w.squaredNorm();
-  return w2 > 0 ? Vec3(w * std::sqrt(magnitude2 / w2)) : Vec3(Vec3::Zero());
+  return carry_with_pair<double>(v, rotation, n_new);
 }
 
 // Caps a spring vector at `cap`, returning the plastic work done; the history is rescaled onto
-// the cap so that the next reversal unloads elastically.
-inline double cap_spring(Vec3& spring, double cap, double stiffness, bool& at_cap) {
-  const double trial2 = spring.squaredNorm();
+// the cap so that the next reversal unloads elastically. `before2` is the squared magnitude
+// before this step's increment: the work is (1/2)(max(before, cap) + cap)(trial - cap)/k, which
+// is cap * slip in steady sliding and the released (before^2 - cap^2)/2k when the cap shrinks
+// (F_n dropping) with nothing moving.
+template <class T>
+T cap_spring(VectorOf<T>& spring, const T& before2, const T& cap, const T& stiffness,
+             MaskOf<T>& at_cap) {
+  using std::max;
+  using std::sqrt;
+  const T trial2 = squared_norm(spring);
   at_cap = trial2 > cap * cap;
-  if (!at_cap) return 0.0;
-  const double trial = std::sqrt(trial2);
-  spring *= cap / trial;
-  return stiffness > 0 ? cap * (trial - cap) / stiffness : 0.0;
+  if (none_of(at_cap)) return T(0);  // the common case, for one contact or a whole batch
+  const T trial = sqrt(trial2);
+  spring = select(at_cap, cap / trial, T(1)) * spring;
+  const T before = max(sqrt(before2), cap);
+  return select(at_cap && stiffness > T(0), T(0.5) * (before + cap) * (trial - cap) / stiffness,
+                T(0));
 }
 
-// The two springs of a contact carried together: the same arithmetic as carry_with_pair() on
-// each, with the two rescales sharing one packed division and square root.
-inline void carry_with_pair(Vec3& shear, Vec3& moment, const Vec3& rotation, const Vec3& n_new) {
-  Vec3 ws = shear + rotation.cross(shear);
-  Vec3 wm = moment + rotation.cross(moment);
-  ws -= ws.dot(n_new) * n_new;
-  wm -= wm.dot(n_new) * n_new;
-  const Eigen::Array2d magnitude2(shear.squaredNorm(), moment.squaredNorm());
-  const Eigen::Array2d w2(ws.squaredNorm(), wm.squaredNorm());
-  // A zero spring stays zero (w2 = 0 then too); the ratio is only taken where w2 > 0.
-  const Eigen::Array2d scale = (w2 > 0).select((magnitude2 / w2).sqrt(), 0.0);
-  shear = ws * scale[0];
-  moment = wm * scale[1];
-}
-
-// The two caps of a contact together, branch-free: the same arithmetic as cap_spring() on each,
-// sharing one packed square root and division. Returns the plastic work of both.
-inline double cap_springs(Vec3& shear, Vec3& moment, double shear_cap, double moment_cap,
-                          double ks, double kr, bool& sliding, bool& rolling_plastic) {
-  const Eigen::Array2d trial2(shear.squaredNorm(), moment.squaredNorm());
-  const Eigen::Array2d cap(shear_cap, moment_cap);
-  const Eigen::Array2d stiffness(ks, kr);
-  const auto at_cap = trial2 > cap * cap;
-  sliding = at_cap[0];
-  rolling_plastic = at_cap[1];
-  const Eigen::Array2d trial = trial2.sqrt();
-  const Eigen::Array2d scale = at_cap.select(cap / trial, 1.0);
-  const Eigen::Array2d work =
-      (at_cap && stiffness > 0).select(cap * (trial - cap) / stiffness, 0.0);
-  shear *= scale[0];
-  moment *= scale[1];
-  return work[0] + work[1];
-}
-
-inline ContactResult ContactLaw::evaluate(const PairStiffness& k, const ContactKinematics& kin,
-                                          double dt_s, ContactHistory& h) const {
-  ContactResult out;
-  const double fn = k.kn * kin.overlap_m;
+template <class T>
+ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k,
+                                           const ContactKinematicsOf<T>& kin, double dt_s,
+                                           ContactHistoryOf<T>& h) const {
+  ContactResultOf<T> out;
+  const T fn = k.kn * kin.overlap_m;
   out.normal_force = fn;
-  if (h.normal.squaredNorm() > 0) {
-    const Vec3 rotation = h.normal.cross(kin.normal) + (kin.spin_rad_s * dt_s) * kin.normal;
-    carry_with_pair(h.shear_force, h.rolling_moment, rotation, kin.normal);
-  }
-  h.shear_force -= k.ks * dt_s * kin.tangential_velocity;
-  if (k.kr > 0) {
-    h.rolling_moment -= k.kr * dt_s * kin.rolling_velocity;
-  } else {
-    h.rolling_moment.setZero();
-  }
-  out.dissipated_J = cap_springs(h.shear_force, h.rolling_moment, fn * k.tan_mu,
-                                 fn * k.roll_cap_arm, k.ks, k.kr, out.sliding, out.rolling_plastic);
+  // The springs of an existing contact turn with the pair; a new one (zero normal) has none.
+  const MaskOf<T> existing = squared_norm(h.normal) > T(0);
+  const VectorOf<T> rotation = cross(h.normal, kin.normal) + (kin.spin_rad_s * dt_s) * kin.normal;
+  h.shear_force =
+      select(existing, carry_with_pair<T>(h.shear_force, rotation, kin.normal), h.shear_force);
+  h.rolling_moment = select(
+      existing, carry_with_pair<T>(h.rolling_moment, rotation, kin.normal), h.rolling_moment);
+
+  const T shear_before2 = squared_norm(h.shear_force);
+  h.shear_force -= (k.ks * dt_s) * kin.tangential_velocity;
+  out.dissipated_J +=
+      cap_spring<T>(h.shear_force, shear_before2, fn * k.tan_mu, k.ks, out.sliding);
+
+  const T moment_before2 = squared_norm(h.rolling_moment);
+  h.rolling_moment = select(k.kr > T(0), h.rolling_moment - (k.kr * dt_s) * kin.rolling_velocity,
+                            zero_vector<T>());
+  out.dissipated_J += cap_spring<T>(h.rolling_moment, moment_before2, fn * k.roll_cap_arm, k.kr,
+                                    out.rolling_plastic);
   h.normal = kin.normal;
   out.force_on_b = fn * kin.normal + h.shear_force;
   out.rolling_moment_on_b = h.rolling_moment;

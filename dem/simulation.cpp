@@ -1,8 +1,13 @@
 #include "dem/simulation.hpp"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
+#include <omp.h>
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
 #include <sstream>
 
 namespace dem {
@@ -14,19 +19,181 @@ std::string describe(double v) {
   return s.str();
 }
 
-// Kinematics of a contact between sphere a (lever arm la along n) and b (arm lb along -n).
-inline ContactKinematics contact_kinematics(const Vec3& n, double overlap, const Vec3& va,
-                                            const Vec3& wa, double la, const Vec3& vb,
-                                            const Vec3& wb, double lb) {
-  ContactKinematics k;
+// Kinematics of a contact between sphere a (lever arm la along n) and b (arm lb along -n), for
+// one contact (T = double) or a batch of them (T = Pack).
+template <class T>
+ContactKinematicsOf<T> contact_kinematics(const VectorOf<T>& n, const T& overlap,
+                                          const VectorOf<T>& va, const VectorOf<T>& wa,
+                                          const T& la, const VectorOf<T>& vb,
+                                          const VectorOf<T>& wb, const T& lb) {
+  ContactKinematicsOf<T> k;
   k.normal = n;
   k.overlap_m = overlap;
-  const Vec3 v_rel = (vb - lb * wb.cross(n)) - (va + la * wa.cross(n));
-  k.tangential_velocity = v_rel - v_rel.dot(n) * n;
-  const Vec3 w_rel = wb - wa;
-  k.rolling_velocity = w_rel - w_rel.dot(n) * n;
-  k.spin_rad_s = 0.5 * (wa + wb).dot(n);
+  const VectorOf<T> v_rel = (vb - lb * cross(wb, n)) - (va + la * cross(wa, n));
+  k.tangential_velocity = v_rel - dot(v_rel, n) * n;
+  const VectorOf<T> w_rel = wb - wa;
+  k.rolling_velocity = w_rel - dot(w_rel, n) * n;
+  k.spin_rad_s = 0.5 * dot(wa + wb, n);
   return k;
+}
+
+// Up to kLanes contacts evaluated together, one per lane; the unused lanes repeat the last
+// contact and are not written back.
+constexpr int kLanes = int(Pack::size());
+using LaneIndex = std::array<std::int32_t, kLanes>;
+
+// ---- Records in memory <-> packs --------------------------------------------------------------
+// A batch moves whole records per lane (a sphere's Vec3, a contact's history, a contribution):
+// lane l's record is the row l of a block of fields, and a block of 4 x 4 doubles is transposed in
+// registers rather than moved one double at a time.
+template <int N> using Fields = std::array<Pack, N>;
+using RecordPointers = std::array<double*, kLanes>;
+
+#if defined(__AVX2__)
+static_assert(kLanes == 4, "the AVX2 record transposes are 4 x 4");
+inline void transpose(__m256d& r0, __m256d& r1, __m256d& r2, __m256d& r3) {
+  const __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1);
+  const __m256d t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);
+  r0 = _mm256_permute2f128_pd(t0, t2, 0x20);
+  r1 = _mm256_permute2f128_pd(t1, t3, 0x20);
+  r2 = _mm256_permute2f128_pd(t0, t2, 0x31);
+  r3 = _mm256_permute2f128_pd(t1, t3, 0x31);
+}
+// The first n (1 to 4) doubles at p; no read beyond them.
+template <int n> __m256d load_first(const double* p) {
+  if constexpr (n == 4) {
+    return _mm256_loadu_pd(p);
+  } else {
+    return _mm256_maskload_pd(p, _mm256_setr_epi64x(-1, n > 1 ? -1 : 0, n > 2 ? -1 : 0, 0));
+  }
+}
+// Fields [F, N) of each lane's record, four at a time.
+template <int N, int F = 0>
+void load_records(const RecordPointers& record, Fields<N>& out) {
+  if constexpr (F < N) {
+    constexpr int n = std::min(4, N - F);
+    __m256d r[4] = {load_first<n>(record[0] + F), load_first<n>(record[1] + F),
+                    load_first<n>(record[2] + F), load_first<n>(record[3] + F)};
+    transpose(r[0], r[1], r[2], r[3]);
+    for (int k = 0; k < n; ++k) out[F + k] = Pack(r[k]);
+    load_records<N, F + 4>(record, out);
+  }
+}
+template <int N>
+Fields<N> load_records(const RecordPointers& record) {
+  Fields<N> out;
+  load_records<N, 0>(record, out);
+  return out;
+}
+template <int N, int F = 0>
+void store_records(const Fields<N>& in, const RecordPointers& record) {
+  if constexpr (F < N) {
+    constexpr int n = std::min(4, N - F);
+    __m256d r[4];
+    for (int k = 0; k < 4; ++k) r[k] = k < n ? static_cast<__m256d>(in[F + k]) : _mm256_setzero_pd();
+    transpose(r[0], r[1], r[2], r[3]);
+    for (int l = 0; l < 4; ++l) {
+      const __m128d low = _mm256_castpd256_pd128(r[l]);
+      if constexpr (n == 4) {
+        _mm256_storeu_pd(record[l] + F, r[l]);
+      } else if constexpr (n == 1) {
+        _mm_store_sd(record[l] + F, low);
+      } else {
+        _mm_storeu_pd(record[l] + F, low);
+        if constexpr (n == 3) _mm_store_sd(record[l] + F + 2, _mm256_extractf128_pd(r[l], 1));
+      }
+    }
+    store_records<N, F + 4>(in, record);
+  }
+}
+#else
+template <int N>
+Fields<N> load_records(const RecordPointers& record) {
+  Fields<N> out;
+  for (int f = 0; f < N; ++f) out[f] = Pack([&](auto l) { return record[l][f]; });
+  return out;
+}
+template <int N>
+void store_records(const Fields<N>& in, const RecordPointers& record) {
+  for (int l = 0; l < kLanes; ++l)
+    for (int f = 0; f < N; ++f) record[l][f] = in[f][l];
+}
+#endif
+
+// The Vec3 of each lane's particle, as packs.
+PackVec3 gather(const Vec3* v, const LaneIndex& index) {
+  RecordPointers record;
+  for (int l = 0; l < kLanes; ++l) record[l] = const_cast<double*>(v[index[l]].data());
+  const Fields<3> f = load_records<3>(record);
+  return {f[0], f[1], f[2]};
+}
+Pack gather(const double* v, const LaneIndex& index) {
+  return Pack([&](auto lane) { return v[index[lane]]; });
+}
+
+// A contact's history is 9 doubles: shear force, rolling moment, normal.
+static_assert(sizeof(ContactHistory) == 9 * sizeof(double));
+RecordPointers history_records(ContactHistory* h, const LaneIndex& index) {
+  RecordPointers record;
+  for (int l = 0; l < kLanes; ++l) record[l] = reinterpret_cast<double*>(&h[index[l]]);
+  return record;
+}
+ContactHistoryOf<Pack> gather(ContactHistory* h, const LaneIndex& index) {
+  const Fields<9> f = load_records<9>(history_records(h, index));
+  return {{f[0], f[1], f[2]}, {f[3], f[4], f[5]}, {f[6], f[7], f[8]}};
+}
+// Writes every lane back: the unused lanes repeat the last contact, so they store its values
+// again.
+void scatter(const ContactHistoryOf<Pack>& in, ContactHistory* h, const LaneIndex& index) {
+  const Fields<9> f = {in.shear_force.x,    in.shear_force.y,    in.shear_force.z,
+                       in.rolling_moment.x, in.rolling_moment.y, in.rolling_moment.z,
+                       in.normal.x,         in.normal.y,         in.normal.z};
+  store_records<9>(f, history_records(h, index));
+}
+// Writes force, torque and dissipated energy to each lane's contribution.
+void scatter(const PackVec3& force, const PackVec3& torque, const Pack& dissipated_J,
+             ContactContribution* to, const LaneIndex& slot) {
+  RecordPointers record;
+  for (int l = 0; l < kLanes; ++l) record[l] = to[slot[l]].value.data();
+  store_records<8>({force.x, force.y, force.z, torque.x, torque.y, torque.z, dissipated_J, Pack(0.0)},
+                   record);
+}
+
+// Runs over the entries [begin, end) of a contact list in chunks: sorts each chunk, without a
+// branch per entry (contacts come and go at random along the list), into the entries that touch
+// and the others; calls separated(q) for the others and batch(index) for the touching ones,
+// kLanes at a time, the unused lanes of the last batch repeating its last entry (their results
+// are the same, so writing them back stores the same values twice).
+template <class Touches, class Separated, class Batch>
+void for_each_contact_batch(std::int64_t begin, std::int64_t end, Touches&& touches,
+                            Separated&& separated, Batch&& batch) {
+  constexpr int kChunk = 256;  // small enough for the chunk's data to stay in cache
+  std::array<std::int32_t, kChunk> order;
+  for (std::int64_t chunk = begin; chunk < end; chunk += kChunk) {
+    const int size = int(std::min<std::int64_t>(kChunk, end - chunk));
+    int n_touching = 0, first_separated = size;
+    for (int k = 0; k < size; ++k) {
+      const std::int32_t q = std::int32_t(chunk + k);
+      const bool t = touches(q);
+      order[n_touching] = q;
+      order[first_separated - 1] = q;
+      n_touching += t;
+      first_separated -= !t;
+    }
+    for (int k = n_touching; k < size; ++k) separated(order[k]);
+    for (int k = 0; k < n_touching; k += kLanes) {
+      const int lanes = std::min(kLanes, n_touching - k);
+      LaneIndex index;
+      for (int l = 0; l < kLanes; ++l) index[l] = order[k + std::min(l, lanes - 1)];
+      batch(index);
+    }
+  }
+}
+
+// This thread's fixed share [begin, end) of n items.
+std::array<std::int64_t, 2> thread_slice(std::int64_t n) {
+  const std::int64_t threads = omp_get_num_threads(), thread = omp_get_thread_num();
+  return {n * thread / threads, n * (thread + 1) / threads};
 }
 
 }  // namespace
@@ -46,6 +213,12 @@ Simulation::Simulation(Particles particles, WallBox walls, const Material& mater
   if (!(settings_.skin_factor > 0 && settings_.skin_factor <= 2))
     throw std::invalid_argument("engine.skin_factor = " + describe(settings_.skin_factor) +
                                 " is outside (0, 2]");
+  if (!(settings_.time_step_s >= 0) || !std::isfinite(settings_.time_step_s))
+    throw std::invalid_argument("engine.time_step_s = " + describe(settings_.time_step_s) +
+                                " must be >= 0 (0: automatic) and finite");
+  if (!(settings_.max_overlap_ratio > 0))
+    throw std::invalid_argument("engine.max_overlap_ratio = " +
+                                describe(settings_.max_overlap_ratio) + " must be > 0");
   if (particles_.size() == 0) throw std::invalid_argument("simulation has no particles");
   double r_min = 1e300;
   for (double r : particles_.radius) r_min = std::min(r_min, r);
@@ -73,7 +246,8 @@ double Simulation::critical_time_step_s() const {
 void Simulation::check_time_step() const {
   const double critical = critical_time_step_s();
   if (!(dt_ > 0) || !std::isfinite(dt_) || dt_ > critical)
-    throw InstabilityError("time step " + describe(dt_) + " s is unstable: it must be in (0, " +
+    throw InstabilityError("engine.time_step_s: time step " + describe(dt_) +
+                           " s is unstable: it must be in (0, " +
                            describe(critical) + "] s, the critical step sqrt(m_min/k_max)");
 }
 
@@ -96,7 +270,7 @@ void Simulation::rebuild_lists() {
     for (std::int32_t k = pairs_.b_first[i]; k < pairs_.b_first[i + 1]; ++k)
       contribution_slots_[pairs_.b_pairs[k]][1] = b_begin + (k - pairs_.b_first[i]);
   }
-  wall_force_on_particle_.resize(wall_list_.size());
+  wall_contributions_.resize(wall_list_.size());
   wall_entry_kn_.resize(wall_list_.size());
   position_at_build_ = particles_.position;
   inv_mass_.resize(particles_.size());
@@ -124,7 +298,7 @@ void Simulation::step() {
   const auto t0 = clock::now();
   if (need_rebuild_) rebuild_lists();
   const auto t1 = clock::now();
-  compute_pair_forces();
+  compute_contact_forces();
   const auto t2 = clock::now();
   integrate_particles();
   const auto t3 = clock::now();
@@ -143,8 +317,7 @@ void Simulation::step() {
   time_s_ += dt_;
 }
 
-void Simulation::compute_pair_forces() {
-  const std::int64_t n_pairs = static_cast<std::int64_t>(pairs_.size());
+[[gnu::flatten]] void Simulation::compute_contact_forces() {
   const Vec3* x = particles_.position.data();
   const Vec3* v = particles_.velocity.data();
   const Vec3* w = particles_.angular_velocity.data();
@@ -154,39 +327,122 @@ void Simulation::compute_pair_forces() {
   ContactHistory* hist = pairs_.history.data();
   ContactContribution* to = contributions_.data();
   const std::array<std::int32_t, 2>* slot = contribution_slots_.data();
+  const std::int32_t* wall_particle = wall_list_.particle.data();
+  const std::int8_t* wall_index = wall_list_.wall.data();
+  ContactHistory* wall_hist = wall_list_.history.data();
+  ContactContribution* to_wall_particle = wall_contributions_.data();
+  double* wall_kn = wall_entry_kn_.data();
+  const std::int64_t n_pairs = std::int64_t(pairs_.size());
+  const std::int64_t n_wall_entries = std::int64_t(wall_list_.size());
   const double dt = dt_;
   const ContactLaw& law = law_;
+  const WallBox& box = walls_;
+  const double wall_tan = walls_.friction_tan;
   const double max_ratio = settings_.max_overlap_ratio;
+  const ContactContribution nothing{};
+  // Each wall as the body "b" of its contacts: normal from the sphere to the wall (-inward), and
+  // velocity.
+  std::array<Vec3, 6> wall_normal, wall_velocity;
+  for (int k = 0; k < 6; ++k) {
+    wall_normal[k] = wall_velocity[k] = Vec3::Zero();
+    wall_normal[k][box.walls[k].axis] = -box.walls[k].inward_sign();
+    wall_velocity[k][box.walls[k].axis] = box.walls[k].velocity_m_s;
+  }
+  auto wall_gap = [&](std::int64_t e) {
+    const Wall& wall = box.walls[wall_index[e]];
+    return wall.inward_sign() * (x[wall_particle[e]][wall.axis] - wall.position_m);
+  };
   double worst = -1e300;
 
-#pragma omp parallel for schedule(static) reduction(max : worst)
-  for (std::int64_t q = 0; q < n_pairs; ++q) {
-    const std::int32_t a = pa[q], b = pb[q];
-    ContactContribution& to_a = to[slot[q][0]];
-    ContactContribution& to_b = to[slot[q][1]];
-    const Vec3 d = x[b] - x[a];
-    const double reach = r[a] + r[b];
-    const double dist2 = d.squaredNorm();
-    if (dist2 >= reach * reach) {
-      hist[q] = ContactHistory{};
-      to_a = to_b = ContactContribution{Vec3::Zero(), Vec3::Zero(), 0.0};
-      continue;
-    }
-    const double dist = std::sqrt(dist2);
-    const Vec3 n = d / dist;
-    const double overlap = reach - dist;
-    // Bound check without a division: overlap - bound * r_min > 0 flags an unstable step.
-    worst = std::max(worst, overlap - max_ratio * std::min(r[a], r[b]));
-    const double la = r[a] - 0.5 * overlap, lb = r[b] - 0.5 * overlap;
-    const ContactKinematics kin = contact_kinematics(n, overlap, v[a], w[a], la, v[b], w[b], lb);
-    const PairStiffness k = law.pair(r[a], r[b]);
-    const ContactResult res = law.evaluate(k, kin, dt, hist[q]);
-    // Torques: the shear force acts at the contact point; the rolling moment directly.
-    const Vec3 shear = res.force_on_b - res.normal_force * n;
-    to_a = {-res.force_on_b, la * n.cross(-shear) - res.rolling_moment_on_b,
-            0.5 * res.dissipated_J};
-    to_b = {res.force_on_b, -lb * n.cross(shear) + res.rolling_moment_on_b,
-            0.5 * res.dissipated_J};
+#pragma omp parallel reduction(max : worst)
+  {
+    Pack worst_lane(-1e300);
+    // Each thread takes a fixed slice of each list.
+    const auto [begin, end] = thread_slice(n_pairs);
+    for_each_contact_batch(
+        begin, end,
+        [&](std::int32_t q) {
+          const double reach = r[pa[q]] + r[pb[q]];
+          return (x[pb[q]] - x[pa[q]]).squaredNorm() < reach * reach;
+        },
+        [&](std::int32_t q) {
+          // An opening contact loses the energy left in its springs: book it as dissipated.
+          ContactContribution released = nothing;
+          if (hist[q].normal.squaredNorm() > 0)
+            released.value[6] = 0.5 * elastic_energy_J(law.pair(r[pa[q]], r[pb[q]]), 0.0, hist[q]);
+          hist[q] = ContactHistory{};
+          to[slot[q][0]] = released;
+          to[slot[q][1]] = released;
+        },
+        [&](const LaneIndex& q) {
+          LaneIndex a, b;
+          for (int l = 0; l < kLanes; ++l) {
+            a[l] = pa[q[l]];
+            b[l] = pb[q[l]];
+          }
+          const PackVec3 d = gather(x, b) - gather(x, a);
+          const Pack r_a = gather(r, a), r_b = gather(r, b);
+          const Pack dist = std::experimental::sqrt(squared_norm(d));
+          const PackVec3 n = (1.0 / dist) * d;
+          const Pack overlap = r_a + r_b - dist;
+          // Bound check without a division: overlap - bound * r_min > 0 flags an unstable step.
+          worst_lane = std::experimental::max(
+              worst_lane, overlap - max_ratio * std::experimental::min(r_a, r_b));
+          const Pack la = r_a - 0.5 * overlap, lb = r_b - 0.5 * overlap;
+          const ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
+              n, overlap, gather(v, a), gather(w, a), la, gather(v, b), gather(w, b), lb);
+          ContactHistoryOf<Pack> h = gather(hist, q);
+          const ContactResultOf<Pack> res = law.evaluate(law.pair(r_a, r_b), kin, dt, h);
+          // Torques: the shear force acts at the contact point; the rolling moment directly.
+          const PackVec3 arm_moment = cross(n, h.shear_force);
+          const PackVec3 torque_a = -(la * arm_moment) - h.rolling_moment;
+          const PackVec3 torque_b = h.rolling_moment - lb * arm_moment;
+          const Pack half_dissipated = 0.5 * res.dissipated_J;
+          scatter(h, hist, q);
+          LaneIndex slot_a, slot_b;
+          for (int l = 0; l < kLanes; ++l) {
+            slot_a[l] = slot[q[l]][0];
+            slot_b[l] = slot[q[l]][1];
+          }
+          scatter(-res.force_on_b, torque_a, half_dissipated, to, slot_a);
+          scatter(res.force_on_b, torque_b, half_dissipated, to, slot_b);
+        });
+
+    // Sphere-wall contacts: the wall is body "b", with no lever arm and no spin.
+    const auto [e_begin, e_end] = thread_slice(n_wall_entries);
+    for_each_contact_batch(
+        e_begin, e_end, [&](std::int32_t e) { return wall_gap(e) < r[wall_particle[e]]; },
+        [&](std::int32_t e) {
+          ContactContribution released = nothing;
+          if (wall_hist[e].normal.squaredNorm() > 0)
+            released.value[6] =
+                elastic_energy_J(law.wall(r[wall_particle[e]], wall_tan), 0.0, wall_hist[e]);
+          wall_hist[e] = ContactHistory{};
+          to_wall_particle[e] = released;
+          wall_kn[e] = 0;
+        },
+        [&](const LaneIndex& e) {
+          LaneIndex i, wall;
+          for (int l = 0; l < kLanes; ++l) {
+            i[l] = wall_particle[e[l]];
+            wall[l] = wall_index[e[l]];
+          }
+          const PackVec3 n = gather(wall_normal.data(), wall);
+          const Pack radius = gather(r, i);
+          const Pack overlap = radius - Pack([&](auto l) { return wall_gap(e[l]); });
+          const Pack la = radius - 0.5 * overlap;
+          const ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
+              n, overlap, gather(v, i), gather(w, i), la, gather(wall_velocity.data(), wall),
+              zero_vector<Pack>(), 0.0);
+          ContactHistoryOf<Pack> h = gather(wall_hist, e);
+          const PairStiffnessOf<Pack> stiffness = law.wall(radius, wall_tan);
+          const ContactResultOf<Pack> res = law.evaluate(stiffness, kin, dt, h);
+          const PackVec3 torque = -(la * cross(n, h.shear_force));
+          scatter(h, wall_hist, e);
+          scatter(-res.force_on_b, torque, res.dissipated_J, to_wall_particle, e);
+          for (int l = 0; l < kLanes; ++l) wall_kn[e[l]] = stiffness.kn[l];
+        });
+    worst = std::experimental::hmax(worst_lane);
   }
   if (worst > 0) {
     double ratio = 0;
@@ -205,53 +461,25 @@ void Simulation::integrate_particles() {
   const std::int64_t n = static_cast<std::int64_t>(particles_.size());
   Particles& p = particles_;
   const PairList& pl = pairs_;
-  WallContactList& wl = wall_list_;
+  const WallContactList& wl = wall_list_;
   const ContactContribution* from = contributions_.data();
+  const ContactContribution* from_wall = wall_contributions_.data();
   const double dt = dt_;
   const double lambda = settings_.damping;
-  const double wall_tan = walls_.friction_tan;
-  const WallBox& box = walls_;
-  const ContactLaw& law = law_;
   double max_move2 = 0, max_speed2 = 0;
 
 #pragma omp parallel for schedule(static) reduction(max : max_move2, max_speed2)
   for (std::int64_t i = 0; i < n; ++i) {
-    Vec3 f = Vec3::Zero(), t = Vec3::Zero();
-    double dissipated = 0;
+    // The sphere's contributions, summed component by component in their fixed order.
+    std::array<double, 8> sum{};
+    auto add = [&sum](const ContactContribution& c) {
+      for (int k = 0; k < 8; ++k) sum[k] += c.value[k];
+    };
     const std::int32_t end = pl.first[i + 1] + pl.b_first[i + 1];
-    for (std::int32_t s = pl.first[i] + pl.b_first[i]; s < end; ++s) {
-      f += from[s].force;
-      t += from[s].torque;
-      dissipated += from[s].dissipated_J;
-    }
-    // Wall contacts: the wall is body "b", its normal from the sphere to the wall is -inward.
-    for (std::int32_t e = wl.first[i]; e < wl.first[i + 1]; ++e) {
-      const Wall& wall = box.walls[wl.wall[e]];
-      const double gap = wall.inward_sign() * (p.position[i][wall.axis] - wall.position_m);
-      ContactHistory& h = wl.history[e];
-      if (gap >= p.radius[i]) {
-        h = ContactHistory{};
-        wall_force_on_particle_[e].setZero();
-        wall_entry_kn_[e] = 0;
-        continue;
-      }
-      Vec3 n = Vec3::Zero();
-      n[wall.axis] = -wall.inward_sign();
-      const double overlap = p.radius[i] - gap;
-      const double la = p.radius[i] - 0.5 * overlap;
-      Vec3 v_wall = Vec3::Zero();
-      v_wall[wall.axis] = wall.velocity_m_s;
-      const ContactKinematics kin = contact_kinematics(
-          n, overlap, p.velocity[i], p.angular_velocity[i], la, v_wall, Vec3::Zero(), 0.0);
-      const PairStiffness k = law.wall(p.radius[i], wall_tan);
-      const ContactResult res = law.evaluate(k, kin, dt, h);
-      const Vec3 shear = res.force_on_b - res.normal_force * n;
-      f -= res.force_on_b;
-      t += la * n.cross(-shear);
-      dissipated += res.dissipated_J;
-      wall_force_on_particle_[e] = res.force_on_b;
-      wall_entry_kn_[e] = k.kn;
-    }
+    for (std::int32_t s = pl.first[i] + pl.b_first[i]; s < end; ++s) add(from[s]);
+    for (std::int32_t e = wl.first[i]; e < wl.first[i + 1]; ++e) add(from_wall[e]);
+    Vec3 f(sum[0], sum[1], sum[2]), t(sum[3], sum[4], sum[5]);
+    double dissipated = sum[6];
 
     // Cundall damping, per component, against the sign of the mid-step velocity.
     const double inv_m = inv_mass_[i], inv_inertia = inv_inertia_[i];
@@ -275,8 +503,11 @@ void Simulation::integrate_particles() {
     p.position[i] += dt * v;
     p.rotation[i] += dt * w;
     p.dissipated_J[i] += dissipated;
-    max_move2 = std::max(max_move2, (p.position[i] - position_at_build_[i]).squaredNorm());
-    max_speed2 = std::max(max_speed2, v.squaredNorm() + w.squaredNorm());
+    // NaN compares false, so std::max alone would drop it: map it to infinity.
+    const double move2 = (p.position[i] - position_at_build_[i]).squaredNorm();
+    const double speed2 = v.squaredNorm() + w.squaredNorm();
+    max_move2 = std::isnan(move2) ? HUGE_VAL : std::max(max_move2, move2);
+    max_speed2 = std::isnan(speed2) ? HUGE_VAL : std::max(max_speed2, speed2);
   }
 
   if (!std::isfinite(max_speed2) || !std::isfinite(max_move2)) {
@@ -297,7 +528,7 @@ void Simulation::update_walls() {
   for (std::size_t e = 0; e < wall_list_.size(); ++e) {
     if (wall_entry_kn_[e] == 0) continue;
     Wall& w = walls_.walls[wall_list_.wall[e]];
-    w.force_N += wall_force_on_particle_[e];
+    w.force_N -= wall_contributions_[e].force();
     w.contact_stiffness_N_m += wall_entry_kn_[e];
     ++w.contacts;
   }

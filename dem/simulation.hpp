@@ -32,12 +32,14 @@ struct InstabilityError : std::runtime_error {
 };
 
 // What one contact adds to one of its spheres. The force pass writes one per sphere of each
-// listed pair; the integration sums each sphere's in a fixed order (its pairs as `a`, then its
-// pairs as `b`), so the result does not depend on the thread count and needs no atomics.
-struct ContactContribution {
-  Vec3 force;           // [N]
-  Vec3 torque;          // [N m]
-  double dissipated_J;  // this sphere's half of the contact's plastic work
+// listed contact; the integration sums each sphere's in a fixed order (its pairs as `a`, then its
+// pairs as `b`, then its walls), so the result does not depend on the thread count and needs no
+// atomics. One cache line, moved as two packs of four doubles.
+struct alignas(64) ContactContribution {
+  std::array<double, 8> value{};  // force [N] x y z, torque [N m] x y z, dissipated [J], 0
+  Vec3 force() const { return {value[0], value[1], value[2]}; }
+  Vec3 torque() const { return {value[3], value[4], value[5]}; }
+  double dissipated_J() const { return value[6]; }
 };
 
 // Where the time of step() goes [s], for benchmarks.
@@ -91,7 +93,7 @@ class Simulation {
 
  private:
   void rebuild_lists();
-  void compute_pair_forces();
+  void compute_contact_forces();
   void integrate_particles();
   void update_walls();
   void check_time_step() const;
@@ -112,8 +114,8 @@ class Simulation {
   // per pair, the slots of its two spheres.
   std::vector<ContactContribution> contributions_;
   std::vector<std::array<std::int32_t, 2>> contribution_slots_;
-  std::vector<Vec3> wall_force_on_particle_;  // per wall entry, force on the wall [N]
-  std::vector<double> wall_entry_kn_;         // per wall entry, k_n if in contact, else 0
+  std::vector<ContactContribution> wall_contributions_;  // per wall entry, to its sphere
+  std::vector<double> wall_entry_kn_;  // per wall entry, k_n if in contact, else 0
   std::vector<Vec3> position_at_build_;
   std::vector<double> inv_mass_, inv_inertia_;  // refreshed at every list build
   std::array<double, 6> wall_position_at_build_{};

@@ -655,13 +655,13 @@ std::string inversion_table(const InversionReport& r) {
     const bool unidentified =
         std::find(r.result.not_identifiable.begin(), r.result.not_identifiable.end(), d.name) !=
         r.result.not_identifiable.end();
-    std::string note = d.is_fixed() ? "fixed"
-                                    : "[" + format_number(d.low) + ", " + format_number(d.high) +
-                                          "]" + (unidentified ? "  NOT IDENTIFIABLE" : "");
+    std::ostringstream note;
+    if (d.is_fixed()) note << "fixed";
+    else note << "[" << d.low << ", " << d.high << "]" << (unidentified ? "  NOT IDENTIFIABLE" : "");
     std::snprintf(line, sizeof line, "%-10s %14.5g %12s  %s\n", d.name.c_str(),
                   r.result.parameters_physical[i],
                   d.is_fixed() ? "-" : (std::isfinite(sd) ? format_number(sd).c_str() : "undetermined"),
-                  note.c_str());
+                  note.str().c_str());
     s << line;
   }
   s << "\n";
@@ -683,7 +683,7 @@ std::string inversion_table(const InversionReport& r) {
 
 namespace {
 
-struct Interrupted {};
+struct StageInterrupted {};
 
 // The box of half-width h (unit coordinates of `space`) around `centre_unit`, shifted inside
 // [0, 1] rather than clipped so it keeps its size at a bound.
@@ -756,7 +756,7 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
     options.label = label;
     options.before_first_evaluation = prepare;
     const SweepSummary summary = run_sweep((dir / sub).string(), plan, config.run, evaluate, options);
-    if (summary.interrupted) throw Interrupted{};
+    if (summary.interrupted) throw StageInterrupted{};
     SweepStore store = read_sweep_store((dir / sub).string());
     double dem_wall = 0;
     for (const auto& p : store.points) dem_wall += p.wall_s;
@@ -898,7 +898,7 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
     }
     report.global = report.rounds.front().surrogates;
     for (const auto& p : pool) report.training.push_back(p);
-  } catch (const Interrupted&) {
+  } catch (const StageInterrupted&) {
     say("interrupted: every finished DEM run is stored; rerun the same command to go on");
     CalibrationOutcome out;
     out.interrupted = true;

@@ -170,8 +170,10 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
     md << "| " << d.name << " | " << fmt(chosen.estimate_physical[i]) << " | "
        << (d.is_fixed() ? "fixed" : std::isfinite(sd) ? fmt(sd, "%.3g") : "undetermined")
        << (unidentified ? " (not identifiable)" : "") << " | "
-       << (d.is_fixed() ? "–" : "[" + fmt(config.space[i].low) + ", " + fmt(config.space[i].high) + "]")
-       << " |\n";
+       << " | ";
+    if (d.is_fixed()) md << "–";
+    else md << "[" << fmt(config.space[i].low) << ", " << fmt(config.space[i].high) << "]";
+    md << " |\n";
   }
 
   md << "\n## At the calibration confinement (" << fmt(conf, "%.0f") << " kPa)\n\n"

@@ -9,6 +9,7 @@
 #include "viz/plot.hpp"
 #include "viz/vtk_writer.hpp"
 #include "workflows/bench.hpp"
+#include "workflows/calibration_cli.hpp"
 #include "workflows/config.hpp"
 #include "workflows/state_io.hpp"
 #include "workflows/triaxial.hpp"
@@ -155,6 +156,9 @@ int main(int argc, char** argv) {
   tri->add_option("--vtk-every-strain", tri_cmd.vtk_every_strain,
                   "write ParaView files (OUT/vtk/) every X of axial strain, at the peak and the end");
   tri->add_flag("--save-sample", tri_cmd.save_sample, "also write the prepared sample to OUT/sample.h5");
+
+  // ---- sweep, fit, invert, calibrate ----
+  workflows::add_calibration_commands(app);
 
   // ---- bench ----
   CommonOptions bench_common;
