@@ -1,5 +1,6 @@
 #include "workflows/state_io.hpp"
 
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <stdexcept>
@@ -129,8 +130,29 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
   box.servo.max_speed_m_s = f.number_attribute(g + "/walls", "servo_max_speed_m_s");
   box.friction_tan = f.number_attribute(g + "/walls", "friction_tan");
 
+  auto check = [&](bool ok, const std::string& what) {
+    if (!ok) throw std::runtime_error(f.path() + ": " + what + " (corrupt or foreign state)");
+  };
+  for (int axis = 0; axis < 3; ++axis) {
+    const double lo = box.low(axis).position_m, hi = box.high(axis).position_m;
+    check(std::isfinite(lo) && std::isfinite(hi) && lo < hi,
+          "walls of axis " + std::to_string(axis) + " are not finite with low < high");
+  }
+  for (const dem::Wall& w : box.walls)
+    check(std::isfinite(w.velocity_m_s) && std::isfinite(w.target_stress_Pa) &&
+              std::isfinite(w.servo_integral_m_s) && std::isfinite(w.normal_force_N),
+          "a wall velocity, target, force or servo memory is not finite");
+  check(box.servo.gain > 0 && box.servo.gain <= 1, "walls servo_gain must be in (0, 1]");
+  check(box.servo.max_speed_m_s >= 0 && std::isfinite(box.servo.max_speed_m_s),
+        "walls servo_max_speed_m_s must be finite and >= 0");
+  check(box.friction_tan >= 0 && std::isfinite(box.friction_tan),
+        "walls friction_tan must be finite and >= 0");
   dem::Material m = config.material;
   m.mu_deg = f.number_attribute(g, "friction_deg");
+  check(m.mu_deg >= 0 && m.mu_deg < 90, "friction_deg must be in [0, 90)");
+  const double steps = f.number_attribute(g, "steps"), time_s = f.number_attribute(g, "time_s");
+  check(steps >= 0 && steps < 9e18 && time_s >= 0 && std::isfinite(time_s),
+        "steps and time_s must be finite and >= 0");
   dem::Simulation sim(std::move(p), box, m, config.engine);
 
   // Springs: rebuild CSR lists from the saved (sorted) pairs.
@@ -167,7 +189,7 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
     ++wl.first[pw[2 * e] + 1];
   }
   for (std::size_t i = 0; i < n; ++i) wl.first[i + 1] += wl.first[i];
-  sim.restore(pl, wl, std::int64_t(f.number_attribute(g, "steps")), f.number_attribute(g, "time_s"));
+  sim.restore(pl, wl, std::int64_t(steps), time_s);
   return sim;
 }
 
