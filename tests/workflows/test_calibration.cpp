@@ -2,6 +2,7 @@
 // recovers the parameters, identifiability warnings, the calibrate loop with refinement and
 // resume, the surrogates file, the calibrate config's errors, and the CLI.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <CLI/CLI.hpp>
 #include <cmath>
@@ -20,7 +21,7 @@ namespace fs = std::filesystem;
 using namespace workflows;
 
 fs::path fresh_dir(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / "demcal_test_calibration" / name;
+  const fs::path dir = fs::temp_directory_path() / ("demcal_test_calibration_" + std::to_string(::getpid())) / name;
   fs::remove_all(dir);
   fs::create_directories(dir);
   return dir;
@@ -99,9 +100,17 @@ TEST(Calibration, SweepFitInvertRecoversTheParametersOfAnAnalyticSimulator) {
   EXPECT_NEAR(got[3], hidden[3], 0.002) << "beta_r";
   EXPECT_NEAR(got[4], hidden[4], 0.002) << "eta_r";
   EXPECT_TRUE(report.result.not_identifiable.empty());
-  // The targets' 1 % uncertainty maps onto the parameters: sd(E)/E = 1 % with
-  // d ln E / d ln kn = 0.8 (alpha pinned by nu) gives sd(kn)/kn near 1.25 %.
-  EXPECT_NEAR(report.result.standard_deviation_physical(0) / got[0], 0.0125, 0.004);
+  // The targets' uncertainties map onto the parameters by hand: nu gives sd(ln alpha) =
+  // sd(nu) / 0.05, and ln E = 0.8 ln kn + 0.25 ln alpha then gives
+  // sd(ln kn) = sqrt(sd(ln E)^2 + (0.25 sd(ln alpha))^2) / 0.8.
+  const double sd_nu = 0.01 * sand_map(hidden).at("nu") + 1e-3;
+  const double sd_ln_kn = std::hypot(0.01, 0.25 * sd_nu / 0.05) / 0.8;
+  EXPECT_NEAR(report.result.standard_deviation_physical(0) / got[0] / sd_ln_kn, 1.0, 0.02)
+      << "sd(kn)/kn " << report.result.standard_deviation_physical(0) / got[0] << " vs "
+      << sd_ln_kn;
+  EXPECT_NEAR(report.result.standard_deviation_physical(1) / got[1] / (sd_nu / 0.05), 1.0, 0.02);
+  EXPECT_NEAR(report.result.standard_deviation_physical(3), 0.01 / 0.8, 2e-4)
+      << "beta_r from q_residual alone: sd(ln q) = 1 %, d ln q / d beta_r = 0.8";
 
   const nlohmann::json j = to_json(report);
   EXPECT_NEAR(j["parameters"]["mu_deg"].get<double>(), 31.0, 0.02);
@@ -134,8 +143,10 @@ TEST(Calibration, SurrogatesFileRoundTripsAndForeignFilesAreRefused) {
   const SurrogateSet back = load_surrogates(path);
   ASSERT_EQ(back.surfaces.size(), set.surfaces.size());
   const std::vector<double> x = {1e9, 0.05, 30, 0.1, 1.0};
-  for (std::size_t k = 0; k < set.surfaces.size(); ++k)
+  for (std::size_t k = 0; k < set.surfaces.size(); ++k) {
+    EXPECT_EQ(back.surfaces[k].property.name, set.surfaces[k].property.name) << "order kept";
     EXPECT_EQ(back.surfaces[k].predict(x), set.surfaces[k].predict(x)) << set.surfaces[k].property.name;
+  }
   EXPECT_DOUBLE_EQ(back.confinement_kPa, 100.0);
   const nlohmann::json j = to_json(set);
   EXPECT_TRUE(j["properties"]["E_MPa"]["q2_loo"].is_number());

@@ -8,6 +8,7 @@
 // parameters themselves are only checked loosely (K^n within 25 %, mu within 4 deg): at this N
 // several nearby parameter sets give properties equally close to the targets.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cmath>
 #include <filesystem>
@@ -50,7 +51,7 @@ confinements_kPa = [200]
 }
 
 TEST(CalibrationDem, SyntheticTwinRecoversPropertiesOfHiddenParameters) {
-  const fs::path dir = fs::temp_directory_path() / "demcal_test_calibration_dem" / "twin";
+  const fs::path dir = fs::temp_directory_path() / ("demcal_test_calibration_dem_" + std::to_string(::getpid())) / "twin";
   fs::remove_all(dir);
   fs::create_directories(dir);
 

@@ -1,5 +1,6 @@
 // The demcal command line: exit codes and messages on bad input, and kill -9 / resume.
 #include <gtest/gtest.h>
+#include <unistd.h>
 #include <sys/wait.h>
 
 #include <chrono>
@@ -21,7 +22,7 @@ struct Result {
 };
 
 Result run(const std::string& args) {
-  const fs::path log = fs::temp_directory_path() / "demcal_cli_test.log";
+  const fs::path log = fs::temp_directory_path() / ("demcal_cli_test_" + std::to_string(::getpid()) + ".log");
   const std::string cmd = std::string(DEMCAL_BINARY) + " " + args + " > " + log.string() + " 2>&1";
   const int status = std::system(cmd.c_str());
   std::ifstream in(log);
@@ -45,7 +46,7 @@ TEST(Cli, HelpListsTheSubcommands) {
 }
 
 TEST(Cli, BadInputExitsNonZeroNamingTheProblem) {
-  const fs::path dir = fs::temp_directory_path() / "demcal_cli_bad";
+  const fs::path dir = fs::temp_directory_path() / ("demcal_cli_bad_" + std::to_string(::getpid()));
   Result r = run("triaxial --set material.mu_deg=95 --out " + dir.string());
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.output.find("mu_deg"), std::string::npos) << r.output;
@@ -79,7 +80,7 @@ bool has_checkpoint(const fs::path& h5) {
 }
 
 TEST(Cli, KilledRunResumesToTheSameCurve) {
-  const fs::path dir = fs::temp_directory_path() / "demcal_cli_resume";
+  const fs::path dir = fs::temp_directory_path() / ("demcal_cli_resume_" + std::to_string(::getpid()));
   fs::remove_all(dir);
   const std::string args =
       "triaxial --particles 200 --max-axial-strain 0.02 --checkpoint-every-strain 0.004 "

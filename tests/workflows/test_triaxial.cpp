@@ -1,6 +1,7 @@
 // The numerical triaxial test at small N: known macro responses, quasi-static rate, stress
 // measures, servo, thread-count identity and the prepared-sample round trip.
 #include <gtest/gtest.h>
+#include <unistd.h>
 #include <omp.h>
 
 #include <cmath>
@@ -19,7 +20,7 @@ using workflows::RunConfig;
 class Triaxial : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    dir_ = std::filesystem::temp_directory_path() / "demcal_test_triaxial";
+    dir_ = std::filesystem::temp_directory_path() / ("demcal_test_triaxial_" + std::to_string(::getpid()));
     std::filesystem::create_directories(dir_);
     RunConfig c = base();
     c.material.beta_r = 0;
