@@ -2,7 +2,6 @@
 // crash (an escaping exception and a real abort), interruption, foreign and corrupt stores,
 // design limits.
 #include <gtest/gtest.h>
-#include <unistd.h>
 
 #include <cmath>
 #include <cstdio>
@@ -21,7 +20,7 @@ namespace fs = std::filesystem;
 using namespace workflows;
 
 fs::path fresh_dir(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / ("demcal_test_sweep_" + std::to_string(::getpid())) / name;
+  const fs::path dir = fs::temp_directory_path() / "demcal_test_sweep" / name;
   fs::remove_all(dir);
   if (fs::exists(dir.parent_path()))
     for (const auto& e : fs::directory_iterator(dir.parent_path()))
