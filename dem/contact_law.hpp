@@ -29,8 +29,8 @@ namespace dem {
 
 // ---- Scalars: one contact (double) or a pack of contacts ------------------------------------
 
-// Doubles in a SIMD register (4 with AVX2); lane k holds contact k of a batch.
-using Pack = std::experimental::native_simd<double>;
+// Four doubles (one AVX2 register on x86-64-v3); lane k holds contact k of a batch.
+using Pack = std::experimental::simd<double, std::experimental::simd_abi::deduce_t<double, 4>>;
 
 // A 3-vector of packs: component c of every contact in the batch.
 struct PackVec3 {
@@ -274,12 +274,16 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k,
   return out;
 }
 
-// Elastic energy stored in a contact [J].
+// Elastic energy stored in a contact [J] (one contact, or a batch lane by lane).
+template <class T>
+T elastic_energy_J(const PairStiffnessOf<T>& k, const T& overlap_m, const ContactHistoryOf<T>& h) {
+  const T safe_ks = select(k.ks > T(0), k.ks, T(1)), safe_kr = select(k.kr > T(0), k.kr, T(1));
+  return T(0.5) * k.kn * overlap_m * overlap_m +
+         select(k.ks > T(0), T(0.5) * squared_norm(h.shear_force) / safe_ks, T(0)) +
+         select(k.kr > T(0), T(0.5) * squared_norm(h.rolling_moment) / safe_kr, T(0));
+}
 inline double elastic_energy_J(const PairStiffness& k, double overlap_m, const ContactHistory& h) {
-  double e = 0.5 * k.kn * overlap_m * overlap_m;
-  if (k.ks > 0) e += 0.5 * h.shear_force.squaredNorm() / k.ks;
-  if (k.kr > 0) e += 0.5 * h.rolling_moment.squaredNorm() / k.kr;
-  return e;
+  return elastic_energy_J<double>(k, overlap_m, h);
 }
 
 }  // namespace dem

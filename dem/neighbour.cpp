@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <omp.h>
 #include <stdexcept>
 #include <string>
 
@@ -66,72 +67,92 @@ double max_radius(const Particles& p) {
   return r;
 }
 
-// Calls f(j) for every j > i within r_i + r_j + skin of particle i.
-template <class F>
-void for_each_neighbour(const Particles& p, const CellGrid& g, double skin_m, std::size_t i,
-                        F&& f) {
+// Writes to `out` every j > i within r_i + r_j + skin of particle i, unsorted; returns how many.
+// Branch-free: every candidate of the 27 cells is written, and kept if it qualifies.
+std::int32_t neighbours(const Particles& p, const CellGrid& g, double skin_m, std::size_t i,
+                        std::vector<std::int32_t>& out) {
   const Vec3& xi = p.position[i];
   const double ri = p.radius[i];
   const int cx = g.cell_coord(xi[0], 0), cy = g.cell_coord(xi[1], 1), cz = g.cell_coord(xi[2], 2);
+  const int x0 = std::max(cx - 1, 0), x1 = std::min(cx + 1, g.dims[0] - 1);
+  std::int32_t count = 0;
   for (int z = std::max(cz - 1, 0); z <= std::min(cz + 1, g.dims[2] - 1); ++z)
-    for (int y = std::max(cy - 1, 0); y <= std::min(cy + 1, g.dims[1] - 1); ++y)
-      for (int x = std::max(cx - 1, 0); x <= std::min(cx + 1, g.dims[0] - 1); ++x) {
-        const int c = x + g.dims[0] * (y + g.dims[1] * z);
-        for (std::int32_t k = g.cell_first[c]; k < g.cell_first[c + 1]; ++k) {
-          const std::int32_t j = g.members[k];
-          if (std::size_t(j) <= i) continue;
-          const double reach = ri + p.radius[j] + skin_m;
-          if ((p.position[j] - xi).squaredNorm() < reach * reach) f(j);
-        }
+    for (int y = std::max(cy - 1, 0); y <= std::min(cy + 1, g.dims[1] - 1); ++y) {
+      // Cells x0..x1 of a row are contiguous in `members`.
+      const int row = g.dims[0] * (y + g.dims[1] * z);
+      const std::int32_t k0 = g.cell_first[x0 + row], k1 = g.cell_first[x1 + row + 1];
+      if (out.size() < std::size_t(count + k1 - k0)) out.resize(2 * (count + k1 - k0));
+      for (std::int32_t k = k0; k < k1; ++k) {
+        const std::int32_t j = g.members[k];
+        const double reach = ri + p.radius[j] + skin_m;
+        out[count] = j;
+        count += (std::size_t(j) > i) & ((p.position[j] - xi).squaredNorm() < reach * reach);
       }
+    }
+  return count;
 }
 
 }  // namespace
 
 PairList build_pair_list(const Particles& p, double skin_m, const PairList& old) {
-  const std::size_t n = p.size();
-  const CellGrid grid = make_grid(p, 2 * max_radius(p) + skin_m);
   PairList list;
+  build_pair_list(p, skin_m, old, list);
+  return list;
+}
+
+void build_pair_list(const Particles& p, double skin_m, const PairList& old, PairList& list) {
+  const std::int64_t n = std::int64_t(p.size());
+  const CellGrid grid = make_grid(p, 2 * max_radius(p) + skin_m);
+  const bool has_old = old.first.size() == std::size_t(n) + 1;
   list.first.assign(n + 1, 0);
 
-  // Pass 1: count; pass 2: fill and sort each particle's segment. Both are per-particle, so the
-  // list is the same for any number of threads.
-#pragma omp parallel for schedule(dynamic, 256)
-  for (std::size_t i = 0; i < n; ++i) {
-    std::int32_t count = 0;
-    for_each_neighbour(p, grid, skin_m, i, [&](std::int32_t) { ++count; });
-    list.first[i + 1] = count;
-  }
-  for (std::size_t i = 0; i < n; ++i) list.first[i + 1] += list.first[i];
-  const std::size_t pairs = list.first[n];
-  list.a.resize(pairs);
-  list.b.resize(pairs);
-  list.history.assign(pairs, ContactHistory{});
-
-  const bool has_old = old.first.size() == n + 1;
-#pragma omp parallel for schedule(dynamic, 256)
-  for (std::size_t i = 0; i < n; ++i) {
-    std::int32_t k = list.first[i];
-    for_each_neighbour(p, grid, skin_m, i, [&](std::int32_t j) { list.b[k++] = j; });
-    std::sort(list.b.begin() + list.first[i], list.b.begin() + list.first[i + 1]);
-    for (std::int32_t q = list.first[i]; q < list.first[i + 1]; ++q) list.a[q] = std::int32_t(i);
-    if (!has_old) continue;
-    // Merge with the old (sorted) segment of i to carry the springs over.
-    std::int32_t o = old.first[i];
-    for (std::int32_t q = list.first[i]; q < list.first[i + 1]; ++q) {
-      while (o < old.first[i + 1] && old.b[o] < list.b[q]) ++o;
-      if (o < old.first[i + 1] && old.b[o] == list.b[q]) list.history[q] = old.history[o];
+#pragma omp parallel
+  {
+    // One search: each thread lists the neighbours of a fixed range of particles in a buffer of
+    // its own, each particle's sorted; the buffers are then copied to their places in the list,
+    // so it is the same for any number of threads.
+    const std::int64_t threads = omp_get_num_threads(), thread = omp_get_thread_num();
+    const std::int64_t begin = n * thread / threads, end = n * (thread + 1) / threads;
+    // Kept from build to build (lists are rebuilt often): no allocation, no page faults.
+    static thread_local std::vector<std::int32_t> mine, scratch(256);
+    mine.clear();
+    for (std::int64_t i = begin; i < end; ++i) {
+      const std::int32_t count = neighbours(p, grid, skin_m, std::size_t(i), scratch);
+      std::sort(scratch.begin(), scratch.begin() + count);
+      mine.insert(mine.end(), scratch.begin(), scratch.begin() + count);
+      list.first[i + 1] = count;
+    }
+#pragma omp barrier
+#pragma omp single
+    {
+      for (std::int64_t i = 0; i < n; ++i) list.first[i + 1] += list.first[i];
+      const std::size_t pairs = list.first[n];
+      list.a.resize(pairs);
+      list.b.resize(pairs);
+      list.history.resize(pairs);
+    }
+    std::copy(mine.begin(), mine.end(), list.b.begin() + list.first[begin]);
+    for (std::int64_t i = begin; i < end; ++i) {
+      std::fill(list.a.begin() + list.first[i], list.a.begin() + list.first[i + 1],
+                std::int32_t(i));
+      // Springs are carried over from the old (sorted) segment of i where the pair was listed.
+      std::int32_t o = has_old ? old.first[i] : 0;
+      const std::int32_t o_end = has_old ? old.first[i + 1] : 0;
+      for (std::int32_t q = list.first[i]; q < list.first[i + 1]; ++q) {
+        while (o < o_end && old.b[o] < list.b[q]) ++o;
+        list.history[q] = o < o_end && old.b[o] == list.b[q] ? old.history[o] : ContactHistory{};
+      }
     }
   }
 
   // Reverse index: pairs grouped by b, in pair order.
+  const std::size_t pairs = list.size();
   list.b_first.assign(n + 1, 0);
   for (std::size_t q = 0; q < pairs; ++q) ++list.b_first[list.b[q] + 1];
-  for (std::size_t i = 0; i < n; ++i) list.b_first[i + 1] += list.b_first[i];
+  for (std::int64_t i = 0; i < n; ++i) list.b_first[i + 1] += list.b_first[i];
   list.b_pairs.resize(pairs);
   std::vector<std::int32_t> fill(list.b_first.begin(), list.b_first.end() - 1);
   for (std::size_t q = 0; q < pairs; ++q) list.b_pairs[fill[list.b[q]]++] = std::int32_t(q);
-  return list;
 }
 
 WallContactList build_wall_list(const Particles& p, const WallBox& box, double skin_m,

@@ -36,6 +36,8 @@ struct WallContactList {
 // Builds the pair list for the current positions; history is taken from `old` where the pair
 // was already listed, and is new (zero) otherwise.
 PairList build_pair_list(const Particles& p, double skin_m, const PairList& old);
+// The same into `out` (not `old`), reusing its memory: lists are rebuilt often.
+void build_pair_list(const Particles& p, double skin_m, const PairList& old, PairList& out);
 WallContactList build_wall_list(const Particles& p, const WallBox& box, double skin_m,
                                 const WallContactList& old);
 

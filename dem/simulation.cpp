@@ -37,8 +37,8 @@ ContactKinematicsOf<T> contact_kinematics(const VectorOf<T>& n, const T& overlap
   return k;
 }
 
-// Up to kLanes contacts evaluated together, one per lane; the unused lanes repeat the last
-// contact and are not written back.
+// kLanes contacts are evaluated together, one per lane. The last batch of a list is padded
+// with its last contact: the padding lanes compute the same values, and write them again.
 constexpr int kLanes = int(Pack::size());
 using LaneIndex = std::array<std::int32_t, kLanes>;
 
@@ -120,6 +120,21 @@ void store_records(const Fields<N>& in, const RecordPointers& record) {
 }
 #endif
 
+// One Vec3 in lanes 0-2 of a pack (lane 3 is 0), and back.
+#if defined(__AVX2__)
+Pack load_vector(const Vec3& v) { return Pack(load_first<3>(v.data())); }
+void store_vector(Vec3& v, const Pack& p) {
+  const __m256d m = static_cast<__m256d>(p);
+  _mm_storeu_pd(v.data(), _mm256_castpd256_pd128(m));
+  _mm_store_sd(v.data() + 2, _mm256_extractf128_pd(m, 1));
+}
+#else
+Pack load_vector(const Vec3& v) { return Pack([&](auto l) { return l < 3 ? v[l] : 0.0; }); }
+void store_vector(Vec3& v, const Pack& p) {
+  for (int c = 0; c < 3; ++c) v[c] = p[c];
+}
+#endif
+
 // The Vec3 of each lane's particle, as packs.
 PackVec3 gather(const Vec3* v, const LaneIndex& index) {
   RecordPointers record;
@@ -142,8 +157,6 @@ ContactHistoryOf<Pack> gather(ContactHistory* h, const LaneIndex& index) {
   const Fields<9> f = load_records<9>(history_records(h, index));
   return {{f[0], f[1], f[2]}, {f[3], f[4], f[5]}, {f[6], f[7], f[8]}};
 }
-// Writes every lane back: the unused lanes repeat the last contact, so they store its values
-// again.
 void scatter(const ContactHistoryOf<Pack>& in, ContactHistory* h, const LaneIndex& index) {
   const Fields<9> f = {in.shear_force.x,    in.shear_force.y,    in.shear_force.z,
                        in.rolling_moment.x, in.rolling_moment.y, in.rolling_moment.z,
@@ -155,39 +168,8 @@ void scatter(const PackVec3& force, const PackVec3& torque, const Pack& dissipat
              ContactContribution* to, const LaneIndex& slot) {
   RecordPointers record;
   for (int l = 0; l < kLanes; ++l) record[l] = to[slot[l]].value.data();
-  store_records<8>({force.x, force.y, force.z, torque.x, torque.y, torque.z, dissipated_J, Pack(0.0)},
+  store_records<8>({force.x, force.y, force.z, dissipated_J, torque.x, torque.y, torque.z, Pack(0.0)},
                    record);
-}
-
-// Runs over the entries [begin, end) of a contact list in chunks: sorts each chunk, without a
-// branch per entry (contacts come and go at random along the list), into the entries that touch
-// and the others; calls separated(q) for the others and batch(index) for the touching ones,
-// kLanes at a time, the unused lanes of the last batch repeating its last entry (their results
-// are the same, so writing them back stores the same values twice).
-template <class Touches, class Separated, class Batch>
-void for_each_contact_batch(std::int64_t begin, std::int64_t end, Touches&& touches,
-                            Separated&& separated, Batch&& batch) {
-  constexpr int kChunk = 256;  // small enough for the chunk's data to stay in cache
-  std::array<std::int32_t, kChunk> order;
-  for (std::int64_t chunk = begin; chunk < end; chunk += kChunk) {
-    const int size = int(std::min<std::int64_t>(kChunk, end - chunk));
-    int n_touching = 0, first_separated = size;
-    for (int k = 0; k < size; ++k) {
-      const std::int32_t q = std::int32_t(chunk + k);
-      const bool t = touches(q);
-      order[n_touching] = q;
-      order[first_separated - 1] = q;
-      n_touching += t;
-      first_separated -= !t;
-    }
-    for (int k = n_touching; k < size; ++k) separated(order[k]);
-    for (int k = 0; k < n_touching; k += kLanes) {
-      const int lanes = std::min(kLanes, n_touching - k);
-      LaneIndex index;
-      for (int l = 0; l < kLanes; ++l) index[l] = order[k + std::min(l, lanes - 1)];
-      batch(index);
-    }
-  }
 }
 
 // This thread's fixed share [begin, end) of n items.
@@ -258,7 +240,8 @@ void Simulation::set_damping(double lambda) {
 }
 
 void Simulation::rebuild_lists() {
-  pairs_ = build_pair_list(particles_, skin_m_, pairs_);
+  build_pair_list(particles_, skin_m_, pairs_, spare_pairs_);
+  std::swap(pairs_, spare_pairs_);
   wall_list_ = build_wall_list(particles_, walls_, skin_m_, wall_list_);
   contributions_.resize(2 * pairs_.size());
   contribution_slots_.resize(pairs_.size());
@@ -339,7 +322,6 @@ void Simulation::step() {
   const WallBox& box = walls_;
   const double wall_tan = walls_.friction_tan;
   const double max_ratio = settings_.max_overlap_ratio;
-  const ContactContribution nothing{};
   // Each wall as the body "b" of its contacts: normal from the sphere to the wall (-inward), and
   // velocity.
   std::array<Vec3, 6> wall_normal, wall_velocity;
@@ -357,91 +339,88 @@ void Simulation::step() {
 #pragma omp parallel reduction(max : worst)
   {
     Pack worst_lane(-1e300);
-    // Each thread takes a fixed slice of each list.
+    // Each thread takes a fixed slice of each list, kLanes consecutive entries at a time (the
+    // last batch padded with its last entry). Every listed pair is evaluated; those not in
+    // contact have their springs cleared and contribute nothing, but the energy left in the
+    // springs of a contact that opens, which is booked as dissipated.
     const auto [begin, end] = thread_slice(n_pairs);
-    for_each_contact_batch(
-        begin, end,
-        [&](std::int32_t q) {
-          const double reach = r[pa[q]] + r[pb[q]];
-          return (x[pb[q]] - x[pa[q]]).squaredNorm() < reach * reach;
-        },
-        [&](std::int32_t q) {
-          // An opening contact loses the energy left in its springs: book it as dissipated.
-          ContactContribution released = nothing;
-          if (hist[q].normal.squaredNorm() > 0)
-            released.value[6] = 0.5 * elastic_energy_J(law.pair(r[pa[q]], r[pb[q]]), 0.0, hist[q]);
-          hist[q] = ContactHistory{};
-          to[slot[q][0]] = released;
-          to[slot[q][1]] = released;
-        },
-        [&](const LaneIndex& q) {
-          LaneIndex a, b;
-          for (int l = 0; l < kLanes; ++l) {
-            a[l] = pa[q[l]];
-            b[l] = pb[q[l]];
-          }
-          const PackVec3 d = gather(x, b) - gather(x, a);
-          const Pack r_a = gather(r, a), r_b = gather(r, b);
-          const Pack dist = std::experimental::sqrt(squared_norm(d));
-          const PackVec3 n = (1.0 / dist) * d;
-          const Pack overlap = r_a + r_b - dist;
-          // Bound check without a division: overlap - bound * r_min > 0 flags an unstable step.
-          worst_lane = std::experimental::max(
-              worst_lane, overlap - max_ratio * std::experimental::min(r_a, r_b));
-          const Pack la = r_a - 0.5 * overlap, lb = r_b - 0.5 * overlap;
-          const ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
-              n, overlap, gather(v, a), gather(w, a), la, gather(v, b), gather(w, b), lb);
-          ContactHistoryOf<Pack> h = gather(hist, q);
-          const ContactResultOf<Pack> res = law.evaluate(law.pair(r_a, r_b), kin, dt, h);
-          // Torques: the shear force acts at the contact point; the rolling moment directly.
-          const PackVec3 arm_moment = cross(n, h.shear_force);
-          const PackVec3 torque_a = -(la * arm_moment) - h.rolling_moment;
-          const PackVec3 torque_b = h.rolling_moment - lb * arm_moment;
-          const Pack half_dissipated = 0.5 * res.dissipated_J;
-          scatter(h, hist, q);
-          LaneIndex slot_a, slot_b;
-          for (int l = 0; l < kLanes; ++l) {
-            slot_a[l] = slot[q[l]][0];
-            slot_b[l] = slot[q[l]][1];
-          }
-          scatter(-res.force_on_b, torque_a, half_dissipated, to, slot_a);
-          scatter(res.force_on_b, torque_b, half_dissipated, to, slot_b);
-        });
+    for (std::int64_t k = begin; k < end; k += kLanes) {
+      LaneIndex q, a, b, slot_a, slot_b;
+      for (int l = 0; l < kLanes; ++l) {
+        q[l] = std::int32_t(std::min<std::int64_t>(k + l, end - 1));
+        a[l] = pa[q[l]];
+        b[l] = pb[q[l]];
+        slot_a[l] = slot[q[l]][0];
+        slot_b[l] = slot[q[l]][1];
+      }
+      const PackVec3 d = gather(x, b) - gather(x, a);
+      const Pack r_a = gather(r, a), r_b = gather(r, b);
+      const Pack dist2 = squared_norm(d), reach = r_a + r_b;
+      const Pack::mask_type touching = dist2 < reach * reach;
+      const Pack dist = std::experimental::sqrt(dist2);
+      const PackVec3 n = (1.0 / dist) * d;
+      const Pack overlap = select(touching, reach - dist, Pack(0.0));
+      // Bound check without a division: overlap - bound * r_min > 0 flags an unstable step.
+      worst_lane = std::experimental::max(
+          worst_lane, overlap - max_ratio * std::experimental::min(r_a, r_b));
+      const Pack la = r_a - 0.5 * overlap, lb = r_b - 0.5 * overlap;
+      ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
+          n, overlap, gather(v, a), gather(w, a), la, gather(v, b), gather(w, b), lb);
+      kin.tangential_velocity = select(touching, kin.tangential_velocity, zero_vector<Pack>());
+      kin.rolling_velocity = select(touching, kin.rolling_velocity, zero_vector<Pack>());
+      ContactHistoryOf<Pack> h = gather(hist, q);
+      const PairStiffnessOf<Pack> stiffness = law.pair(r_a, r_b);
+      const Pack released = select(squared_norm(h.normal) > 0.0,
+                                   elastic_energy_J(stiffness, Pack(0.0), h), Pack(0.0));
+      const ContactResultOf<Pack> res = law.evaluate(stiffness, kin, dt, h);
+      h.shear_force = select(touching, h.shear_force, zero_vector<Pack>());
+      h.rolling_moment = select(touching, h.rolling_moment, zero_vector<Pack>());
+      h.normal = select(touching, h.normal, zero_vector<Pack>());
+      const PackVec3 force_b = select(touching, res.force_on_b, zero_vector<Pack>());
+      // Torques: the shear force acts at the contact point; the rolling moment directly.
+      const PackVec3 arm_moment = cross(n, h.shear_force);
+      const PackVec3 torque_a = -(la * arm_moment) - h.rolling_moment;
+      const PackVec3 torque_b = h.rolling_moment - lb * arm_moment;
+      const Pack half_dissipated = 0.5 * select(touching, res.dissipated_J, released);
+      scatter(h, hist, q);
+      scatter(-force_b, torque_a, half_dissipated, to, slot_a);
+      scatter(force_b, torque_b, half_dissipated, to, slot_b);
+    }
 
     // Sphere-wall contacts: the wall is body "b", with no lever arm and no spin.
     const auto [e_begin, e_end] = thread_slice(n_wall_entries);
-    for_each_contact_batch(
-        e_begin, e_end, [&](std::int32_t e) { return wall_gap(e) < r[wall_particle[e]]; },
-        [&](std::int32_t e) {
-          ContactContribution released = nothing;
-          if (wall_hist[e].normal.squaredNorm() > 0)
-            released.value[6] =
-                elastic_energy_J(law.wall(r[wall_particle[e]], wall_tan), 0.0, wall_hist[e]);
-          wall_hist[e] = ContactHistory{};
-          to_wall_particle[e] = released;
-          wall_kn[e] = 0;
-        },
-        [&](const LaneIndex& e) {
-          LaneIndex i, wall;
-          for (int l = 0; l < kLanes; ++l) {
-            i[l] = wall_particle[e[l]];
-            wall[l] = wall_index[e[l]];
-          }
-          const PackVec3 n = gather(wall_normal.data(), wall);
-          const Pack radius = gather(r, i);
-          const Pack overlap = radius - Pack([&](auto l) { return wall_gap(e[l]); });
-          const Pack la = radius - 0.5 * overlap;
-          const ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
-              n, overlap, gather(v, i), gather(w, i), la, gather(wall_velocity.data(), wall),
-              zero_vector<Pack>(), 0.0);
-          ContactHistoryOf<Pack> h = gather(wall_hist, e);
-          const PairStiffnessOf<Pack> stiffness = law.wall(radius, wall_tan);
-          const ContactResultOf<Pack> res = law.evaluate(stiffness, kin, dt, h);
-          const PackVec3 torque = -(la * cross(n, h.shear_force));
-          scatter(h, wall_hist, e);
-          scatter(-res.force_on_b, torque, res.dissipated_J, to_wall_particle, e);
-          for (int l = 0; l < kLanes; ++l) wall_kn[e[l]] = stiffness.kn[l];
-        });
+    for (std::int64_t k = e_begin; k < e_end; k += kLanes) {
+      LaneIndex e, i, wall;
+      for (int l = 0; l < kLanes; ++l) {
+        e[l] = std::int32_t(std::min<std::int64_t>(k + l, e_end - 1));
+        i[l] = wall_particle[e[l]];
+        wall[l] = wall_index[e[l]];
+      }
+      const PackVec3 n = gather(wall_normal.data(), wall);
+      const Pack radius = gather(r, i);
+      const Pack gap = Pack([&](auto l) { return wall_gap(e[l]); });
+      const Pack::mask_type touching = gap < radius;
+      const Pack overlap = select(touching, radius - gap, Pack(0.0));
+      const Pack la = radius - 0.5 * overlap;
+      ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
+          n, overlap, gather(v, i), gather(w, i), la, gather(wall_velocity.data(), wall),
+          zero_vector<Pack>(), 0.0);
+      kin.tangential_velocity = select(touching, kin.tangential_velocity, zero_vector<Pack>());
+      ContactHistoryOf<Pack> h = gather(wall_hist, e);
+      const PairStiffnessOf<Pack> stiffness = law.wall(radius, wall_tan);
+      const Pack released = select(squared_norm(h.normal) > 0.0,
+                                   elastic_energy_J(stiffness, Pack(0.0), h), Pack(0.0));
+      const ContactResultOf<Pack> res = law.evaluate(stiffness, kin, dt, h);
+      h.shear_force = select(touching, h.shear_force, zero_vector<Pack>());
+      h.rolling_moment = select(touching, h.rolling_moment, zero_vector<Pack>());
+      h.normal = select(touching, h.normal, zero_vector<Pack>());
+      const PackVec3 force = select(touching, res.force_on_b, zero_vector<Pack>());
+      const PackVec3 torque = -(la * cross(n, h.shear_force));
+      scatter(h, wall_hist, e);
+      scatter(-force, torque, select(touching, res.dissipated_J, released), to_wall_particle, e);
+      const Pack kn = select(touching, stiffness.kn, Pack(0.0));
+      for (int l = 0; l < kLanes; ++l) wall_kn[e[l]] = kn[l];
+    }
     worst = std::experimental::hmax(worst_lane);
   }
   if (worst > 0) {
@@ -467,45 +446,52 @@ void Simulation::integrate_particles() {
   const double dt = dt_;
   const double lambda = settings_.damping;
   double max_move2 = 0, max_speed2 = 0;
+  const Pack::mask_type xyz = Pack([](auto l) { return double(l); }) < 3.0;  // lanes 0-2
 
 #pragma omp parallel for schedule(static) reduction(max : max_move2, max_speed2)
   for (std::int64_t i = 0; i < n; ++i) {
-    // The sphere's contributions, summed component by component in their fixed order.
-    std::array<double, 8> sum{};
-    auto add = [&sum](const ContactContribution& c) {
-      for (int k = 0; k < 8; ++k) sum[k] += c.value[k];
+    // The sphere's contributions, summed component by component in their fixed order. A record
+    // is two packs, (force, dissipated energy) and (torque, 0); so are the sums, and the
+    // integration below works on (x, y, z, -) packs.
+    Pack force(0.0), torque(0.0);
+    auto add = [&](const ContactContribution& c) {
+      force += Pack(c.value.data(), std::experimental::vector_aligned);
+      torque += Pack(c.value.data() + 4, std::experimental::vector_aligned);
     };
     const std::int32_t end = pl.first[i + 1] + pl.b_first[i + 1];
     for (std::int32_t s = pl.first[i] + pl.b_first[i]; s < end; ++s) add(from[s]);
     for (std::int32_t e = wl.first[i]; e < wl.first[i + 1]; ++e) add(from_wall[e]);
-    Vec3 f(sum[0], sum[1], sum[2]), t(sum[3], sum[4], sum[5]);
-    double dissipated = sum[6];
+    double dissipated = force[3];
+    force = select(xyz, force, Pack(0.0));
+    store_vector(p.force[i], force);
+    store_vector(p.torque[i], torque);
 
     // Cundall damping, per component, against the sign of the mid-step velocity.
     const double inv_m = inv_mass_[i], inv_inertia = inv_inertia_[i];
-    Vec3& v = p.velocity[i];
-    Vec3& w = p.angular_velocity[i];
-    p.force[i] = f;
-    p.torque[i] = t;
+    Pack v = load_vector(p.velocity[i]), w = load_vector(p.angular_velocity[i]);
     if (lambda > 0) {
-      for (int c = 0; c < 3; ++c) {
-        const double vc = v[c] + 0.5 * dt * f[c] * inv_m;
-        const double wc = w[c] + 0.5 * dt * t[c] * inv_inertia;
-        const double df = -lambda * f[c] * (f[c] * vc > 0 ? 1.0 : -1.0);
-        const double dtq = -lambda * t[c] * (t[c] * wc > 0 ? 1.0 : -1.0);
-        f[c] += df;
-        t[c] += dtq;
-        dissipated += -(df * vc + dtq * wc) * dt;
-      }
+      const Pack vc = v + 0.5 * dt * force * inv_m;
+      const Pack wc = w + 0.5 * dt * torque * inv_inertia;
+      const Pack df = -lambda * force * select(force * vc > 0.0, Pack(1.0), Pack(-1.0));
+      const Pack dtq = -lambda * torque * select(torque * wc > 0.0, Pack(1.0), Pack(-1.0));
+      force += df;
+      torque += dtq;
+      const Pack damping_work = -(df * vc + dtq * wc) * dt;
+      dissipated = ((dissipated + damping_work[0]) + damping_work[1]) + damping_work[2];
     }
-    v += (dt * inv_m) * f;
-    w += (dt * inv_inertia) * t;
-    p.position[i] += dt * v;
-    p.rotation[i] += dt * w;
+    v += (dt * inv_m) * force;
+    w += (dt * inv_inertia) * torque;
+    const Pack x = load_vector(p.position[i]) + dt * v;
+    store_vector(p.velocity[i], v);
+    store_vector(p.angular_velocity[i], w);
+    store_vector(p.position[i], x);
+    store_vector(p.rotation[i], load_vector(p.rotation[i]) + dt * w);
     p.dissipated_J[i] += dissipated;
+    const Pack moved = x - load_vector(position_at_build_[i]);
+    const Pack moved2 = moved * moved, speed2_xyz = v * v + w * w;
+    const double move2 = (moved2[0] + moved2[1]) + moved2[2];
+    const double speed2 = (speed2_xyz[0] + speed2_xyz[1]) + speed2_xyz[2];
     // NaN compares false, so std::max alone would drop it: map it to infinity.
-    const double move2 = (p.position[i] - position_at_build_[i]).squaredNorm();
-    const double speed2 = v.squaredNorm() + w.squaredNorm();
     max_move2 = std::isnan(move2) ? HUGE_VAL : std::max(max_move2, move2);
     max_speed2 = std::isnan(speed2) ? HUGE_VAL : std::max(max_speed2, speed2);
   }

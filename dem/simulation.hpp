@@ -36,10 +36,10 @@ struct InstabilityError : std::runtime_error {
 // pairs as `b`, then its walls), so the result does not depend on the thread count and needs no
 // atomics. One cache line, moved as two packs of four doubles.
 struct alignas(64) ContactContribution {
-  std::array<double, 8> value{};  // force [N] x y z, torque [N m] x y z, dissipated [J], 0
+  std::array<double, 8> value{};  // force [N] x y z, dissipated [J], torque [N m] x y z, 0
   Vec3 force() const { return {value[0], value[1], value[2]}; }
-  Vec3 torque() const { return {value[3], value[4], value[5]}; }
-  double dissipated_J() const { return value[6]; }
+  double dissipated_J() const { return value[3]; }
+  Vec3 torque() const { return {value[4], value[5], value[6]}; }
 };
 
 // Where the time of step() goes [s], for benchmarks.
@@ -109,6 +109,7 @@ class Simulation {
   double wall_work_J_ = 0;
 
   PairList pairs_;
+  PairList spare_pairs_;  // the previous list, whose memory the next build reuses
   WallContactList wall_list_;
   // Per sphere i, slots [first[i] + b_first[i], first[i+1] + b_first[i+1]) of the pair list;
   // per pair, the slots of its two spheres.

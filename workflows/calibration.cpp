@@ -187,6 +187,10 @@ CalibrationConfig parse_calibration_config(const std::string& toml_text, const s
                                            const std::string& base_dir,
                                            const std::vector<std::string>& run_overrides) {
   const Table root = parse_toml(toml_text, name);
+  if (find(root, "material") || find(root, "sample") || find(root, "triaxial"))
+    throw ConfigError(name + ": this looks like a run config ([material], [sample], ...); a "
+                             "calibrate config names it with run = \"...\" and has [design], "
+                             "[parameters.NAME], [targets], ... (see data/labenne/calibrate.toml)");
   reject_unknown(root, name, {"run", "set", "design", "parameters", "fit", "targets", "inversion",
                               "verification", "predict"});
   CalibrationConfig c;
@@ -492,8 +496,9 @@ SurrogateSet fit_store(const SweepStore& store, const FitSettings& settings) {
 }
 
 json to_json(const SurrogateSet& set) {
-  json properties = json::object();
+  json properties = json::object(), order = json::array();
   for (const auto& s : set.surfaces) {
+    order.push_back(s.property.name);
     json sens = json::array();
     for (const auto& x : surrogate::sensitivities(s))
       sens.push_back({{"parameter", x.parameter},
@@ -517,6 +522,7 @@ json to_json(const SurrogateSet& set) {
           {"confinement_kPa", set.confinement_kPa},
           {"parameters", parameter_space_json(set.space)},
           {"warnings", set.warnings},
+          {"property_order", order},
           {"properties", properties}};
 }
 
@@ -536,9 +542,15 @@ SurrogateSet surrogates_from_json(const json& doc, const std::string& source) {
     set.confinement_kPa = doc.at("confinement_kPa").get<double>();
     set.space = parameter_space_from_json(doc.at("parameters"), source);
     set.warnings = doc.value("warnings", std::vector<std::string>{});
-    for (const auto& [name, entry] : doc.at("properties").items())
-      set.surfaces.push_back(
-          surrogate::surface_from_json(entry.at("surface"), source + " property " + name));
+    const json& properties = doc.at("properties");
+    std::vector<std::string> order = doc.value("property_order", std::vector<std::string>{});
+    if (order.size() != properties.size()) {  // written by hand: any order will do
+      order.clear();
+      for (const auto& [name, entry] : properties.items()) order.push_back(name);
+    }
+    for (const std::string& name : order)
+      set.surfaces.push_back(surrogate::surface_from_json(properties.at(name).at("surface"),
+                                                          source + " property " + name));
   } catch (const json::exception& e) {
     throw std::runtime_error(source + ": malformed surrogates file (" + e.what() + ")");
   }
@@ -838,6 +850,7 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
           round.notes.push_back("too few points in the box for a local surface; global refit");
         }
       }
+      round.pool_size_at_fit = pool.size();
       round.surrogates = fit_surrogates(round.box, training, fit);
       round.surrogates.sweep = (dir / "sweep").string();
       round.surrogates.design_hash = sweep.hash;
@@ -845,6 +858,7 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
       round.estimate_physical = round.inversion.result.parameters_physical;
       for (const auto& s : round.surrogates.surfaces)
         round.surrogate_at_estimate[s.property.name] = s.predict(round.estimate_physical);
+      ensure_output_dir((dir / round_dir).string());
       save_surrogates(round.surrogates, (dir / round_dir / "surrogates.json").string());
       write_text_file((dir / round_dir / "inversion.json").string(),
                       to_json(round.inversion).dump(2) + "\n");

@@ -118,7 +118,8 @@ SurrogateSet fit_surrogates(const surrogate::ParameterSpace& space,
 SurrogateSet fit_store(const SweepStore& store, const FitSettings& settings);
 
 // {"format": "demcal.surrogates", "version": 1, "sweep", "design_hash", "confinement_kPa",
-//  "parameters": [...], "warnings": [...], "properties": {NAME: {"q2_loo", "rmse",
+//  "parameters": [...], "warnings": [...], "property_order": [NAME, ...] (fit order),
+//  "properties": {NAME: {"q2_loo", "rmse",
 //  "rmse_output", "n_points", "degree", "transform", "sensitivities": [{"parameter",
 //  "output_at_centre", "range", "relative_range", "slope_at_centre"}], "surface": <surrogate
 //  file of surrogate/surrogate_file.hpp>}}}

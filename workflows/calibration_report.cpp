@@ -92,28 +92,33 @@ void make_plots(Plotter& plot, const ReportData& data) {
   if (!q.series.empty()) plot.xy("curves_q.png", q);
   if (!v.series.empty()) plot.xy("curves_volumetric.png", v);
 
-  // Parity: the reported surrogates against every DEM point in their box.
+  // Parity: the reported surrogates against every DEM point in their box, the points they were
+  // fitted to apart from those run later (out of sample).
   for (const auto& s : chosen.surrogates.surfaces) {
-    std::vector<double> dem, fitted;
-    for (const StoredPoint& p : data.training) {
+    std::vector<double> dem[2], fitted[2];
+    double lo = INFINITY, hi = -INFINITY;
+    for (std::size_t k = 0; k < data.training.size(); ++k) {
+      const StoredPoint& p = data.training[k];
       auto it = p.outputs.find(s.property.name);
       if (it == p.outputs.end() || !std::isfinite(it->second) || !inside(chosen.box, p.physical))
         continue;
-      dem.push_back(it->second);
-      fitted.push_back(s.predict(p.physical));
+      const int later = k >= chosen.pool_size_at_fit ? 1 : 0;
+      const double y = s.predict(p.physical);
+      dem[later].push_back(it->second);
+      fitted[later].push_back(y);
+      lo = std::min({lo, it->second, y});
+      hi = std::max({hi, it->second, y});
     }
-    if (dem.empty()) continue;
-    const double lo = std::min(*std::min_element(dem.begin(), dem.end()),
-                               *std::min_element(fitted.begin(), fitted.end()));
-    const double hi = std::max(*std::max_element(dem.begin(), dem.end()),
-                               *std::max_element(fitted.begin(), fitted.end()));
+    if (!(hi >= lo)) continue;
     const std::string unit = s.property.unit.empty() || s.property.unit == "1"
                                  ? ""
                                  : " [" + s.property.unit + "]";
     viz::XYPlot p{s.property.name + ": surrogate vs DEM (round " + std::to_string(chosen.index) +
                       ", Q2_LOO " + fmt(s.fit.q2_loo, "%.3f") + ")",
                   "DEM " + s.property.name + unit, "surrogate " + s.property.name + unit,
-                  {{"DEM points", dem, fitted, viz::SeriesStyle::points},
+                  {{"DEM points of the fit", dem[0], fitted[0], viz::SeriesStyle::points},
+                   {"DEM points run later (out of sample)", dem[1], fitted[1],
+                    viz::SeriesStyle::points},
                    {"y = x", {lo, hi}, {lo, hi}, viz::SeriesStyle::lines}},
                   false, false, true};
     plot.xy("parity_" + s.property.name + ".png", p);
@@ -153,7 +158,7 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
      << "calibration at " << fmt(conf, "%.0f") << " kPa against `" << config.targets.source
      << "`.\n\n"
      << "**" << (chosen.verified ? "Verified" : "Not verified") << "**: the DEM at the estimate "
-     << (chosen.verified ? "matches" : "misses") << " every target within "
+     << (chosen.verified ? "matches every target within " : "misses a target by more than ")
      << fmt(config.verification.tolerance_sd) << " standard deviations (largest miss "
      << fmt(chosen.max_error_sd, "%.2f") << " sd, round " << chosen.index << " of "
      << data.rounds.size() << "). " << doc.value("dem_runs", 0) << " DEM runs ("
@@ -169,8 +174,7 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
     const bool unidentified = std::find(not_id.begin(), not_id.end(), d.name) != not_id.end();
     md << "| " << d.name << " | " << fmt(chosen.estimate_physical[i]) << " | "
        << (d.is_fixed() ? "fixed" : std::isfinite(sd) ? fmt(sd, "%.3g") : "undetermined")
-       << (unidentified ? " (not identifiable)" : "") << " | "
-       << " | ";
+       << (unidentified ? " (not identifiable)" : "") << " | ";
     if (d.is_fixed()) md << "–";
     else md << "[" << fmt(config.space[i].low) << ", " << fmt(config.space[i].high) << "]";
     md << " |\n";

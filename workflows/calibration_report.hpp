@@ -17,6 +17,7 @@ struct RoundRecord {
   int index = 0;
   surrogate::ParameterSpace box;  // the surrogates' and the inversion's space
   bool local_fit = false;         // fitted on the points in a box around an earlier estimate
+  std::size_t pool_size_at_fit = 0;  // ReportData::training[0, this) existed when it was fitted
   SurrogateSet surrogates;
   InversionReport inversion;
   std::vector<double> estimate_physical;

@@ -281,7 +281,10 @@ void claim_store(const fs::path& dir, const SweepPlan& plan, const SweepOptions&
   std::string detail;
   if (fs::exists(manifest)) {
     const json stored = read_manifest(manifest);
-    if (stored["hash"] == plan.hash) return;
+    if (stored["hash"] == plan.hash) {
+      fs::create_directories(dir / "points");
+      return;
+    }
     other_hash = stored["hash"].get<std::string>();
     detail = describe_differences(stored["identity"], plan.identity);
   } else if (fs::exists(dir / "sweep.h5") ||

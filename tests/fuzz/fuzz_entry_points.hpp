@@ -113,7 +113,9 @@ inline void csv_input(std::string_view data) {
 }
 
 // HDF5 objects (files, groups, datasets, attributes) still open in this process.
-inline ssize_t open_hdf5_objects() { return H5Fget_obj_count(H5F_OBJ_ALL, H5F_OBJ_ALL); }
+inline ssize_t open_hdf5_objects() {
+  return H5Fget_obj_count(H5F_OBJ_ALL, H5F_OBJ_ALL);
+}
 
 // A prepared sample (sample.h5 / run.h5); a sample that loads must also run a few steps.
 inline void sample_input(std::string_view data) {

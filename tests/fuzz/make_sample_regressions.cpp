@@ -118,7 +118,8 @@ int main(int argc, char** argv) try {
   // Attributes: NaN and out-of-range numbers where integers are expected; arrays and strings
   // where a scalar number is expected.
   variant(seed, dir / "steps-nan.h5", [&](hid_t f) { put_attribute(f, "/state", "steps", nan); });
-  variant(seed, dir / "steps-huge.h5", [&](hid_t f) { put_attribute(f, "/state", "steps", 1e300); });
+  variant(seed, dir / "steps-huge.h5",
+          [&](hid_t f) { put_attribute(f, "/state", "steps", 1e300); });
   variant(seed, dir / "format-version-array.h5",
           [&](hid_t f) { put_attribute(f, "/state", "format_version", 1.0, 64); });
   variant(seed, dir / "format-version-string.h5",
@@ -144,7 +145,8 @@ int main(int argc, char** argv) try {
     write_doubles(f, positions, x);
   });
   variant(seed, dir / "walls-nan.h5", [&](hid_t f) {
-    const char* walls = "/state/walls/position_m,control,velocity_m_s,target_Pa,force_N,integral_m_s";
+    const char* walls =
+        "/state/walls/position_m,control,velocity_m_s,target_Pa,force_N,integral_m_s";
     std::vector<double> w = read_doubles(f, walls);
     for (int k = 0; k < 6; ++k) w[6 * k] = nan;  // the positions; the controls stay valid
     write_doubles(f, walls, w);

@@ -13,6 +13,10 @@ targets=("$@")
 here=$(cd "$(dirname "$0")" && pwd)
 # One thread per fuzzer (also set in LLVMFuzzerInitialize); HDF5 must not lock the temp files.
 export OMP_NUM_THREADS=1 OMP_WAIT_POLICY=passive HDF5_USE_FILE_LOCKING=FALSE
+# A request beyond ASan's 1 TB cap returns null as malloc does in production (libhdf5 asks for
+# petabytes on some corrupt files and handles the null); what reaches 1 GB is still a finding
+# (-malloc_limit_mb below), and demcal's own vectors throw std::bad_alloc.
+export ASAN_OPTIONS="${ASAN_OPTIONS:+$ASAN_OPTIONS:}allocator_may_return_null=1"
 
 status=0
 for t in "${targets[@]}"; do

@@ -44,7 +44,9 @@ struct Case {
 };
 
 // Names the input in test listings (instead of the parameter's bytes).
-void PrintTo(const Case& c, std::ostream* os) { *os << c.target << "/" << c.file.filename().string(); }
+void PrintTo(const Case& c, std::ostream* os) {
+  *os << c.target << "/" << c.file.filename().string();
+}
 
 std::vector<Case> cases() {
   std::vector<Case> out;

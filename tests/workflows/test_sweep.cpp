@@ -2,6 +2,7 @@
 // crash (an escaping exception and a real abort), interruption, foreign and corrupt stores,
 // design limits.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cmath>
 #include <cstdio>
@@ -20,7 +21,9 @@ namespace fs = std::filesystem;
 using namespace workflows;
 
 fs::path fresh_dir(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / "demcal_test_sweep" / name;
+  // Per process, so concurrent test runs do not share files.
+  const fs::path dir = fs::temp_directory_path() /
+                       ("demcal_test_sweep_" + std::to_string(::getpid())) / name;
   fs::remove_all(dir);
   if (fs::exists(dir.parent_path()))
     for (const auto& e : fs::directory_iterator(dir.parent_path()))
@@ -200,7 +203,9 @@ TEST(Sweep, ResumeAfterACrashRunsOnlyTheMissingPointsAndKeepsEachOnce) {
 }
 
 TEST(Sweep, ResumeAfterTheProcessAbortsMidSweep) {
-  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  // "fast": the child is a fork of this process, so it writes into this test's folder (the
+  // evaluator below starts no threads, so forking is safe here).
+  GTEST_FLAG_SET(death_test_style, "fast");
   const fs::path dir = fresh_dir("abort");
   const SweepPlan plan = plan_of(7);
   EXPECT_EXIT(
