@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "workflows/calibration.hpp"
+#include "workflows/loop.hpp"
 #include "workflows/sweep.hpp"
 #include "workflows/triaxial_output.hpp"
 
@@ -173,6 +174,40 @@ int calibrate_command(const RunOptions& o) {
   return 0;
 }
 
+struct LoopOptions {
+  RunOptions run;
+  std::string manifest;
+};
+
+int loop_command(const LoopOptions& o) {
+  std::vector<std::string> overrides = o.run.overrides;
+  if (o.run.particles > 0) overrides.push_back("sample.particles=" + std::to_string(o.run.particles));
+  if (o.run.threads >= 0) overrides.push_back("engine.threads=" + std::to_string(o.run.threads));
+  CalibrationConfig c =
+      o.run.config_path.empty()
+          ? parse_calibration_config(default_loop_config_text(), "demcal loop default config",
+                                     ".", overrides)
+          : load_calibration_config(o.run.config_path, overrides);
+  if (o.run.points > 0) c.design.points = o.run.points;
+  LoopHooks hooks;
+  hooks.plots = !o.run.no_plots;
+  hooks.stop_requested = &g_stop;
+  nlohmann::json doc;
+  {
+    InterruptGuard guard;
+    doc = run_loop(o.manifest, c, LoopSettings{}, o.run.out, hooks);
+  }
+  std::printf("chosen effect: %s\n", doc["diagnosis"]["chosen"].get<std::string>().c_str());
+  for (const auto& r : doc["diagnosis"]["ranking"])
+    std::printf("  %-30s score %+.3f %s\n", r["effect"].get<std::string>().c_str(),
+                r["score"].get<double>(), r["identifiable"].get<bool>() ? "" : "(not identifiable)");
+  std::printf("mean NRMSE of q over the predict tests: before %.4f, after %.4f (%d DEM runs, %.0f s)\n",
+              doc.value("predict_error_before", NAN), doc.value("predict_error_after", NAN),
+              doc["dem_runs"].get<int>(), doc["wall_s"].get<double>());
+  std::printf("outputs: %s/{loop.json, report/summary.md}\n", o.run.out.c_str());
+  return 0;
+}
+
 }  // namespace
 
 void add_calibration_commands(CLI::App& app) {
@@ -256,6 +291,22 @@ void add_calibration_commands(CLI::App& app) {
   add_run_options(cal, *cal_options);
   cal->add_flag("--no-plots", cal_options->no_plots, "skip the PNG plots of the report");
   cal->callback([cal_options] { guarded([&] { return calibrate_command(*cal_options); }); });
+
+  // ---- loop ----
+  auto loop_options = std::make_shared<LoopOptions>();
+  auto* loop = app.add_subcommand(
+      "loop", "calibrate on measured tests, predict, diagnose a missing effect, add it, compare");
+  loop->add_option("--measured", loop_options->manifest, "manifest of the measured tests (TOML)")
+      ->required();
+  loop->add_option("--config", loop_options->run.config_path,
+                   "calibrate config without targets (default: the built-in one)");
+  loop->add_option("--out", loop_options->run.out, "output folder")->required();
+  loop->add_option("--points", loop_options->run.points, "design points of each calibration");
+  loop->add_option("--particles", loop_options->run.particles, "spheres per sample");
+  loop->add_option("--threads", loop_options->run.threads, "OpenMP threads per DEM run");
+  loop->add_option("--set", loop_options->run.overrides, "override a run config value (repeatable)");
+  loop->add_flag("--no-plots", loop_options->run.no_plots, "skip the PNG plots of the report");
+  loop->callback([loop_options] { guarded([&] { return loop_command(*loop_options); }); });
 }
 
 }  // namespace workflows

@@ -59,6 +59,7 @@ Registry registry(RunConfig& c) {
   t["inertial_number"] = {&c.triaxial.inertial_number, 0, 0.1, true, false};
   t["record_every_strain"] = {&c.triaxial.record_every_strain, 0, 0.05, true, false};
   t["servo_gain"] = {&c.triaxial.servo_gain, 0, 1, true, false};
+  t["loading_ramp_strain"] = {&c.triaxial.loading_ramp_strain, 0, 0.05};
   t["wall_friction_deg"] = {&c.triaxial.wall_friction_deg, 0, 90, false, true};
   auto& e = r["engine"];
   e["damping"] = {&c.engine.damping, 0, 1, false, true};
@@ -203,16 +204,23 @@ nlohmann::json to_json(const RunConfig& c) {
   return j;
 }
 
-RunConfig config_from_json(const nlohmann::json& j, const std::string& name) {
-  std::vector<std::string> overrides;
+RunConfig config_from_json(const nlohmann::json& j, const std::string& name,
+                           const std::vector<std::string>& overrides) {
+  std::vector<std::string> all;
   for (const auto& [section, keys] : j.items()) {
     if (!keys.is_object()) continue;  // "source"
     for (const auto& [key, value] : keys.items())
-      overrides.push_back(section + "." + key + "=" + value.dump());
+      all.push_back(section + "." + key + "=" + value.dump());
   }
-  RunConfig c = parse_config("", name, overrides);
+  all.insert(all.end(), overrides.begin(), overrides.end());
+  RunConfig c = parse_config("", name, all);
   if (j.contains("source") && j["source"].is_string()) c.source = j["source"].get<std::string>();
   return c;
+}
+
+RunConfig with_overrides(const RunConfig& config, const std::vector<std::string>& overrides) {
+  if (overrides.empty()) return config;
+  return config_from_json(to_json(config), config.source, overrides);
 }
 
 }  // namespace workflows

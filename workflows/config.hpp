@@ -33,6 +33,7 @@ struct TriaxialSpec {
   double inertial_number = 1e-3;         // I = rate * d_mean * sqrt(rho / p); sets the strain rate
   double record_every_strain = 5e-4;     // curve row spacing in axial strain
   double servo_gain = 0.5;               // fraction of the wall-force error corrected per step
+  double loading_ramp_strain = 5e-3;     // platens accelerate smoothly over this axial strain
   double wall_friction_deg = 0;          // frictionless platens and side walls by default
 };
 
@@ -60,8 +61,12 @@ RunConfig parse_config(const std::string& toml_text, const std::string& name,
 void validate(const RunConfig& config);
 // The fully resolved configuration, for provenance in every output file.
 nlohmann::json to_json(const RunConfig& config);
-// Back from to_json's output (e.g. read from a run's files); `name` says where it came from.
-RunConfig config_from_json(const nlohmann::json& j, const std::string& name);
+// Back from to_json's output (e.g. read from a run's files; `name` says where it came from), then
+// `overrides` on top.
+RunConfig config_from_json(const nlohmann::json& j, const std::string& name,
+                           const std::vector<std::string>& overrides = {});
+// `config` with overrides "section.key=value" applied (checked as --set is).
+RunConfig with_overrides(const RunConfig& config, const std::vector<std::string>& overrides);
 
 struct ConfigError : std::invalid_argument {
   using std::invalid_argument::invalid_argument;

@@ -11,6 +11,7 @@
 #include "workflows/bench.hpp"
 #include "workflows/calibration_cli.hpp"
 #include "workflows/config.hpp"
+#include "workflows/measured_data.hpp"
 #include "workflows/state_io.hpp"
 #include "workflows/triaxial.hpp"
 #include "workflows/triaxial_output.hpp"
@@ -160,6 +161,17 @@ int main(int argc, char** argv) {
   // ---- sweep, fit, invert, calibrate ----
   workflows::add_calibration_commands(app);
 
+  // ---- macro: the properties of any curve (a measured test, another code's output) ----
+  std::string macro_curve, macro_format = "infer";
+  double macro_confinement_kPa = 0;
+  auto* macro = app.add_subcommand(
+      "macro", "macro properties (E50, E0, nu, phi_peak, psi, q_peak, q_residual) of a curve file");
+  macro->add_option("--curve", macro_curve, "curve file: csv (axial_strain, volumetric_strain, "
+                                            "q_kPa[, sigma3_kPa]) or kfs")->required();
+  macro->add_option("--format", macro_format, "csv | kfs | infer");
+  macro->add_option("--confinement-kPa", macro_confinement_kPa,
+                    "sigma3 [kPa] when the file has no sigma3 column");
+
   // ---- bench ----
   CommonOptions bench_common;
   workflows::BenchOptions bench_options;
@@ -184,6 +196,19 @@ int main(int argc, char** argv) {
       if (*o_thr) extra.push_back("engine.threads=" + std::to_string(threads));
       if (*o_max) extra.push_back("triaxial.max_axial_strain=" + std::to_string(max_strain));
       return run_triaxial_command(tri_cmd);
+    }
+    if (*macro) {
+      const workflows::MeasuredCurve m =
+          workflows::read_measured_curve(macro_curve, workflows::parse_data_format(macro_format));
+      workflows::MacroOptions options;
+      options.confinement_kPa = macro_confinement_kPa;
+      if (!(macro_confinement_kPa > 0) && m.curve.sigma3_kPa.empty())
+        throw std::invalid_argument(macro_curve + " has no sigma3_kPa column: give "
+                                                  "--confinement-kPa (> 0)");
+      nlohmann::json j = workflows::to_json(workflows::extract_macro_properties(m.curve, options));
+      j["source"] = macro_curve;
+      std::cout << j.dump(2) << std::endl;
+      return 0;
     }
     if (*bench) {
       const workflows::RunConfig config =

@@ -47,6 +47,14 @@ void set_servo_speed(dem::Simulation& sim, double strain_rate) {
   sim.walls().servo.max_speed_m_s = strain_rate * sim.walls().length_m(0);
 }
 
+// Fraction of the full platen speed at time t of a smooth start lasting ramp_s (smoothstep:
+// no jump in speed or acceleration at either end; covers half the strain of full speed).
+double platen_ramp(double t_s, double ramp_s) {
+  if (t_s >= ramp_s) return 1;
+  const double s = t_s / ramp_s;
+  return s * s * (3 - 2 * s);
+}
+
 }  // namespace
 
 double strain_rate_per_s(const RunConfig& c) {
@@ -107,7 +115,6 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
     steps += 200;
     const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
     progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
-    if (getenv("DEMCAL_DEBUG")) fprintf(stderr, "step %ld unb %.4f err %.4f por %.4f Z %.2f v %g\n", (long)steps, dem::unbalanced_force_ratio(sim), servo_error(sim), dem::porosity(sim), dem::coordination_number(sim), sim.walls().walls[0].velocity_m_s);
     if (servo_error(sim) < kStressTolerance &&
         dem::unbalanced_force_ratio(sim) < config.sample.preparation_unbalanced)
       break;
@@ -151,11 +158,8 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
     for (int axis : kLateral) set_servo(sim, axis, sigma3_Pa);
     sp.initial_height_m = sim.walls().length_m(kAxial);
     sp.initial_volume_m3 = sim.walls().volume_m3();
-    for (int side = 0; side < 2; ++side) {
-      dem::Wall& w = sim.walls().walls[dem::WallBox::index(kAxial, side)];
-      w.control = dem::WallControl::velocity;
-      w.velocity_m_s = (side == 0 ? 0.5 : -0.5) * rate * sp.initial_height_m;
-    }
+    for (int side = 0; side < 2; ++side)
+      sim.walls().walls[dem::WallBox::index(kAxial, side)].control = dem::WallControl::velocity;
     // Lateral walls must be able to follow dilation at several times the axial rate.
     set_servo_speed(sim, 10 * rate);
   }
@@ -186,7 +190,17 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
   double next_checkpoint = every > 0 ? (std::floor(c.axial_strain.back() / every) + 1) * every : 2;
   Progress progress("shear", quiet);
   double eps_a = c.axial_strain.back();
+  // Platens start from rest and reach the test's rate over loading_ramp_strain: a sudden start
+  // at I ~ 1e-3 sends a stress wave that the lateral servo cannot follow (sigma3 off by 3 %).
+  const double ramp_s = 2 * config.triaxial.loading_ramp_strain / rate;
+  auto set_platen_speed = [&] {
+    const double t = double(sim.steps_done() - sp.steps_at_start) * sim.time_step_s();
+    const double speed = rate * h0 * platen_ramp(t, ramp_s);
+    sim.walls().walls[dem::WallBox::index(kAxial, 0)].velocity_m_s = 0.5 * speed;
+    sim.walls().walls[dem::WallBox::index(kAxial, 1)].velocity_m_s = -0.5 * speed;
+  };
   while (eps_a < eps_max - 1e-12) {
+    set_platen_speed();
     sim.step();
     eps_a = (h0 - sim.walls().length_m(kAxial)) / h0;
     if (eps_a + 1e-12 >= sp.next_record_strain || eps_a >= eps_max - 1e-12) {

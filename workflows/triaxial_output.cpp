@@ -48,17 +48,20 @@ void write_curve_csv(const std::string& path, const Curve& c) {
   write_text_file(path, s.str());
 }
 
+nlohmann::json to_json(const MacroProperties& m) {
+  return {{"E_MPa", m.E_MPa},
+          {"E0_MPa", m.E0_MPa},
+          {"nu", m.nu},
+          {"phi_peak_deg", m.phi_peak_deg},
+          {"psi_deg", m.psi_deg},
+          {"q_peak_kPa", m.q_peak_kPa},
+          {"q_residual_kPa", m.q_residual_kPa},
+          {"axial_strain_at_peak", m.axial_strain_at_peak},
+          {"volumetric_strain_at_peak", m.volumetric_strain_at_peak}};
+}
+
 nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std::size_t particles) {
-  const MacroProperties& m = r.macro;
-  nlohmann::json j;
-  j["E_MPa"] = m.E_MPa;
-  j["E0_MPa"] = m.E0_MPa;
-  j["nu"] = m.nu;
-  j["phi_peak_deg"] = m.phi_peak_deg;
-  j["psi_deg"] = m.psi_deg;
-  j["q_peak_kPa"] = m.q_peak_kPa;
-  j["q_residual_kPa"] = m.q_residual_kPa;
-  j["axial_strain_at_peak"] = m.axial_strain_at_peak;
+  nlohmann::json j = to_json(r.macro);
   j["porosity"] = r.porosity_before_shear;
   j["coordination"] = r.coordination_before_shear;
   j["particles"] = particles;

@@ -10,6 +10,8 @@ namespace workflows {
 
 // Creates `dir` if needed; throws naming the folder when it cannot be written.
 void ensure_output_dir(const std::string& dir);
+// The macro properties with their units in the key names (E_MPa, ...).
+nlohmann::json to_json(const MacroProperties& m);
 nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std::size_t particles);
 void write_curve_csv(const std::string& path, const Curve& curve);
 void write_triaxial_outputs(const std::string& dir, const RunConfig& config, const TriaxialRun& run);

@@ -1,0 +1,150 @@
+// `demcal loop` on "measured" data made by the DEM with one effect switched on (and noise), that
+// the loop is not told about: it must rank that effect first and at least halve the mean
+// prediction error; on data of the base model itself it must choose none.
+//
+// Sizes for CI: 150 spheres to 5 % axial strain, K^n and mu calibrated (the rest at Table B),
+// confinements 50 (diagnose), 100 (calibrate), 200 (predict) and 400 kPa (diagnose). The hidden
+// parameters differ from the centre of the calibration box; the noise is 1 % of q_peak on q and
+// 2 % of the range on eps_v, deterministic.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "workflows/loop.hpp"
+#include "workflows/sweep.hpp"
+#include "workflows/triaxial.hpp"
+#include "workflows/triaxial_output.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using namespace workflows;
+
+constexpr double kHiddenKn = 1.5e9, kHiddenMu = 26.0;
+
+const char* kLoopConfig = R"(set = ["sample.particles=150", "sample.seed=3",
+       "triaxial.max_axial_strain=0.05", "engine.threads=1"]
+[design]
+kind = "lhs"
+points = 8
+seed = 1
+[parameters.kn_Pa]
+low = 4e8
+high = 4e9
+scale = "log"
+[parameters.mu_deg]
+low = 15
+high = 40
+[fit]
+properties = ["E_MPa", "phi_peak_deg"]
+[verification]
+tolerance_sd = 2.0
+max_rounds = 1
+refine_points = 4
+shrink = 0.2
+)";
+
+fs::path fresh_dir(const std::string& name) {
+  const fs::path dir =
+      fs::temp_directory_path() / ("demcal_test_loop_" + std::to_string(::getpid())) / name;
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  return dir;
+}
+
+// Deterministic noise in [-1, 1].
+double noise(std::size_t i, std::size_t salt) {
+  const double x = std::sin(12.9898 * double(i + 1) + 78.233 * double(salt + 1)) * 43758.5453;
+  return 2 * (x - std::floor(x)) - 1;
+}
+
+// Writes the "measured" tests of the hidden model (with `effect` overrides) and their manifest.
+fs::path make_measured_set(const fs::path& dir, const std::vector<std::string>& effect) {
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  RunConfig run = with_overrides(c.run, effect);
+  run.material.kn_Pa = kHiddenKn;
+  run.material.mu_deg = kHiddenMu;
+  run.triaxial.confinement_kPa = 100;
+  const std::string sample = (dir / "sample.h5").string();
+  ensure_shared_sample(c.run, sample, true);  // the fabric the loop's calibration will prepare
+  std::ofstream manifest(dir / "manifest.toml");
+  manifest << "name = \"synthetic\"\n";
+  const std::vector<std::pair<double, const char*>> tests = {
+      {100, "calibrate"}, {50, "diagnose"}, {400, "diagnose"}, {200, "predict"}};
+  std::size_t salt = 0;
+  for (const auto& [conf, role] : tests) {
+    RunConfig r = run;
+    r.sample.load_from = sample;
+    r.triaxial.confinement_kPa = conf;
+    Curve curve = run_triaxial(r, {}, true).result.curve;
+    double q_peak = 0, ev_lo = 1e9, ev_hi = -1e9;
+    for (std::size_t i = 0; i < curve.size(); ++i) {
+      q_peak = std::max(q_peak, curve.q_kPa[i]);
+      ev_lo = std::min(ev_lo, curve.volumetric_strain[i]);
+      ev_hi = std::max(ev_hi, curve.volumetric_strain[i]);
+    }
+    for (std::size_t i = 1; i < curve.size(); ++i) {
+      curve.q_kPa[i] += 0.01 * q_peak * noise(i, salt);
+      curve.volumetric_strain[i] += 0.02 * (ev_hi - ev_lo) * noise(i, salt + 100);
+    }
+    ++salt;
+    const std::string file = "test_" + std::to_string(int(conf)) + ".csv";
+    write_curve_csv((dir / file).string(), curve);
+    manifest << "[[test]]\nfile = \"" << file << "\"\nconfinement_kPa = " << conf
+             << "\nrole = \"" << role << "\"\n";
+  }
+  return dir / "manifest.toml";
+}
+
+nlohmann::json loop_on(const std::string& name, const std::vector<std::string>& effect) {
+  const fs::path dir = fresh_dir(name);
+  fs::create_directories(dir / "measured");
+  const fs::path manifest = make_measured_set(dir / "measured", effect);
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  LoopHooks hooks;
+  hooks.quiet = true;
+  hooks.plots = false;
+  return run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), hooks);
+}
+
+std::string describe(const nlohmann::json& doc) {
+  return doc["diagnosis"].dump(1) + "\npredict error before " +
+         doc["predict_error_before"].dump() + ", after " + doc["predict_error_after"].dump();
+}
+
+void expect_found(const nlohmann::json& doc, const std::string& effect) {
+  ASSERT_FALSE(doc["diagnosis"]["ranking"].empty()) << describe(doc);
+  EXPECT_EQ(doc["diagnosis"]["ranking"][0]["effect"], effect) << describe(doc);
+  EXPECT_EQ(doc["diagnosis"]["chosen"], effect) << describe(doc);
+  const double before = doc["predict_error_before"], after = doc["predict_error_after"];
+  EXPECT_LE(after, 0.5 * before) << describe(doc);
+}
+
+TEST(Loop, FindsUndeclaredPressureDependentStiffness) {
+  expect_found(loop_on("hertz", {"pressure_dependent_stiffness.enabled=true",
+                                 "pressure_dependent_stiffness.exponent=1.0",
+                                 "pressure_dependent_stiffness.reference_overlap_ratio=5e-4"}),
+               "pressure_dependent_stiffness");
+}
+
+TEST(Loop, FindsUndeclaredContactCohesion) {
+  expect_found(loop_on("cohesion", {"contact_cohesion.enabled=true",
+                                    "contact_cohesion.normal_strength_Pa=2e5",
+                                    "contact_cohesion.shear_strength_Pa=2e5"}),
+               "contact_cohesion");
+}
+
+TEST(Loop, ChoosesNoneOnDataOfTheBaseModel) {
+  const nlohmann::json doc = loop_on("null", {});
+  EXPECT_EQ(doc["diagnosis"]["chosen"], "none") << describe(doc);
+  // Not overfitted: nothing was added, so the prediction stays what the base model gives.
+  EXPECT_EQ(doc["predict_error_after"], doc["predict_error_before"]) << describe(doc);
+  EXPECT_LT(doc["predict_error_before"].get<double>(), 0.1) << describe(doc);
+}
+
+}  // namespace

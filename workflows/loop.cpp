@@ -1,0 +1,585 @@
+#include "workflows/loop.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <limits>
+#include <numbers>
+#include <numeric>
+#include <sstream>
+#include <stdexcept>
+
+#include "viz/plot.hpp"
+#include "workflows/macro_properties.hpp"
+#include "workflows/sweep.hpp"
+#include "workflows/triaxial.hpp"
+#include "workflows/triaxial_output.hpp"
+
+namespace workflows {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+std::string num(double x, const char* spec = "%.4g") {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, spec, x);
+  return buf;
+}
+
+// Relative uncertainty given to each measured target: what one test's curve allows (a repeat
+// test on the same sand scatters by about this much).
+double target_sd(const std::string& property, double value) {
+  if (property == "nu") return 0.03;
+  if (property == "phi_peak_deg") return 0.75;
+  if (property == "psi_deg") return 1.5;
+  return 0.05 * std::abs(value);  // E_MPa, q_peak_kPa, q_residual_kPa
+}
+
+double macro_value(const MacroProperties& m, const std::string& property) {
+  if (property == "E_MPa") return m.E_MPa;
+  if (property == "E0_MPa") return m.E0_MPa;
+  if (property == "nu") return m.nu;
+  if (property == "phi_peak_deg") return m.phi_peak_deg;
+  if (property == "psi_deg") return m.psi_deg;
+  if (property == "q_peak_kPa") return m.q_peak_kPa;
+  if (property == "q_residual_kPa") return m.q_residual_kPa;
+  throw std::invalid_argument("'" + property + "' is not a macro property of a measured curve");
+}
+
+MacroProperties measured_macro(const MeasuredTest& t) {
+  MacroOptions o;
+  o.confinement_kPa = t.confinement_kPa;
+  return extract_macro_properties(t.curve, o);
+}
+
+// The errors of one simulated test against its measured curve.
+struct TestEvaluation {
+  const MeasuredTest* test = nullptr;
+  SimulatedTest simulated;
+  CurveErrors errors;
+  std::map<std::string, double> macro_error;  // relative (E, q) or absolute (deg, nu)
+  double cost() const { return errors.nrmse_q * errors.nrmse_q + errors.nrmse_ev * errors.nrmse_ev; }
+};
+
+// The measured curve cut to the strain the DEM reaches, so both cover the same range.
+Curve measured_up_to(const Curve& c, double max_strain) {
+  Curve out;
+  for (std::size_t i = 0; i < c.size(); ++i) {
+    if (c.axial_strain[i] > max_strain + 1e-12) break;
+    out.axial_strain.push_back(c.axial_strain[i]);
+    out.volumetric_strain.push_back(c.volumetric_strain[i]);
+    out.q_kPa.push_back(c.q_kPa[i]);
+    if (!c.sigma1_kPa.empty()) out.sigma1_kPa.push_back(c.sigma1_kPa[i]);
+    if (!c.sigma3_kPa.empty()) out.sigma3_kPa.push_back(c.sigma3_kPa[i]);
+  }
+  return out;
+}
+
+TestEvaluation evaluate_test(const MeasuredTest& t, const SimulatedTest& s, double max_strain) {
+  TestEvaluation e;
+  e.test = &t;
+  e.simulated = s;
+  e.errors = compare_curves(s.curve, measured_up_to(t.curve, max_strain));
+  const MacroProperties m = measured_macro(t);
+  for (const char* p : {"E_MPa", "q_peak_kPa", "q_residual_kPa"})
+    if (s.macro.count(p)) e.macro_error[p] = s.macro.at(p) / macro_value(m, p) - 1;
+  for (const char* p : {"nu", "phi_peak_deg", "psi_deg"})
+    if (s.macro.count(p)) e.macro_error[p] = s.macro.at(p) - macro_value(m, p);
+  return e;
+}
+
+std::string role_use(TestRole role, bool effect_fitted) {
+  switch (role) {
+    case TestRole::kCalibrate: return "fitted: the base parameters' targets";
+    case TestRole::kDiagnose:
+      return effect_fitted ? "fitted: chose the effect and its parameter" : "diagnosis";
+    case TestRole::kPredict: return "held out: fitted to nothing";
+  }
+  return "";
+}
+
+json evaluations_json(const std::vector<TestEvaluation>& evs, bool effect_fitted) {
+  json out = json::array();
+  for (const auto& e : evs) {
+    json m = json::object();
+    for (const auto& [k, v] : e.macro_error) m[k] = v;
+    json j = {{"file", e.test->file},
+              {"confinement_kPa", e.test->confinement_kPa},
+              {"role", std::string(to_string(e.test->role))},
+              {"use", role_use(e.test->role, effect_fitted)},
+              {"nrmse_q", e.errors.nrmse_q},
+              {"nrmse_ev", e.errors.nrmse_ev},
+              {"axial_strain_range", {e.errors.axial_strain_from, e.errors.axial_strain_to}},
+              {"macro_errors", m},
+              {"simulated_macro", e.simulated.macro}};
+    if (e.test->initial_void_ratio) j["initial_void_ratio"] = *e.test->initial_void_ratio;
+    out.push_back(j);
+  }
+  return out;
+}
+
+double mean_nrmse_q(const std::vector<TestEvaluation>& evs, TestRole role) {
+  double sum = 0;
+  int n = 0;
+  for (const auto& e : evs)
+    if (e.test->role == role) sum += e.errors.nrmse_q, ++n;
+  return n ? sum / n : std::numeric_limits<double>::quiet_NaN();
+}
+
+std::map<std::string, double> parameters_of(const json& calibration) {
+  std::map<std::string, double> p;
+  for (const auto& [name, value] : calibration.at("parameters").items()) p[name] = value.get<double>();
+  return p;
+}
+
+// One candidate's search on the diagnose tests.
+struct CandidateScore {
+  std::string effect;
+  double best_value = 0;
+  double explained = 0;  // 1 - held-out cost / base cost
+  bool identifiable = true;
+  std::string evidence;
+  std::vector<std::vector<double>> cost;  // [value][diagnose test]
+};
+
+// How the effect at `value` changes the response at each diagnose test: ln of the E and q_peak
+// ratios, and the psi shift in radians. Equal changes at every confinement are what the base
+// parameters can also produce (E ~ K^n, strength ~ mu, beta_r, eta_r, all at every p alike).
+bool changes_like_base(const std::vector<std::map<std::string, double>>& base,
+                       const std::vector<std::map<std::string, double>>& with_effect, double tol,
+                       std::string& evidence) {
+  std::ostringstream ev;
+  bool alike = true;
+  for (const char* p : {"E_MPa", "q_peak_kPa", "psi_deg"}) {
+    std::vector<double> change;
+    for (std::size_t i = 0; i < base.size(); ++i) {
+      const double b = base[i].at(p), w = with_effect[i].at(p);
+      change.push_back(std::string(p) == "psi_deg" ? (w - b) * std::numbers::pi / 180 : std::log(w / b));
+    }
+    const auto [lo, hi] = std::minmax_element(change.begin(), change.end());
+    const double size = std::max(std::abs(*lo), std::abs(*hi));
+    const double spread = *hi - *lo;
+    // Changes below 2 % are noise at these sizes: they say nothing either way.
+    const bool differs = size > 0.02 && spread > tol * size;
+    ev << p << " change " << num(*lo, "%+.3f") << ".." << num(*hi, "%+.3f") << "; ";
+    if (differs) alike = false;
+  }
+  evidence += ev.str();
+  return alike;
+}
+
+CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<const MeasuredTest*>& diag,
+                               const std::vector<TestEvaluation>& base_evs,
+                               const std::map<std::string, double>& params,
+                               const TestSimulator& simulate, double max_strain, double tol,
+                               const std::function<void(const std::string&)>& say) {
+  CandidateScore s;
+  s.effect = cand.name;
+  std::vector<std::vector<std::map<std::string, double>>> macro(cand.values.size());
+  for (std::size_t v = 0; v < cand.values.size(); ++v) {
+    s.cost.emplace_back();
+    for (const MeasuredTest* t : diag) {
+      double c = std::numeric_limits<double>::infinity();
+      std::map<std::string, double> m;
+      try {
+        const SimulatedTest sim =
+            simulate(params, t->confinement_kPa, cand.overrides(cand.values[v]));
+        const TestEvaluation e = evaluate_test(*t, sim, max_strain);
+        c = e.cost();
+        m = sim.macro;
+      } catch (const std::exception& ex) {
+        say(cand.name + " " + cand.parameter + "=" + num(cand.values[v]) + " at " +
+            num(t->confinement_kPa) + " kPa failed: " + ex.what());
+      }
+      s.cost.back().push_back(c);
+      macro[v].push_back(m);
+    }
+    say(cand.name + " " + cand.parameter + " = " + num(cand.values[v]) + ": diagnose cost " +
+        num(std::accumulate(s.cost.back().begin(), s.cost.back().end(), 0.0)));
+  }
+  double base_cost = 0;
+  std::vector<double> base_by_test;
+  for (const MeasuredTest* t : diag)
+    for (const auto& e : base_evs)
+      if (e.test == t) base_by_test.push_back(e.cost()), base_cost += e.cost();
+  // Held out: the value chosen on the other diagnose tests, the error on this one.
+  double held_out = 0;
+  const std::size_t n = diag.size();
+  for (std::size_t i = 0; i < n; ++i) {
+    std::size_t best = 0;
+    double best_fit = std::numeric_limits<double>::infinity();
+    for (std::size_t v = 0; v < cand.values.size(); ++v) {
+      double fit = 0;
+      for (std::size_t k = 0; k < n; ++k)
+        if (k != i || n == 1) fit += s.cost[v][k];
+      if (fit < best_fit) best_fit = fit, best = v;
+    }
+    held_out += s.cost[best][i];
+  }
+  s.explained = base_cost > 0 ? 1 - held_out / base_cost : 0;
+  if (!std::isfinite(s.explained)) s.explained = -1;
+  std::size_t best = 0;
+  double best_total = std::numeric_limits<double>::infinity();
+  for (std::size_t v = 0; v < cand.values.size(); ++v) {
+    const double total = std::accumulate(s.cost[v].begin(), s.cost[v].end(), 0.0);
+    if (total < best_total) best_total = total, best = v;
+  }
+  s.best_value = cand.values[best];
+  s.evidence = cand.parameter + " = " + num(s.best_value) + " explains " +
+               num(100 * s.explained, "%.0f") + " % of the diagnose tests' error held out (" +
+               (n > 1 ? "leave one test out" : "one diagnose test: in sample") + "); ";
+  std::vector<std::map<std::string, double>> base_macro;
+  for (const MeasuredTest* t : diag)
+    for (const auto& e : base_evs)
+      if (e.test == t) base_macro.push_back(e.simulated.macro);
+  bool complete = true;
+  for (const auto& m : macro[best]) complete = complete && !m.empty();
+  if (complete && n >= 2) {
+    s.identifiable = !changes_like_base(base_macro, macro[best], tol, s.evidence);
+    if (!s.identifiable)
+      s.evidence += "the same change at every confinement: not identifiable from these tests "
+                    "(a recalibration of the base parameters gives it too)";
+  } else {
+    s.identifiable = n >= 2 && complete;
+    s.evidence += n < 2 ? "one confinement cannot tell it from a recalibration"
+                        : "some runs failed";
+  }
+  return s;
+}
+
+struct Plots {
+  std::string dir;
+  bool enabled;
+  std::vector<std::string> made, problems;
+  void xy(const std::string& name, const viz::XYPlot& p) {
+    if (!enabled) return;
+    std::string error;
+    if (viz::write_xy_plot(dir + "/" + name, p, &error)) made.push_back(name);
+    else problems.push_back(name + ": " + error);
+  }
+};
+
+std::vector<double> percent(const std::vector<double>& v) {
+  std::vector<double> out(v);
+  for (double& x : out) x *= 100;
+  return out;
+}
+
+void write_report(const std::string& dir, const json& doc, const std::vector<TestEvaluation>& before,
+                  const std::vector<TestEvaluation>& after, double max_strain, bool plots_on) {
+  const std::string report = dir + "/report";
+  ensure_output_dir(report);
+  Plots plots{report, plots_on, {}, {}};
+  for (std::size_t i = 0; i < before.size(); ++i) {
+    const MeasuredTest& t = *before[i].test;
+    const Curve m = measured_up_to(t.curve, max_strain);
+    const std::string stem = "test_" + num(t.confinement_kPa, "%.0f") + "kPa_" + std::string(to_string(t.role));
+    const std::string title = fs::path(t.file).filename().string() + ", " +
+                              num(t.confinement_kPa, "%.0f") + " kPa (" +
+                              std::string(to_string(t.role)) + ")";
+    viz::XYPlot q{title, "axial strain [%]", "q [kPa]",
+                  {{"measured", percent(m.axial_strain), m.q_kPa, viz::SeriesStyle::lines},
+                   {"before", percent(before[i].simulated.curve.axial_strain),
+                    before[i].simulated.curve.q_kPa, viz::SeriesStyle::lines},
+                   {"after", percent(after[i].simulated.curve.axial_strain),
+                    after[i].simulated.curve.q_kPa, viz::SeriesStyle::lines}}};
+    plots.xy(stem + "_q.png", q);
+    viz::XYPlot v{title, "axial strain [%]", "volumetric strain [%] (contraction +)",
+                  {{"measured", percent(m.axial_strain), percent(m.volumetric_strain),
+                    viz::SeriesStyle::lines},
+                   {"before", percent(before[i].simulated.curve.axial_strain),
+                    percent(before[i].simulated.curve.volumetric_strain), viz::SeriesStyle::lines},
+                   {"after", percent(after[i].simulated.curve.axial_strain),
+                    percent(after[i].simulated.curve.volumetric_strain), viz::SeriesStyle::lines}}};
+    plots.xy(stem + "_ev.png", v);
+  }
+  // The residual's structure that the diagnosis reads: simulated / measured against confinement.
+  std::vector<double> p, e_ratio, q_ratio, nq;
+  std::vector<std::pair<double, std::size_t>> order;
+  for (std::size_t i = 0; i < before.size(); ++i) order.push_back({before[i].test->confinement_kPa, i});
+  std::sort(order.begin(), order.end());
+  for (const auto& [conf, i] : order) {
+    p.push_back(conf);
+    e_ratio.push_back(1 + before[i].macro_error.at("E_MPa"));
+    q_ratio.push_back(1 + before[i].macro_error.at("q_peak_kPa"));
+    nq.push_back(before[i].errors.nrmse_q);
+  }
+  plots.xy("residual_vs_confinement.png",
+           {"Base model (before): simulated / measured", "confinement [kPa]", "ratio [-]",
+            {{"E50", p, e_ratio, viz::SeriesStyle::linespoints},
+             {"q_peak", p, q_ratio, viz::SeriesStyle::linespoints},
+             {"NRMSE of q", p, nq, viz::SeriesStyle::linespoints}},
+            true, false, false});
+
+  std::ostringstream md;
+  md << "# demcal loop: " << doc.value("measured_set", std::string()) << "\n\n";
+  md << "Chosen effect: **" << doc["diagnosis"]["chosen"].get<std::string>() << "**. Mean NRMSE "
+     << "of q over the predict tests: **" << num(100 * doc["predict_error_before"].get<double>(), "%.1f")
+     << " %** before, **" << num(100 * doc["predict_error_after"].get<double>(), "%.1f")
+     << " %** after.\n\n";
+  md << "| test | kPa | role | use | NRMSE q before | after | NRMSE ev before | after |\n"
+        "|---|---|---|---|---|---|---|---|\n";
+  for (std::size_t i = 0; i < before.size(); ++i) {
+    const auto& b = doc["before"][i];
+    const auto& a = doc["after"][i];
+    md << "| " << fs::path(b["file"].get<std::string>()).filename().string() << " | "
+       << num(b["confinement_kPa"].get<double>(), "%.0f") << " | " << b["role"].get<std::string>()
+       << " | " << a["use"].get<std::string>() << " | "
+       << num(100 * b["nrmse_q"].get<double>(), "%.1f") << " % | "
+       << num(100 * a["nrmse_q"].get<double>(), "%.1f") << " % | "
+       << num(100 * b["nrmse_ev"].get<double>(), "%.1f") << " % | "
+       << num(100 * a["nrmse_ev"].get<double>(), "%.1f") << " % |\n";
+  }
+  md << "\n## Diagnosis\n\n| effect | score | identifiable | evidence |\n|---|---|---|---|\n";
+  for (const auto& r : doc["diagnosis"]["ranking"])
+    md << "| " << r["effect"].get<std::string>() << " | " << num(r["score"].get<double>(), "%.3f")
+       << " | " << (r["identifiable"].get<bool>() ? "yes" : "no") << " | "
+       << r["evidence"].get<std::string>() << " |\n";
+  md << "\nScore: the share of the diagnose tests' error (NRMSE² of q and of ε_v) that the effect "
+        "removes on a test its parameter was not chosen on (leave one test out).\n";
+  if (!plots.made.empty()) {
+    md << "\n## Plots\n\n";
+    for (const auto& f : plots.made) md << "- [" << f << "](" << f << ")\n";
+  }
+  for (const auto& pr : plots.problems) md << "\n(plot skipped: " << pr << ")\n";
+  write_text_file(report + "/summary.md", md.str());
+}
+
+}  // namespace
+
+std::vector<std::string> EffectCandidate::overrides(double value) const {
+  std::vector<std::string> o = {name + ".enabled=true", name + "." + parameter + "=" + num(value, "%.9g")};
+  for (const auto& key : tied) o.push_back(name + "." + key + "=" + num(value, "%.9g"));
+  o.insert(o.end(), also.begin(), also.end());
+  return o;
+}
+
+std::vector<EffectCandidate> default_candidates(double calibration_confinement_kPa,
+                                               double calibrated_kn_Pa) {
+  const double p_Pa = calibration_confinement_kPa * 1e3;
+  // The overlap ratio at which the stiffness equals the calibrated linear one: the mean contact
+  // force of a dense packing is about 4 p r^2 (Love's average with porosity 0.4 and 5 contacts
+  // per sphere), k_n = r K^n / 2, so delta / r = 8 p / K^n. The effect then leaves the
+  // calibration confinement nearly as calibrated and changes how stiffness grows with p.
+  const std::string reference =
+      "pressure_dependent_stiffness.reference_overlap_ratio=" + num(8 * p_Pa / calibrated_kn_Pa, "%.6g");
+  return {
+      // E ~ p^(e/(1+e)): 0.2, 0.33 (Hertz), 0.5.
+      {"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {reference}},
+      {"twisting_resistance", "beta_t", {0.1, 0.5, 2.0}, {}, {"twisting_resistance.eta_t=1"}},
+      {"platen_friction", "mu_deg", {10.0, 20.0, 30.0}, {}, {}},
+      // Bond strengths as multiples of the calibration confinement (a bond of strength C r^2
+      // against contact forces of order p (2r)^2).
+      {"contact_cohesion", "normal_strength_Pa", {0.5 * p_Pa, 2 * p_Pa, 8 * p_Pa},
+       {"shear_strength_Pa"}, {}},
+  };
+}
+
+std::string default_loop_config_text() {
+  return R"(# demcal loop's default calibration: Table B as the start, K^n, mu, beta_r, eta_r free.
+set = ["sample.particles=1000", "triaxial.max_axial_strain=0.2", "engine.threads=1"]
+[design]
+kind = "lhs"
+points = 16
+seed = 1
+[parameters.kn_Pa]
+low = 2.0e8
+high = 4.0e9
+scale = "log"
+[parameters.mu_deg]
+low = 15.0
+high = 45.0
+[parameters.beta_r]
+low = 0.0
+high = 0.5
+[parameters.eta_r]
+low = 0.2
+high = 1.5
+[fit]
+properties = ["E_MPa", "phi_peak_deg", "psi_deg", "q_residual_kPa"]
+[verification]
+tolerance_sd = 2.0
+max_rounds = 1
+refine_points = 6
+shrink = 0.25
+)";
+}
+
+TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::string>& properties) {
+  std::vector<const MeasuredTest*> cal;
+  for (const auto& t : set.tests)
+    if (t.role == TestRole::kCalibrate) cal.push_back(&t);
+  if (cal.empty())
+    throw std::invalid_argument(set.name + ": no test has role = \"calibrate\"");
+  for (const auto* t : cal)
+    if (std::abs(t->confinement_kPa - cal[0]->confinement_kPa) > 1e-9)
+      throw std::invalid_argument(set.name + ": the calibrate tests must share one confinement (" +
+                                  num(cal[0]->confinement_kPa) + " and " + num(t->confinement_kPa) +
+                                  " kPa given)");
+  TargetSet out;
+  out.confinement_kPa = cal[0]->confinement_kPa;
+  out.source = set.name + " (calibrate tests)";
+  std::vector<MacroProperties> macros;
+  for (const auto* t : cal) macros.push_back(measured_macro(*t));
+  for (const auto& p : properties) {
+    double v = 0;
+    for (const auto& m : macros) v += macro_value(m, p) / double(macros.size());
+    out.targets.push_back({p, v, target_sd(p, v)});
+  }
+  return out;
+}
+
+TestSimulator dem_test_simulator(const RunConfig& run, const std::string& sample_path) {
+  return [run, sample_path](const std::map<std::string, double>& parameters, double confinement_kPa,
+                            const std::vector<std::string>& overrides) {
+    RunConfig c = with_overrides(run, overrides);
+    c.sample.load_from = sample_path;
+    c.triaxial.confinement_kPa = confinement_kPa;
+    for (const auto& [name, value] : parameters) set_local_parameter(c.material, name, value);
+    TriaxialRun tr = run_triaxial(c, {}, /*quiet=*/true);
+    SimulatedTest s;
+    s.macro = point_outputs(tr.result);
+    s.curve = std::move(tr.result.curve);
+    return s;
+  };
+}
+
+json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
+              const LoopSettings& settings, const std::string& dir_text, const LoopHooks& hooks) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const fs::path dir(dir_text);
+  ensure_output_dir(dir.string());
+  auto say = [&](const std::string& text) {
+    if (!hooks.quiet) std::fprintf(stderr, "loop: %s\n", text.c_str()), std::fflush(stderr);
+  };
+  const MeasuredSet set = read_manifest(manifest_path);
+  const TargetSet targets = targets_from_measured(set, config.fit.properties);
+  const double max_strain = config.run.triaxial.max_axial_strain;
+  int dem_runs = 0;
+
+  CalibrationConfig cal = config;
+  cal.targets = targets;
+  cal.run.triaxial.confinement_kPa = *targets.confinement_kPa;
+  cal.predict_confinements_kPa.clear();  // the loop runs every test itself
+  CalibrationHooks ch;
+  ch.quiet = hooks.quiet;
+  ch.plots = hooks.plots;
+  ch.stop_requested = hooks.stop_requested;
+
+  auto calibrate_stage = [&](const CalibrationConfig& c, const std::string& sub) {
+    say("calibrating (" + sub + ") on " + targets.source + " at " +
+        num(*targets.confinement_kPa) + " kPa");
+    const CalibrationOutcome out = calibrate(c, (dir / sub).string(), ch);
+    if (out.interrupted)
+      throw std::runtime_error("interrupted: rerun the same command to continue (finished DEM "
+                               "points are kept in " + (dir / sub).string() + ")");
+    dem_runs += out.document.value("dem_runs", 0);
+    return out.document;
+  };
+  auto evaluate_all = [&](const TestSimulator& simulate, const std::map<std::string, double>& params,
+                          const std::vector<std::string>& overrides) {
+    std::vector<TestEvaluation> evs;
+    for (const auto& t : set.tests) {
+      say("predicting " + fs::path(t.file).filename().string() + " at " + num(t.confinement_kPa) + " kPa");
+      evs.push_back(evaluate_test(t, simulate(params, t.confinement_kPa, overrides), max_strain));
+      ++dem_runs;
+    }
+    return evs;
+  };
+
+  // ---- 1-2: the paper's model, calibrated and predicting every test ----
+  const json cal_before = calibrate_stage(cal, "calibrate-before");
+  const auto params_before = parameters_of(cal_before);
+  const TestSimulator simulate_before =
+      dem_test_simulator(cal.run, (dir / "calibrate-before" / "sample.h5").string());
+  const std::vector<TestEvaluation> before = evaluate_all(simulate_before, params_before, {});
+
+  // ---- 3: diagnosis on the diagnose tests ----
+  std::vector<const MeasuredTest*> diag;
+  for (const auto& t : set.tests)
+    if (t.role == TestRole::kDiagnose) diag.push_back(&t);
+  const std::vector<EffectCandidate> candidates =
+      settings.candidates.empty()
+          ? default_candidates(*targets.confinement_kPa, params_before.count("kn_Pa")
+                                                             ? params_before.at("kn_Pa")
+                                                             : cal.run.material.kn_Pa)
+          : settings.candidates;
+  std::vector<CandidateScore> scores;
+  if (!diag.empty())
+    for (const auto& cand : candidates) {
+      scores.push_back(score_candidate(cand, diag, before, params_before, simulate_before,
+                                       max_strain, settings.identifiability_tol, say));
+      dem_runs += int(cand.values.size() * diag.size());
+    }
+  std::sort(scores.begin(), scores.end(),
+            [](const CandidateScore& a, const CandidateScore& b) {
+              // Identifiable effects first: the others cannot be told from a recalibration.
+              if (a.identifiable != b.identifiable) return a.identifiable;
+              return a.explained > b.explained;
+            });
+  const CandidateScore* chosen = nullptr;
+  for (const auto& s : scores)
+    if (s.identifiable && s.explained >= settings.choose_min_explained) {
+      chosen = &s;
+      break;
+    }
+  json ranking = json::array();
+  for (const auto& s : scores)
+    ranking.push_back({{"effect", s.effect},
+                       {"score", s.explained},
+                       {"identifiable", s.identifiable},
+                       {"value", s.best_value},
+                       {"evidence", s.evidence}});
+  const std::string chosen_name = chosen ? chosen->effect : "none";
+  say("chosen: " + chosen_name);
+
+  // ---- 4: the chosen effect added, recalibrated, predicting again ----
+  std::vector<TestEvaluation> after = before;
+  json cal_after = cal_before;
+  std::vector<std::string> effect_overrides;
+  if (chosen) {
+    const auto it = std::find_if(candidates.begin(), candidates.end(),
+                                 [&](const EffectCandidate& c) { return c.name == chosen->effect; });
+    effect_overrides = it->overrides(chosen->best_value);
+    CalibrationConfig cal2 = cal;
+    cal2.run = with_overrides(cal.run, effect_overrides);
+    cal_after = calibrate_stage(cal2, "calibrate-after");
+    const TestSimulator simulate_after =
+        dem_test_simulator(cal2.run, (dir / "calibrate-after" / "sample.h5").string());
+    after = evaluate_all(simulate_after, parameters_of(cal_after), effect_overrides);
+  }
+
+  json doc;
+  doc["format"] = "demcal.loop";
+  doc["version"] = 1;
+  doc["measured_set"] = set.name;
+  doc["manifest"] = manifest_path;
+  doc["targets"] = json::array();
+  for (const auto& t : targets.targets)
+    doc["targets"].push_back({{"property", t.property}, {"value", t.value}, {"sd", t.standard_deviation}});
+  doc["before"] = evaluations_json(before, false);
+  doc["after"] = evaluations_json(after, chosen != nullptr);
+  doc["diagnosis"] = {{"ranking", ranking},
+                      {"chosen", chosen_name},
+                      {"method", "held-out (leave one diagnose test out) share of NRMSE^2 "
+                                 "removed; effects changing E, q_peak and psi alike at every "
+                                 "confinement marked not identifiable"}};
+  doc["effect_overrides"] = effect_overrides;
+  doc["parameters_before"] = params_before;
+  doc["parameters_after"] = parameters_of(cal_after);
+  doc["predict_error_before"] = mean_nrmse_q(before, TestRole::kPredict);
+  doc["predict_error_after"] = mean_nrmse_q(after, TestRole::kPredict);
+  doc["dem_runs"] = dem_runs;
+  doc["wall_s"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  doc["provenance"] = {{"demcal_version", DEMCAL_VERSION},
+                       {"seed", cal.run.sample.seed},
+                       {"config", to_json(cal.run)}};
+  write_text_file((dir / "loop.json").string(), doc.dump(2) + "\n");
+  write_report(dir.string(), doc, before, after, max_strain, hooks.plots);
+  return doc;
+}
+
+}  // namespace workflows

@@ -1,0 +1,85 @@
+#pragma once
+// The loop with measured data (`demcal loop`): calibrate the paper's model on the `calibrate`
+// tests of a measured set, predict every test by DEM, diagnose the residual against candidate
+// effects (nested extensions of the law, off by default), add the chosen one, recalibrate and
+// predict again; report the errors before and after.
+//
+// Choices (see README):
+// - Targets come from the measured curves' macro properties (E50, nu, phi_peak, psi,
+//   q_residual), through the same extraction as the DEM's, so both sides are measured alike.
+// - Every DEM test runs on one sample prepared at the calibration confinement and
+//   re-equilibrated at the test's confinement: the tests differ by confinement only, so the
+//   residual's structure with confinement is the model's and not sample-to-sample scatter. The
+//   measured initial void ratios are reported beside the errors (they are not mapped onto DEM
+//   porosity: a DEM sample's porosity is not a sand's void ratio).
+// - A candidate is scored by its held-out error on the `diagnose` tests: its parameter is chosen
+//   on all diagnose tests but one and the error is measured on that one, in turn (leave one test
+//   out), as a fraction of the base model's error explained. An effect whose change of the
+//   response is the same at every diagnose confinement (the same factor on E and q_peak, the
+//   same shift of psi) is what a recalibration of the base parameters would also give: it is
+//   ranked but marked "not identifiable from these tests" and never chosen.
+#include <csignal>
+#include <functional>
+#include <map>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "workflows/calibration.hpp"
+#include "workflows/measured_data.hpp"
+
+namespace workflows {
+
+// One candidate effect: a config section switched on with `enabled`, one searched parameter.
+struct EffectCandidate {
+  std::string name;                  // the config section, e.g. "pressure_dependent_stiffness"
+  std::string parameter;             // the key searched, e.g. "exponent"
+  std::vector<double> values;        // the search grid, physical units of the key
+  std::vector<std::string> tied;     // keys of the section given the same value
+  std::vector<std::string> also;     // further overrides ("section.key=value")
+  // enabled=true, parameter=value, tied=value, also.
+  std::vector<std::string> overrides(double value) const;
+};
+
+// pressure_dependent_stiffness, twisting_resistance, platen_friction, contact_cohesion, with
+// grids scaled to the calibration confinement and the calibrated K^n.
+std::vector<EffectCandidate> default_candidates(double calibration_confinement_kPa,
+                                               double calibrated_kn_Pa);
+
+struct LoopSettings {
+  double choose_min_explained = 0.2;  // an effect must explain this share of held-out error
+  double identifiability_tol = 0.25;  // relative spread of the effect's change across tests
+  std::vector<EffectCandidate> candidates;  // empty: default_candidates()
+};
+
+// The calibrate config the loop uses when none is given (sizes for this machine).
+std::string default_loop_config_text();
+
+// Targets from the calibrate tests' curves (one confinement); throws naming the manifest when
+// there is no calibrate test or they are at several confinements.
+TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::string>& properties);
+
+// A DEM run of one test: `run` at `parameters` (name -> value), the confinement, extra config
+// overrides (an effect), on the sample at `sample_path`. Returns its curve and macro properties.
+struct SimulatedTest {
+  Curve curve;
+  std::map<std::string, double> macro;
+};
+using TestSimulator = std::function<SimulatedTest(const std::map<std::string, double>& parameters,
+                                                  double confinement_kPa,
+                                                  const std::vector<std::string>& overrides)>;
+TestSimulator dem_test_simulator(const RunConfig& run, const std::string& sample_path);
+
+struct LoopHooks {
+  bool quiet = false;
+  bool plots = true;
+  const volatile std::sig_atomic_t* stop_requested = nullptr;
+};
+
+// Runs the loop into DIR (DIR/loop.json, DIR/report/); returns loop.json's document.
+nlohmann::json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
+                        const LoopSettings& settings, const std::string& dir,
+                        const LoopHooks& hooks = {});
+
+}  // namespace workflows
