@@ -7,9 +7,16 @@
 //   dF_s = -k_s du_s,          |F_s| <= |F_n| tan(mu)                    (Coulomb cap)
 //   dM_r = -k_r dtheta_r,      k_r = beta_r k_s r^2,  |M_r| <= eta_r r |F_n|   (rolling cap)
 //
-// with r the mean radius of the pair. No twisting moment. At either cap the history is rescaled
-// onto the cap, so that unloading is elastic. Shear force and rolling moment are incremental and
-// are carried with the pair's rigid motion (objectivity), see carry_with_pair().
+// with r the mean radius of the pair. At either cap the history is rescaled onto the cap, so that
+// unloading is elastic. Shear force and rolling moment are incremental and are carried with the
+// pair's rigid motion (objectivity), see carry_with_pair().
+//
+// Optional extensions (LawExtensions, each off by default; off = the law above, bit for bit):
+//   pressure_dependent_stiffness: k_n(delta) = k_n0 (delta / (xi r))^e (e = 1/2: Hertz),
+//     F_n = k_n0 (xi r)^-e delta^(1+e) / (1+e); k_s = alpha k_n(delta), k_r = beta_r k_s r^2.
+//     The springs are incremental, so their energy |F|^2 / 2k changes when k does with no work
+//     done: that change is booked in the dissipated energy (signed), so the balance closes.
+//   platen_friction: the walls normal to axis 2 get their own friction angle (engine side).
 //
 // The law is data plus a pure function: ContactLaw holds the run's parameters, PairStiffness
 // the per-pair coefficients, ContactKinematics what the engine measured this step, ContactHistory
@@ -22,6 +29,8 @@
 #include <cmath>
 #include <experimental/simd>
 #include <numbers>
+#include <stdexcept>
+#include <algorithm>
 
 #include "dem/vec.hpp"
 
@@ -79,6 +88,17 @@ template <class T> VectorOf<T> zero_vector() { return VectorOf<T>{T(0), T(0), T(
 
 // ---- The law's data ---------------------------------------------------------------------------
 
+// Candidate effects beyond the paper's law; each is off by default.
+struct PressureDependentStiffness {
+  bool enabled = false;
+  double exponent = 0.5;                  // e in k_n = k_n0 (delta / (xi r))^e; 0.5 = Hertz
+  double reference_overlap_ratio = 1e-3;  // xi: overlap / r at which k_n = k_n0 [-]
+};
+struct LawExtensions {
+  PressureDependentStiffness pressure_dependent_stiffness;
+  bool any() const { return pressure_dependent_stiffness.enabled; }
+};
+
 // Local parameters of one material, as in the paper's Table B.
 struct Material {
   double kn_Pa = 9.6e8;          // K^n, normal stiffness per unit radius [Pa]
@@ -87,6 +107,7 @@ struct Material {
   double beta_r = 0.12;          // k_r / (k_s r^2) [-]
   double eta_r = 1.0;            // rolling cap: |M| <= eta_r r |F_n| [-]
   double density_kg_m3 = 2650.0; // grain density [kg/m^3]
+  LawExtensions extensions;      // all off: the paper's law
 };
 
 // Per-pair coefficients, computed once from the two spheres.
@@ -96,6 +117,7 @@ template <class T> struct PairStiffnessOf {
   T kr = T(0);           // [N m/rad]
   T tan_mu = T(0);       // Coulomb coefficient [-]
   T roll_cap_arm = T(0); // eta_r * r [m]: the rolling cap is roll_cap_arm * |F_n|
+  T radius_m = T(0);     // r: mean radius (pair) or sphere radius (wall) [m]
 };
 using PairStiffness = PairStiffnessOf<double>;
 
@@ -106,6 +128,7 @@ template <class T> struct ContactKinematicsOf {
   VectorOf<T> tangential_velocity;  // (v_B - v_A) at the contact point, tangential part [m/s]
   VectorOf<T> rolling_velocity;     // (w_B - w_A), tangential part [rad/s]
   T spin_rad_s = T(0);              // mean spin of the pair about the normal, (w_A + w_B)/2 . n
+  T twist_velocity_rad_s = T(0);    // relative spin about the normal, (w_B - w_A) . n [rad/s]
 };
 using ContactKinematics = ContactKinematicsOf<double>;
 
@@ -114,6 +137,10 @@ template <class T> struct ContactHistoryOf {
   VectorOf<T> shear_force = zero_vector<T>();     // on B [N]
   VectorOf<T> rolling_moment = zero_vector<T>();  // on B [N m]
   VectorOf<T> normal = zero_vector<T>();          // contact normal at the last step; zero = new
+  // Used by the extensions only (the engine's base path neither reads nor writes them):
+  T twist_moment = T(0);     // about the normal, on B [N m] (twisting_resistance)
+  T stiffness_scale = T(0);  // k / k_0 the springs had at the last step; 0 = new
+  T bond = T(0);             // 1: cemented bond intact (contact_cohesion); 0: none or broken
 };
 using ContactHistory = ContactHistoryOf<double>;
 
@@ -137,9 +164,12 @@ class ContactLaw {
   explicit ContactLaw(const Material& m)
       : material_(m),
         tan_mu_(std::tan(m.mu_deg * std::numbers::pi / 180.0)),
-        kn_same_material_Pa_(combine_stiffness(1.0, m.kn_Pa, m.kn_Pa)) {}
+        kn_same_material_Pa_(combine_stiffness(1.0, m.kn_Pa, m.kn_Pa)) {
+    check(m.extensions);
+  }
 
   const Material& material() const { return material_; }
+  const LawExtensions& extensions() const { return material_.extensions; }
   void set_friction_deg(double mu_deg) {
     material_.mu_deg = mu_deg;
     tan_mu_ = std::tan(mu_deg * std::numbers::pi / 180.0);
@@ -158,7 +188,7 @@ class ContactLaw {
   PairStiffness wall(double radius_m, double wall_friction_tan) const {
     return wall_of<double>(radius_m, wall_friction_tan);
   }
-  PairStiffnessOf<Pack> wall(const Pack& radius_m, double wall_friction_tan) const {
+  PairStiffnessOf<Pack> wall(const Pack& radius_m, const Pack& wall_friction_tan) const {
     return wall_of<Pack>(radius_m, wall_friction_tan);
   }
 
@@ -174,14 +204,33 @@ class ContactLaw {
     return evaluate_of<Pack>(k, kin, dt_s, history);
   }
 
+  // k(delta) / k_0 of the springs at this overlap: 1 for the linear law.
+  template <class T> T stiffness_scale(const PairStiffnessOf<T>& k, const T& overlap_m) const;
+  // |F_n| (signed: < 0 only for a bonded contact in tension) [N].
+  template <class T>
+  T normal_force_N(const PairStiffnessOf<T>& k, const T& overlap_m,
+                   const ContactHistoryOf<T>& h) const;
+  // Elastic energy stored in a contact [J], extensions included.
+  template <class T>
+  T elastic_energy_J(const PairStiffnessOf<T>& k, const T& overlap_m,
+                     const ContactHistoryOf<T>& h) const;
+  double elastic_energy_J(const PairStiffness& k, double overlap_m, const ContactHistory& h) const {
+    return elastic_energy_J<double>(k, overlap_m, h);
+  }
+  // Largest k / k_0 a contact can reach with overlaps up to `max_overlap_ratio` r, for the
+  // critical time step.
+  double max_stiffness_scale(double max_overlap_ratio) const;
+
  private:
+  static void check(const LawExtensions& x);
   template <class T> PairStiffnessOf<T> pair_of(const T& radius_a_m, const T& radius_b_m) const {
     const T r = 0.5 * (radius_a_m + radius_b_m);
     return with_radius<T>(r, r * kn_same_material_Pa_);
   }
-  template <class T> PairStiffnessOf<T> wall_of(const T& radius_m, double wall_friction_tan) const {
+  template <class T>
+  PairStiffnessOf<T> wall_of(const T& radius_m, const T& wall_friction_tan) const {
     PairStiffnessOf<T> s = with_radius<T>(radius_m, radius_m * kn_same_material_Pa_);
-    s.tan_mu = T(wall_friction_tan);
+    s.tan_mu = wall_friction_tan;
     s.kr = T(0);  // walls carry no rolling moment
     s.roll_cap_arm = T(0);
     return s;
@@ -193,6 +242,7 @@ class ContactLaw {
     s.kr = material_.beta_r * s.ks * r * r;
     s.tan_mu = T(tan_mu_);
     s.roll_cap_arm = material_.eta_r * r;
+    s.radius_m = r;
     return s;
   }
   template <class T>
@@ -243,12 +293,58 @@ T cap_spring(VectorOf<T>& spring, const T& before2, const T& cap, const T& stiff
                 T(0));
 }
 
+// The springs' energy at the reference stiffness k_0, to be divided by the stiffness scale.
+template <class T> T spring_energy_at_reference_J(const PairStiffnessOf<T>& k, const ContactHistoryOf<T>& h) {
+  const T safe_ks = select(k.ks > T(0), k.ks, T(1)), safe_kr = select(k.kr > T(0), k.kr, T(1));
+  return select(k.ks > T(0), T(0.5) * squared_norm(h.shear_force) / safe_ks, T(0)) +
+         select(k.kr > T(0), T(0.5) * squared_norm(h.rolling_moment) / safe_kr, T(0));
+}
+
 template <class T>
-ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k,
+T ContactLaw::stiffness_scale(const PairStiffnessOf<T>& k, const T& overlap_m) const {
+  using std::max;
+  using std::pow;
+  const PressureDependentStiffness& p = material_.extensions.pressure_dependent_stiffness;
+  if (!p.enabled) return T(1);
+  return pow(max(overlap_m, T(0)) / (p.reference_overlap_ratio * k.radius_m), T(p.exponent));
+}
+
+template <class T>
+T ContactLaw::normal_force_N(const PairStiffnessOf<T>& k, const T& overlap_m,
+                             const ContactHistoryOf<T>&) const {
+  const PressureDependentStiffness& p = material_.extensions.pressure_dependent_stiffness;
+  if (!p.enabled) return k.kn * overlap_m;
+  // F_n = integral of k_n(delta) = k_n(delta) delta / (1 + e).
+  return (k.kn * stiffness_scale<T>(k, overlap_m)) * overlap_m / (1.0 + p.exponent);
+}
+
+template <class T>
+ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
                                            const ContactKinematicsOf<T>& kin, double dt_s,
                                            ContactHistoryOf<T>& h) const {
+  const LawExtensions& x = material_.extensions;
   ContactResultOf<T> out;
-  const T fn = k.kn * kin.overlap_m;
+  // The extensions change the stiffnesses of this step; k_ref stays the linear law's.
+  PairStiffnessOf<T> k = k_ref;
+  T stiffness_change_J = T(0);
+  if (x.pressure_dependent_stiffness.enabled) {
+    const T scale = stiffness_scale<T>(k_ref, kin.overlap_m);
+    k.kn = k_ref.kn * scale;
+    k.ks = k_ref.ks * scale;
+    k.kr = k_ref.kr * scale;
+    // The springs keep their forces while k changes: their energy |F|^2/2k changes by this,
+    // with no work done, and the change is booked as dissipated (see the header).
+    const T old_scale = h.stiffness_scale;
+    const MaskOf<T> both = old_scale > T(0) && scale > T(0);
+    const T safe_old = select(both, old_scale, T(1)), safe_new = select(both, scale, T(1));
+    stiffness_change_J = select(both, spring_energy_at_reference_J<T>(k_ref, h) *
+                                          (T(1) / safe_old - T(1) / safe_new),
+                                T(0));
+    h.stiffness_scale = scale;
+  }
+  const T fn = x.pressure_dependent_stiffness.enabled
+                   ? k.kn * kin.overlap_m / (1.0 + x.pressure_dependent_stiffness.exponent)
+                   : k.kn * kin.overlap_m;
   out.normal_force = fn;
   // The springs of an existing contact turn with the pair; a new one (zero normal) has none.
   const MaskOf<T> existing = squared_norm(h.normal) > T(0);
@@ -257,6 +353,8 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k,
       select(existing, carry_with_pair<T>(h.shear_force, rotation, kin.normal), h.shear_force);
   h.rolling_moment = select(
       existing, carry_with_pair<T>(h.rolling_moment, rotation, kin.normal), h.rolling_moment);
+  // Carrying keeps the magnitudes, so the stiffness change can be booked before or after it.
+  out.dissipated_J += stiffness_change_J;
 
   const T shear_before2 = squared_norm(h.shear_force);
   h.shear_force -= (k.ks * dt_s) * kin.tangential_velocity;
@@ -284,6 +382,39 @@ T elastic_energy_J(const PairStiffnessOf<T>& k, const T& overlap_m, const Contac
 }
 inline double elastic_energy_J(const PairStiffness& k, double overlap_m, const ContactHistory& h) {
   return elastic_energy_J<double>(k, overlap_m, h);
+}
+
+template <class T>
+T ContactLaw::elastic_energy_J(const PairStiffnessOf<T>& k, const T& overlap_m,
+                               const ContactHistoryOf<T>& h) const {
+  const LawExtensions& x = material_.extensions;
+  if (!x.any()) return dem::elastic_energy_J<T>(k, overlap_m, h);
+  T normal = T(0.5) * k.kn * overlap_m * overlap_m;
+  T springs = spring_energy_at_reference_J<T>(k, h);
+  if (x.pressure_dependent_stiffness.enabled) {
+    // Normal: integral of F_n = F_n delta / (2 + e). Springs: |F|^2 / 2k with the k they had.
+    normal = normal_force_N<T>(k, overlap_m, h) * overlap_m /
+             (2.0 + x.pressure_dependent_stiffness.exponent);
+    springs = springs / select(h.stiffness_scale > T(0), h.stiffness_scale, T(1));
+  }
+  return normal + springs;
+}
+
+inline void ContactLaw::check(const LawExtensions& x) {
+  const PressureDependentStiffness& p = x.pressure_dependent_stiffness;
+  if (p.enabled && !(p.exponent >= 0 && p.exponent <= 2 && p.reference_overlap_ratio > 0 &&
+                     p.reference_overlap_ratio <= 1))
+    throw std::invalid_argument(
+        "pressure_dependent_stiffness: exponent must be in [0, 2] and reference_overlap_ratio "
+        "in (0, 1]");
+}
+
+inline double ContactLaw::max_stiffness_scale(double max_overlap_ratio) const {
+  const PressureDependentStiffness& p = material_.extensions.pressure_dependent_stiffness;
+  if (!p.enabled) return 1.0;
+  // k_n grows with the overlap (e >= 0): its largest value is at the overlap bound. Pairs of
+  // unequal spheres reach less (the bound is on the smaller radius, xi on the mean one).
+  return std::max(1.0, std::pow(max_overlap_ratio / p.reference_overlap_ratio, p.exponent));
 }
 
 }  // namespace dem

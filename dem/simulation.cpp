@@ -32,7 +32,9 @@ ContactKinematicsOf<T> contact_kinematics(const VectorOf<T>& n, const T& overlap
   const VectorOf<T> v_rel = (vb - lb * cross(wb, n)) - (va + la * cross(wa, n));
   k.tangential_velocity = v_rel - dot(v_rel, n) * n;
   const VectorOf<T> w_rel = wb - wa;
-  k.rolling_velocity = w_rel - dot(w_rel, n) * n;
+  const T twist = dot(w_rel, n);
+  k.rolling_velocity = w_rel - twist * n;
+  k.twist_velocity_rad_s = twist;
   k.spin_rad_s = 0.5 * dot(wa + wb, n);
   return k;
 }
@@ -146,22 +148,42 @@ Pack gather(const double* v, const LaneIndex& index) {
   return Pack([&](auto lane) { return v[index[lane]]; });
 }
 
-// A contact's history is 9 doubles: shear force, rolling moment, normal.
-static_assert(sizeof(ContactHistory) == 9 * sizeof(double));
+// A contact's history is 12 doubles: shear force, rolling moment, normal (the base law's 9),
+// then twist moment, stiffness scale and bond (the extensions'). The base law moves only the
+// first 9, so the extensions cost it no bandwidth but the larger stride.
+static_assert(sizeof(ContactHistory) == 12 * sizeof(double));
+constexpr int kBaseHistoryFields = 9, kHistoryFields = 12;
 RecordPointers history_records(ContactHistory* h, const LaneIndex& index) {
   RecordPointers record;
   for (int l = 0; l < kLanes; ++l) record[l] = reinterpret_cast<double*>(&h[index[l]]);
   return record;
 }
+template <bool Extended>
 ContactHistoryOf<Pack> gather(ContactHistory* h, const LaneIndex& index) {
-  const Fields<9> f = load_records<9>(history_records(h, index));
-  return {{f[0], f[1], f[2]}, {f[3], f[4], f[5]}, {f[6], f[7], f[8]}};
+  constexpr int N = Extended ? kHistoryFields : kBaseHistoryFields;
+  const Fields<N> f = load_records<N>(history_records(h, index));
+  ContactHistoryOf<Pack> out{{f[0], f[1], f[2]}, {f[3], f[4], f[5]}, {f[6], f[7], f[8]}};
+  if constexpr (Extended) {
+    out.twist_moment = f[9];
+    out.stiffness_scale = f[10];
+    out.bond = f[11];
+  }
+  return out;
 }
+template <bool Extended>
 void scatter(const ContactHistoryOf<Pack>& in, ContactHistory* h, const LaneIndex& index) {
-  const Fields<9> f = {in.shear_force.x,    in.shear_force.y,    in.shear_force.z,
-                       in.rolling_moment.x, in.rolling_moment.y, in.rolling_moment.z,
-                       in.normal.x,         in.normal.y,         in.normal.z};
-  store_records<9>(f, history_records(h, index));
+  if constexpr (Extended) {
+    const Fields<kHistoryFields> f = {
+        in.shear_force.x,    in.shear_force.y,    in.shear_force.z, in.rolling_moment.x,
+        in.rolling_moment.y, in.rolling_moment.z, in.normal.x,      in.normal.y,
+        in.normal.z,         in.twist_moment,     in.stiffness_scale, in.bond};
+    store_records<kHistoryFields>(f, history_records(h, index));
+  } else {
+    const Fields<kBaseHistoryFields> f = {in.shear_force.x,    in.shear_force.y,    in.shear_force.z,
+                                          in.rolling_moment.x, in.rolling_moment.y, in.rolling_moment.z,
+                                          in.normal.x,         in.normal.y,         in.normal.z};
+    store_records<kBaseHistoryFields>(f, history_records(h, index));
+  }
 }
 // Writes force, torque and dissipated energy to each lane's contribution.
 void scatter(const PackVec3& force, const PackVec3& torque, const Pack& dissipated_J,
@@ -219,7 +241,12 @@ double Simulation::critical_time_step_s() const {
     r_max = std::max(r_max, particles_.radius[i]);
     m_min = std::min(m_min, particles_.mass[i]);
   }
-  const PairStiffness k = law_.pair(r_max, r_max);
+  PairStiffness k = law_.pair(r_max, r_max);
+  // With a stiffness growing with the overlap, the stiffest it gets before the overlap bound.
+  const double scale = law_.max_stiffness_scale(settings_.max_overlap_ratio);
+  k.kn *= scale;
+  k.ks *= scale;
+  k.kr *= scale;
   const double k_rot = 2.5 * (k.ks + k.kr / (r_max * r_max));
   const double k_max = std::max({k.kn, k.ks + k_rot, k_rot});
   return std::sqrt(m_min / k_max);
@@ -300,7 +327,16 @@ void Simulation::step() {
   time_s_ += dt_;
 }
 
-[[gnu::flatten]] void Simulation::compute_contact_forces() {
+void Simulation::compute_contact_forces() {
+  // One uniform branch per step: the base law's loop carries none of the extensions' work.
+  if (law_.extensions().any()) {
+    compute_contact_forces_of<true>();
+  } else {
+    compute_contact_forces_of<false>();
+  }
+}
+
+template <bool Extended> [[gnu::flatten]] void Simulation::compute_contact_forces_of() {
   const Vec3* x = particles_.position.data();
   const Vec3* v = particles_.velocity.data();
   const Vec3* w = particles_.angular_velocity.data();
@@ -325,7 +361,9 @@ void Simulation::step() {
   // Each wall as the body "b" of its contacts: normal from the sphere to the wall (-inward), and
   // velocity.
   std::array<Vec3, 6> wall_normal, wall_velocity;
+  std::array<double, 6> wall_friction;  // tan of each wall's friction angle
   for (int k = 0; k < 6; ++k) {
+    wall_friction[k] = wall_tan;
     wall_normal[k] = wall_velocity[k] = Vec3::Zero();
     wall_normal[k][box.walls[k].axis] = -box.walls[k].inward_sign();
     wall_velocity[k][box.walls[k].axis] = box.walls[k].velocity_m_s;
@@ -356,7 +394,10 @@ void Simulation::step() {
       const PackVec3 d = gather(x, b) - gather(x, a);
       const Pack r_a = gather(r, a), r_b = gather(r, b);
       const Pack dist2 = squared_norm(d), reach = r_a + r_b;
-      const Pack::mask_type touching = dist2 < reach * reach;
+      ContactHistoryOf<Pack> h = gather<Extended>(hist, q);
+      const Pack::mask_type geometric = dist2 < reach * reach;
+      // A bonded pair stays in contact (in tension) until its bond breaks.
+      const Pack::mask_type touching = Extended ? geometric || h.bond > 0.0 : geometric;
       const Pack dist = std::experimental::sqrt(dist2);
       const PackVec3 n = (1.0 / dist) * d;
       const Pack overlap = select(touching, reach - dist, Pack(0.0));
@@ -368,21 +409,36 @@ void Simulation::step() {
           n, overlap, gather(v, a), gather(w, a), la, gather(v, b), gather(w, b), lb);
       kin.tangential_velocity = select(touching, kin.tangential_velocity, zero_vector<Pack>());
       kin.rolling_velocity = select(touching, kin.rolling_velocity, zero_vector<Pack>());
-      ContactHistoryOf<Pack> h = gather(hist, q);
+      if constexpr (Extended) kin.twist_velocity_rad_s = select(touching, kin.twist_velocity_rad_s, Pack(0.0));
       const PairStiffnessOf<Pack> stiffness = law.pair(r_a, r_b);
-      const Pack released = select(squared_norm(h.normal) > 0.0,
-                                   elastic_energy_J(stiffness, Pack(0.0), h), Pack(0.0));
+      Pack released;
+      if constexpr (Extended) {
+        released = select(squared_norm(h.normal) > 0.0, law.elastic_energy_J(stiffness, Pack(0.0), h),
+                          Pack(0.0));
+      } else {
+        released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
+                          Pack(0.0));
+      }
       const ContactResultOf<Pack> res = law.evaluate(stiffness, kin, dt, h);
-      h.shear_force = select(touching, h.shear_force, zero_vector<Pack>());
-      h.rolling_moment = select(touching, h.rolling_moment, zero_vector<Pack>());
-      h.normal = select(touching, h.normal, zero_vector<Pack>());
+      // Springs survive while the pair touches (or, bonded, holds together).
+      const Pack::mask_type kept = Extended ? geometric || h.bond > 0.0 : touching;
+      h.shear_force = select(kept, h.shear_force, zero_vector<Pack>());
+      h.rolling_moment = select(kept, h.rolling_moment, zero_vector<Pack>());
+      h.normal = select(kept, h.normal, zero_vector<Pack>());
+      if constexpr (Extended) {
+        h.twist_moment = select(kept, h.twist_moment, Pack(0.0));
+        h.stiffness_scale = select(kept, h.stiffness_scale, Pack(0.0));
+        h.bond = select(kept, h.bond, Pack(0.0));
+      }
       const PackVec3 force_b = select(touching, res.force_on_b, zero_vector<Pack>());
       // Torques: the shear force acts at the contact point; the rolling moment directly.
       const PackVec3 arm_moment = cross(n, h.shear_force);
-      const PackVec3 torque_a = -(la * arm_moment) - h.rolling_moment;
-      const PackVec3 torque_b = h.rolling_moment - lb * arm_moment;
+      PackVec3 moment_b = h.rolling_moment;
+      if constexpr (Extended) moment_b += h.twist_moment * n;  // twisting: along the normal
+      const PackVec3 torque_a = -(la * arm_moment) - moment_b;
+      const PackVec3 torque_b = moment_b - lb * arm_moment;
       const Pack half_dissipated = 0.5 * select(touching, res.dissipated_J, released);
-      scatter(h, hist, q);
+      scatter<Extended>(h, hist, q);
       scatter(-force_b, torque_a, half_dissipated, to, slot_a);
       scatter(force_b, torque_b, half_dissipated, to, slot_b);
     }
@@ -406,19 +462,32 @@ void Simulation::step() {
           n, overlap, gather(v, i), gather(w, i), la, gather(wall_velocity.data(), wall),
           zero_vector<Pack>(), 0.0);
       kin.tangential_velocity = select(touching, kin.tangential_velocity, zero_vector<Pack>());
-      ContactHistoryOf<Pack> h = gather(wall_hist, e);
-      const PairStiffnessOf<Pack> stiffness = law.wall(radius, wall_tan);
-      const Pack released = select(squared_norm(h.normal) > 0.0,
-                                   elastic_energy_J(stiffness, Pack(0.0), h), Pack(0.0));
+      ContactHistoryOf<Pack> h = gather<Extended>(wall_hist, e);
+      const PairStiffnessOf<Pack> stiffness =
+          law.wall(radius, Extended ? gather(wall_friction.data(), wall) : Pack(wall_tan));
+      Pack released;
+      if constexpr (Extended) {
+        released = select(squared_norm(h.normal) > 0.0, law.elastic_energy_J(stiffness, Pack(0.0), h),
+                          Pack(0.0));
+      } else {
+        released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
+                          Pack(0.0));
+      }
       const ContactResultOf<Pack> res = law.evaluate(stiffness, kin, dt, h);
       h.shear_force = select(touching, h.shear_force, zero_vector<Pack>());
       h.rolling_moment = select(touching, h.rolling_moment, zero_vector<Pack>());
       h.normal = select(touching, h.normal, zero_vector<Pack>());
+      if constexpr (Extended) {
+        h.twist_moment = select(touching, h.twist_moment, Pack(0.0));
+        h.stiffness_scale = select(touching, h.stiffness_scale, Pack(0.0));
+        h.bond = Pack(0.0);  // walls are not cemented
+      }
       const PackVec3 force = select(touching, res.force_on_b, zero_vector<Pack>());
       const PackVec3 torque = -(la * cross(n, h.shear_force));
-      scatter(h, wall_hist, e);
+      scatter<Extended>(h, wall_hist, e);
       scatter(-force, torque, select(touching, res.dissipated_J, released), to_wall_particle, e);
-      const Pack kn = select(touching, stiffness.kn, Pack(0.0));
+      // The servo's stiffness: the tangent k_n of this step.
+      const Pack kn = select(touching, stiffness.kn * law.stiffness_scale(stiffness, overlap), Pack(0.0));
       for (int l = 0; l < kLanes; ++l) wall_kn[e[l]] = kn[l];
     }
     worst = std::experimental::hmax(worst_lane);
@@ -558,8 +627,8 @@ double elastic_energy_J(const Simulation& sim) {
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
     if (g.overlap_m <= 0) continue;
-    e += elastic_energy_J(sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]), g.overlap_m,
-                          pl.history[q]);
+    e += sim.law().elastic_energy_J(sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]),
+                                    g.overlap_m, pl.history[q]);
   }
   const WallContactList& wl = sim.wall_contacts();
   for (std::size_t k = 0; k < wl.size(); ++k) {
@@ -568,8 +637,8 @@ double elastic_energy_J(const Simulation& sim) {
     const double overlap =
         p.radius[i] - w.inward_sign() * (p.position[i][w.axis] - w.position_m);
     if (overlap <= 0) continue;
-    e += elastic_energy_J(sim.law().wall(p.radius[i], sim.walls().friction_tan), overlap,
-                          wl.history[k]);
+    e += sim.law().elastic_energy_J(sim.law().wall(p.radius[i], sim.walls().friction_tan),
+                                    overlap, wl.history[k]);
   }
   return e;
 }
@@ -615,7 +684,8 @@ double unbalanced_force_ratio(const Simulation& sim) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
     if (g.overlap_m <= 0) continue;
     const PairStiffness k = sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]);
-    contact += (k.kn * g.overlap_m * g.normal + pl.history[q].shear_force).norm();
+    const double fn = sim.law().normal_force_N(k, g.overlap_m, pl.history[q]);
+    contact += (fn * g.normal + pl.history[q].shear_force).norm();
     ++contacts;
   }
   if (contacts == 0 || contact == 0) return 1.0;
@@ -630,7 +700,8 @@ Eigen::Matrix3d love_weber_stress_Pa(const Simulation& sim) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
     if (g.overlap_m <= 0) continue;
     const PairStiffness k = sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]);
-    const Vec3 f = k.kn * g.overlap_m * g.normal + pl.history[q].shear_force;
+    const Vec3 f = sim.law().normal_force_N(k, g.overlap_m, pl.history[q]) * g.normal +
+                   pl.history[q].shear_force;
     s += f * (g.distance_m * g.normal).transpose();
   }
   // Wall contacts: force on the wall times the branch from the sphere centre to the contact.
@@ -643,7 +714,7 @@ Eigen::Matrix3d love_weber_stress_Pa(const Simulation& sim) {
     Vec3 n = Vec3::Zero();
     n[w.axis] = -w.inward_sign();
     const PairStiffness k = sim.law().wall(p.radius[i], sim.walls().friction_tan);
-    const Vec3 f = k.kn * overlap * n + wl.history[e].shear_force;
+    const Vec3 f = sim.law().normal_force_N(k, overlap, wl.history[e]) * n + wl.history[e].shear_force;
     s += f * ((p.radius[i] - 0.5 * overlap) * n).transpose();
   }
   return s / sim.walls().volume_m3();

@@ -94,6 +94,7 @@ class Simulation {
  private:
   void rebuild_lists();
   void compute_contact_forces();
+  template <bool Extended> void compute_contact_forces_of();
   void integrate_particles();
   void update_walls();
   void check_time_step() const;

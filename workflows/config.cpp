@@ -17,7 +17,7 @@ using Table = toml::basic_value<toml::discard_comments, std::map, std::vector>;
 
 // One config key: where it lives in RunConfig and its allowed range.
 struct Key {
-  std::variant<double*, std::int64_t*, std::uint64_t*, int*, std::string*> target;
+  std::variant<double*, std::int64_t*, std::uint64_t*, int*, bool*, std::string*> target;
   double low = -std::numeric_limits<double>::infinity();
   double high = std::numeric_limits<double>::infinity();
   bool low_open = false, high_open = false;
@@ -67,6 +67,13 @@ Registry registry(RunConfig& c) {
   e["skin_factor"] = {&c.engine.skin_factor, 0, 2, true, false};
   e["max_overlap_ratio"] = {&c.engine.max_overlap_ratio, 0, 1, true, false};
   e["threads"] = {&c.threads, 0, 1024};
+  // The law's optional extensions (dem::LawExtensions), each off by default.
+  dem::LawExtensions& x = c.material.extensions;
+  auto& pds = r["pressure_dependent_stiffness"];
+  pds["enabled"] = {&x.pressure_dependent_stiffness.enabled};
+  pds["exponent"] = {&x.pressure_dependent_stiffness.exponent, 0, 2};
+  pds["reference_overlap_ratio"] = {&x.pressure_dependent_stiffness.reference_overlap_ratio, 0, 1,
+                                    true, false};
   auto& o = r["output"];
   o["vtk_every_strain"] = {&c.output.vtk_every_strain, 0, 0.5};
   o["checkpoint_every_strain"] = {&c.output.checkpoint_every_strain, 0, 0.5};
@@ -85,6 +92,9 @@ void assign(const Key& key, const Table& value, const std::string& name) {
         if constexpr (std::is_same_v<T, std::string>) {
           if (!value.is_string()) throw ConfigError(name + " must be a string");
           *target = value.as_string().str;
+        } else if constexpr (std::is_same_v<T, bool>) {
+          if (!value.is_boolean()) throw ConfigError(name + " must be true or false");
+          *target = value.as_boolean();
         } else {
           double x;
           if (value.is_integer()) {

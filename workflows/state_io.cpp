@@ -28,6 +28,25 @@ std::vector<dem::Vec3> unflatten(const std::vector<double>& f, std::size_t expec
 }
 
 template <class List, class Get>
+std::vector<double> history_scalar(const List& list, Get get) {
+  std::vector<double> v(list.history.size());
+  for (std::size_t k = 0; k < v.size(); ++k) v[k] = get(list.history[k]);
+  return v;
+}
+
+// A per-contact scalar written by format 2; zeros when reading a format-1 file.
+std::vector<double> optional_scalar(const H5File& f, const std::string& dataset, std::size_t expected) {
+  if (!f.exists(dataset)) return std::vector<double>(expected, 0.0);
+  std::vector<double> v = f.read_doubles(dataset);
+  if (v.size() != expected)
+    throw std::runtime_error(f.path() + ": dataset " + dataset + " has " + std::to_string(v.size()) +
+                             " values, expected " + std::to_string(expected));
+  for (double x : v)
+    if (!std::isfinite(x)) throw std::runtime_error(f.path() + ": dataset " + dataset + " is not finite");
+  return v;
+}
+
+template <class List, class Get>
 std::vector<double> history_field(const List& list, Get get) {
   std::vector<dem::Vec3> v(list.history.size());
   for (std::size_t k = 0; k < v.size(); ++k) v[k] = get(list.history[k]);
@@ -62,6 +81,9 @@ void write_state(H5File& f, const std::string& g, const dem::Simulation& sim) {
   f.write(g + "/contacts/shear_force_N", history_field(pl, [](auto& h) { return h.shear_force; }), 3);
   f.write(g + "/contacts/rolling_moment_Nm", history_field(pl, [](auto& h) { return h.rolling_moment; }), 3);
   f.write(g + "/contacts/normal", history_field(pl, [](auto& h) { return h.normal; }), 3);
+  f.write(g + "/contacts/twist_moment_Nm", history_scalar(pl, [](auto& h) { return h.twist_moment; }));
+  f.write(g + "/contacts/stiffness_scale", history_scalar(pl, [](auto& h) { return h.stiffness_scale; }));
+  f.write(g + "/contacts/bond", history_scalar(pl, [](auto& h) { return h.bond; }));
 
   const dem::WallContactList& wl = sim.wall_contacts();
   std::vector<std::int64_t> pw(2 * wl.size());
@@ -72,6 +94,7 @@ void write_state(H5File& f, const std::string& g, const dem::Simulation& sim) {
   f.write(g + "/wall_contacts/particle_wall", pw, 2);
   f.write(g + "/wall_contacts/shear_force_N", history_field(wl, [](auto& h) { return h.shear_force; }), 3);
   f.write(g + "/wall_contacts/normal", history_field(wl, [](auto& h) { return h.normal; }), 3);
+  f.write(g + "/wall_contacts/stiffness_scale", history_scalar(wl, [](auto& h) { return h.stiffness_scale; }));
 
   std::vector<double> walls;
   for (const dem::Wall& w : sim.walls().walls) {
@@ -90,9 +113,10 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
     throw std::runtime_error(f.path() + ": no complete state in group " + g +
                              " (not a demcal file, or written only in part)");
   const double version = f.number_attribute(g, "format_version");
-  if (version != kStateFormatVersion)
+  // Format 1 lacks the extensions' history (twist, stiffness scale, bond): read as zeros.
+  if (version != kStateFormatVersion && version != 1)
     throw std::runtime_error(f.path() + ": state format version " + std::to_string(version) +
-                             ", this demcal reads " + std::to_string(kStateFormatVersion));
+                             ", this demcal reads 1 to " + std::to_string(kStateFormatVersion));
   const std::vector<double> radius = f.read_doubles(g + "/particles/radius_m");
   const std::size_t n = radius.size();
   dem::Particles p;
@@ -162,6 +186,9 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
   const auto fs = unflatten(f.read_doubles(g + "/contacts/shear_force_N"), pairs, "shear_force", f.path());
   const auto mr = unflatten(f.read_doubles(g + "/contacts/rolling_moment_Nm"), pairs, "rolling_moment", f.path());
   const auto nn = unflatten(f.read_doubles(g + "/contacts/normal"), pairs, "normal", f.path());
+  const auto twist = optional_scalar(f, g + "/contacts/twist_moment_Nm", pairs);
+  const auto scale = optional_scalar(f, g + "/contacts/stiffness_scale", pairs);
+  const auto bond = optional_scalar(f, g + "/contacts/bond", pairs);
   pl.first.assign(n + 1, 0);
   for (std::size_t q = 0; q < pairs; ++q) {
     if (ab[2 * q] < 0 || ab[2 * q] >= std::int64_t(n) || ab[2 * q + 1] <= ab[2 * q] ||
@@ -169,7 +196,14 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
       throw std::runtime_error(f.path() + ": contact " + std::to_string(q) + " is malformed");
     pl.a.push_back(std::int32_t(ab[2 * q]));
     pl.b.push_back(std::int32_t(ab[2 * q + 1]));
-    pl.history.push_back({fs[q], mr[q], nn[q]});
+    dem::ContactHistory h;
+    h.shear_force = fs[q];
+    h.rolling_moment = mr[q];
+    h.normal = nn[q];
+    h.twist_moment = twist[q];
+    h.stiffness_scale = scale[q];
+    h.bond = bond[q];
+    pl.history.push_back(h);
     ++pl.first[ab[2 * q] + 1];
   }
   for (std::size_t i = 0; i < n; ++i) pl.first[i + 1] += pl.first[i];
@@ -179,13 +213,18 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
   const std::size_t entries = pw.size() / 2;
   const auto wfs = unflatten(f.read_doubles(g + "/wall_contacts/shear_force_N"), entries, "wall shear", f.path());
   const auto wn = unflatten(f.read_doubles(g + "/wall_contacts/normal"), entries, "wall normal", f.path());
+  const auto wscale = optional_scalar(f, g + "/wall_contacts/stiffness_scale", entries);
   wl.first.assign(n + 1, 0);
   for (std::size_t e = 0; e < entries; ++e) {
     if (pw[2 * e] < 0 || pw[2 * e] >= std::int64_t(n) || pw[2 * e + 1] < 0 || pw[2 * e + 1] > 5)
       throw std::runtime_error(f.path() + ": wall contact " + std::to_string(e) + " is malformed");
     wl.particle.push_back(std::int32_t(pw[2 * e]));
     wl.wall.push_back(std::int8_t(pw[2 * e + 1]));
-    wl.history.push_back({wfs[e], dem::Vec3::Zero(), wn[e]});
+    dem::ContactHistory h;
+    h.shear_force = wfs[e];
+    h.normal = wn[e];
+    h.stiffness_scale = wscale[e];
+    wl.history.push_back(h);
     ++wl.first[pw[2 * e] + 1];
   }
   for (std::size_t i = 0; i < n; ++i) wl.first[i + 1] += wl.first[i];

@@ -9,7 +9,7 @@
 
 namespace workflows {
 
-constexpr int kStateFormatVersion = 1;
+constexpr int kStateFormatVersion = 2;  // 2: extensions history (1 still read)
 
 void write_state(H5File& file, const std::string& group, const dem::Simulation& sim);
 // Rebuilds a simulation with `config`'s material and engine settings from a saved state.

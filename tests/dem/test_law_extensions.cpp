@@ -1,0 +1,202 @@
+// The law's optional extensions (dem::LawExtensions) on two spheres and small runs: each against
+// its formula, off = the base law bit for bit, and the energy balance with each one on.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <numbers>
+#include <string>
+#include <vector>
+
+#include "dem/contact_law.hpp"
+#include "dem/packing.hpp"
+#include "dem/simulation.hpp"
+#include "dem_test_support.hpp"
+
+namespace dem {
+namespace {
+
+constexpr double kRadius = 1e-3;
+constexpr double kKn0 = 4.8e5;  // 1 mm pair: r K K/(K+K) = 1e-3 * 9.6e8 / 2 [N/m]
+
+Material hertz_material(double exponent, double xi = 1e-3) {
+  Material m;
+  m.extensions.pressure_dependent_stiffness.enabled = true;
+  m.extensions.pressure_dependent_stiffness.exponent = exponent;
+  m.extensions.pressure_dependent_stiffness.reference_overlap_ratio = xi;
+  return m;
+}
+
+ContactKinematics pressed(double overlap_m, const Vec3& tangential_velocity = Vec3::Zero()) {
+  ContactKinematics k;
+  k.normal = Vec3(0, 0, 1);
+  k.overlap_m = overlap_m;
+  k.tangential_velocity = tangential_velocity;
+  k.rolling_velocity = Vec3::Zero();
+  return k;
+}
+
+double normal_force(const ContactLaw& law, double overlap_m) {
+  ContactHistory h;
+  return law.evaluate(law.pair(kRadius, kRadius), pressed(overlap_m), 1e-6, h).normal_force;
+}
+
+// Undamped gas of 200 spheres (as in test_energy.cpp) with the given law: the largest
+// |E_k + E_e + D - E_0| over 30 samples, and the final positions.
+struct GasRun {
+  double initial_J = 0, max_error_J = 0, max_elastic_J = 0, dissipated_J = 0;
+  std::vector<Vec3> positions;
+};
+GasRun gas(const Material& material, int threads, double spin_rad_s = 2000.0) {
+  test::ThreadCount scope(threads);
+  CloudSpec cloud;
+  cloud.particles = 200;
+  cloud.solid_fraction = 0.3;
+  cloud.seed = 11;
+  double side = 0;
+  Particles p = random_cloud(cloud, material.density_kg_m3, side);
+  test::randomise_velocities(p, 2.0, spin_rad_s, 5);
+  EngineSettings settings;
+  settings.damping = 0;
+  settings.time_step_safety = 0.05;
+  Simulation sim(std::move(p), cubic_box(side), material, settings);
+  GasRun out;
+  out.initial_J = kinetic_energy_J(sim);
+  for (int sample = 0; sample < 30; ++sample) {
+    sim.run(100);
+    const double elastic = elastic_energy_J(sim);
+    const double total = kinetic_energy_J(sim) + elastic + dissipated_energy_J(sim);
+    out.max_error_J = std::max(out.max_error_J, std::abs(total - out.initial_J));
+    out.max_elastic_J = std::max(out.max_elastic_J, elastic);
+  }
+  out.dissipated_J = dissipated_energy_J(sim);
+  out.positions = sim.particles().position;
+  return out;
+}
+
+// A compacting servo sample (base-law engine path or the extensions' one), with friction,
+// rolling and wall contacts: positions and angular velocities after 4000 steps.
+std::vector<Vec3> compacted_positions(const Material& material, int threads) {
+  test::ThreadCount scope(threads);
+  test::SampleSpec spec;
+  spec.particles = 150;
+  spec.solid_fraction = 0.3;
+  spec.servo_max_speed_m_s = 1.5;
+  Simulation sim = test::servo_sample(spec, material);
+  sim.walls().friction_tan = 0.2;
+  sim.run(4000);
+  EXPECT_GT(contact_count(sim), 100) << "the run must exercise the contacts";
+  std::vector<Vec3> out = sim.particles().position;
+  out.insert(out.end(), sim.particles().angular_velocity.begin(),
+             sim.particles().angular_velocity.end());
+  return out;
+}
+
+// ---- pressure_dependent_stiffness -------------------------------------------------------------
+
+TEST(PressureDependentStiffness, NormalForceAndTangentStiffnessFollowTheFormula) {
+  for (double e : {0.5, 1.0 / 3.0, 1.0}) {
+    SCOPED_TRACE("exponent " + std::to_string(e));
+    const double xi = 1e-3;
+    const ContactLaw law(hertz_material(e, xi));
+    const double ref = xi * kRadius;  // overlap at which k_n = k_n0
+    for (double overlap : {1e-8, 3e-7, 1e-6, 1e-5}) {
+      const double expected = kKn0 * std::pow(ref, -e) * std::pow(overlap, 1 + e) / (1 + e);
+      EXPECT_NEAR(normal_force(law, overlap), expected, 1e-12 * expected) << "F_n at " << overlap;
+      // Tangent stiffness by central difference against k_n0 (delta / xi r)^e.
+      const double h = 1e-4 * overlap;
+      const double kt = (normal_force(law, overlap + h) - normal_force(law, overlap - h)) / (2 * h);
+      const double kt_expected = kKn0 * std::pow(overlap / ref, e);
+      EXPECT_NEAR(kt, kt_expected, 1e-6 * kt_expected) << "k_n(delta) at " << overlap;
+      EXPECT_NEAR(law.stiffness_scale(law.pair(kRadius, kRadius), overlap),
+                  std::pow(overlap / ref, e), 1e-14 * std::pow(overlap / ref, e));
+      // Shear stiffness alpha k_n(delta): one step of tangential displacement du.
+      ContactHistory hist;
+      const double u = 1e-3, dt = 1e-7;
+      const ContactResult r =
+          law.evaluate(law.pair(kRadius, kRadius), pressed(overlap, Vec3(u, 0, 0)), dt, hist);
+      const double ks_expected = 0.04 * kt_expected;
+      EXPECT_NEAR(-r.force_on_b.x() / (u * dt), ks_expected, 1e-12 * ks_expected)
+          << "k_s = alpha k_n(delta)";
+      EXPECT_NEAR(hist.stiffness_scale, std::pow(overlap / ref, e), 1e-14 * std::pow(overlap / ref, e));
+    }
+    // At the reference overlap the tangent stiffness is today's k_n0.
+    EXPECT_NEAR(normal_force(law, ref), kKn0 * ref / (1 + e), 1e-12 * kKn0 * ref);
+  }
+}
+
+TEST(PressureDependentStiffness, NormalEnergyIsTheIntegralOfTheForce) {
+  const ContactLaw law(hertz_material(0.5));
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  const double delta = 2e-5;
+  const int n = 20000;  // Simpson's rule on F_n over [0, delta]
+  double integral = 0;
+  for (int i = 0; i <= n; ++i) {
+    const double w = (i == 0 || i == n) ? 1 : (i % 2 ? 4 : 2);
+    integral += w * normal_force(law, delta * i / n);
+  }
+  integral *= delta / n / 3;
+  EXPECT_NEAR(law.elastic_energy_J(k, delta, ContactHistory{}), integral, 1e-6 * integral);
+  // With the default law the energy is the linear spring's.
+  const ContactLaw linear{Material{}};
+  EXPECT_EQ(linear.elastic_energy_J(k, delta, ContactHistory{}), 0.5 * kKn0 * delta * delta);
+}
+
+TEST(PressureDependentStiffness, OffIsTheLinearLawExactly) {
+  Material off = hertz_material(0.9, 0.2);
+  off.extensions.pressure_dependent_stiffness.enabled = false;  // parameters set, effect off
+  const ContactLaw base{Material{}}, law(off);
+  for (double overlap : {1e-7, 1e-6, 1e-5}) {
+    ContactHistory h1, h2;
+    const ContactKinematics kin = pressed(overlap, Vec3(0.01, 0.002, 0));
+    for (int step = 0; step < 50; ++step) {
+      const ContactResult a = base.evaluate(base.pair(kRadius, kRadius), kin, 1e-6, h1);
+      const ContactResult b = law.evaluate(law.pair(kRadius, kRadius), kin, 1e-6, h2);
+      ASSERT_EQ(a.force_on_b, b.force_on_b);
+      ASSERT_EQ(a.dissipated_J, b.dissipated_J);
+    }
+    EXPECT_EQ(normal_force(law, overlap), kKn0 * overlap);
+  }
+  EXPECT_EQ(law.max_stiffness_scale(0.1), 1.0);
+  // The engine: the same run, with the effect off, bit for bit as the base law.
+  EXPECT_EQ(compacted_positions(off, 1), compacted_positions(Material{}, 1));
+}
+
+// Exponent 0 is the linear law through the extensions' engine path (12-field history, per-wall
+// friction, stiffness bookkeeping): the run must be bit-identical to the base path's.
+TEST(PressureDependentStiffness, ExponentZeroRunsBitIdenticalToTheBaseLaw) {
+  const std::vector<Vec3> base = compacted_positions(Material{}, 2);
+  EXPECT_EQ(compacted_positions(hertz_material(0.0), 2), base);
+  EXPECT_EQ(compacted_positions(hertz_material(0.0), 1), base);
+}
+
+TEST(PressureDependentStiffness, TimeStepUsesTheStiffnessAtTheOverlapBound) {
+  auto critical = [](const Material& m) {
+    Particles p = test::two_spheres(kRadius, Vec3(0.005, 0.005, 0.005), kRadius,
+                                    Vec3(0.0075, 0.005, 0.005), m.density_kg_m3);
+    EngineSettings s;
+    s.max_overlap_ratio = 0.1;
+    return Simulation(std::move(p), cubic_box(0.02), m, s).critical_time_step_s();
+  };
+  // k_n max = k_n0 (0.1 / 1e-3)^0.5 = 10 k_n0 (k_n dominates the shear/rolling springs).
+  EXPECT_NEAR(critical(hertz_material(0.5)), critical(Material{}) / std::sqrt(10.0),
+              1e-12 * critical(Material{}));
+}
+
+TEST(PressureDependentStiffness, UndampedRunKeepsTheEnergyBalance) {
+  const Material m = hertz_material(0.5);
+  const GasRun one = gas(m, 1), two = gas(m, 2);
+  EXPECT_LT(one.max_error_J, 0.01 * one.initial_J)
+      << "E_k + E_e + D drifted from " << one.initial_J << " J by " << one.max_error_J << " J";
+  EXPECT_GT(one.max_elastic_J, 0.0);
+  EXPECT_GT(one.dissipated_J, 0.05 * one.initial_J) << "friction and rolling should dissipate";
+  EXPECT_EQ(one.positions, two.positions) << "1 and 2 threads differ";
+  // Frictionless and without rolling the normal spring alone conserves E_k + E_e tightly.
+  Material elastic = m;
+  elastic.mu_deg = 0;
+  elastic.beta_r = 0;
+  const GasRun e = gas(elastic, 1);
+  EXPECT_LT(e.max_error_J, 1e-3 * e.initial_J);
+}
+
+}  // namespace
+}  // namespace dem
