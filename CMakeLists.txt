@@ -23,6 +23,28 @@ endif()
 find_package(Eigen3 REQUIRED NO_MODULE)
 find_package(OpenMP REQUIRED)
 find_package(Ceres REQUIRED)
+# Ceres as its shared library, whose Eigen is private (hidden symbols). Debian's CeresConfig
+# imports the static libceres.a, built for baseline x86-64: its Eigen aligns to 16 bytes and
+# allocates with plain malloc, while ours (-march=x86-64-v3: AVX; or ASan) aligns to 32 with an
+# offset-based aligned_malloc. Linked statically, one copy of each inline Eigen function is kept
+# from either side, so Ceres freed with free() memory our copy had allocated: the double free in
+# ceres::Covariance. No Eigen object crosses the Ceres API (raw double pointers only).
+get_target_property(ceres_archive Ceres::ceres IMPORTED_LOCATION_RELEASE)
+get_filename_component(ceres_lib_dir "${ceres_archive}" DIRECTORY)
+find_library(DEMCAL_CERES_SHARED NAMES libceres.so HINTS "${ceres_lib_dir}" NO_DEFAULT_PATH)
+if(DEMCAL_CERES_SHARED)
+  add_library(demcal_ceres SHARED IMPORTED)
+  get_target_property(ceres_includes Ceres::ceres INTERFACE_INCLUDE_DIRECTORIES)
+  set_target_properties(demcal_ceres PROPERTIES
+    IMPORTED_LOCATION "${DEMCAL_CERES_SHARED}"
+    INTERFACE_INCLUDE_DIRECTORIES "${ceres_includes}"
+    INTERFACE_LINK_LIBRARIES "Eigen3::Eigen;glog::glog;Threads::Threads")
+else()
+  message(WARNING "no shared libceres beside ${ceres_archive}: linking the static one, whose "
+                  "Eigen ABI may clash with this build's (see the comment above)")
+  add_library(demcal_ceres INTERFACE)
+  target_link_libraries(demcal_ceres INTERFACE Ceres::ceres)
+endif()
 find_package(HDF5 REQUIRED COMPONENTS C)
 find_package(VTK REQUIRED COMPONENTS CommonCore CommonDataModel IOXML)
 find_package(GTest REQUIRED)
