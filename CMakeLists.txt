@@ -52,6 +52,7 @@ find_package(CLI11 REQUIRED)
 find_package(toml11 REQUIRED)
 find_package(nlohmann_json REQUIRED)
 find_package(benchmark QUIET)
+find_package(MPI COMPONENTS CXX)  # optional: the sweep spreads over the ranks of mpirun
 
 # Version string for provenance: git describe at configure time, else the project version.
 execute_process(COMMAND git describe --always --dirty --tags

@@ -21,3 +21,13 @@ demcal_test_suite(workflows demcal_workflows)
 if(TARGET test_workflows)
   add_dependencies(test_workflows demcal)
 endif()
+
+# MPI (optional): a sweep shared by 2 ranks fills one store.
+if(MPI_CXX_FOUND AND MPIEXEC_EXECUTABLE)
+  add_test(NAME Mpi.SweepOverTwoRanksFillsOneStore
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/workflows/mpi_sweep.sh $<TARGET_FILE:demcal>
+                   ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} 2 ${MPIEXEC_PREFLAGS})
+  # Containers run as root, and a small machine may have fewer cores than ranks.
+  set_tests_properties(Mpi.SweepOverTwoRanksFillsOneStore PROPERTIES TIMEOUT 300
+    ENVIRONMENT "OMP_WAIT_POLICY=passive;OMPI_ALLOW_RUN_AS_ROOT=1;OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1;OMPI_MCA_rmaps_base_oversubscribe=1")
+endif()

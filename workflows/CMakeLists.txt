@@ -9,3 +9,9 @@ target_compile_definitions(demcal_workflows PUBLIC DEMCAL_VERSION="${DEMCAL_GIT_
 
 add_executable(demcal ${CMAKE_CURRENT_SOURCE_DIR}/main.cpp)
 target_link_libraries(demcal PRIVATE demcal_workflows)
+
+# Optional MPI (`mpirun -np K demcal sweep`): built in when CMake finds an MPI.
+if(MPI_CXX_FOUND)
+  target_compile_definitions(demcal_workflows PRIVATE DEMCAL_WITH_MPI)
+  target_link_libraries(demcal_workflows PUBLIC MPI::MPI_CXX)
+endif()

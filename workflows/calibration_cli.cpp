@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "workflows/calibration.hpp"
+#include "workflows/mpi_team.hpp"
 #include "workflows/sweep.hpp"
 #include "workflows/triaxial_output.hpp"
 
@@ -106,18 +107,24 @@ void print_plan(const CalibrationConfig& c, const SweepPlan& plan) {
 int sweep_command(const RunOptions& o) {
   const CalibrationConfig c = load(o);
   const SweepPlan plan = make_design_plan(c.space, c.design, c.run, base_point(c));
-  print_plan(c, plan);
-  ensure_output_dir(o.out);
+  // Under mpirun the ranks share the points; rank 0 alone writes the store and reports.
+  const std::unique_ptr<SweepTeam> team = world_sweep_team();
+  const bool root = !team || team->rank() == 0;
+  if (root) print_plan(c, plan);
+  if (team && root)
+    std::fprintf(stderr, "sweep: %d MPI ranks share the points\n", team->size());
   const std::string sample = (fs::path(o.out) / "sample.h5").string();
   SweepOptions options;
   options.retry_failed = o.retry_failed;
   options.stop_requested = &g_stop;
   options.before_first_evaluation = [&] { ensure_shared_sample(c.run, sample, false); };
+  options.team = team.get();
   SweepSummary s;
   {
     InterruptGuard guard;
     s = run_sweep(o.out, plan, c.run, dem_evaluator(c.run, sample), options);
   }
+  if (!root) return s.interrupted ? 130 : 0;
   std::printf("%zu points: %zu ok, %zu failed, %zu missing (%zu run now, %.0f s) -> %s\n",
               s.n_points, s.n_ok, s.n_failed, s.n_missing, s.n_evaluated, s.wall_s,
               s.store_path.c_str());

@@ -11,6 +11,7 @@
 #include "workflows/bench.hpp"
 #include "workflows/calibration_cli.hpp"
 #include "workflows/config.hpp"
+#include "workflows/mpi_team.hpp"
 #include "workflows/state_io.hpp"
 #include "workflows/triaxial.hpp"
 #include "workflows/triaxial_output.hpp"
@@ -131,6 +132,7 @@ int run_triaxial_command(const TriaxialCommand& cmd) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  const workflows::MpiSession mpi(argc, argv);  // a no-op unless started by mpirun
   CLI::App app{"demcal: DEM triaxial tests, calibration and prediction for sands (moment law of "
                "Plassiard, Belheine & Donze)"};
   app.require_subcommand(1);

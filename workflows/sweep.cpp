@@ -555,16 +555,96 @@ SweepPlan make_point_plan(const surrogate::ParameterSpace& space,
 
 // ---- running -------------------------------------------------------------------------------
 
-SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const RunConfig& run,
-                       const PointEvaluator& evaluate, const SweepOptions& options) {
-  const auto t0 = std::chrono::steady_clock::now();
-  const fs::path dir(dir_text);
+namespace {
+
+// One evaluation as the store records it; an evaluator's std::exception makes a failed point.
+StoredPoint evaluate_point(const SweepPoint& sp, const RunConfig& run,
+                           const PointEvaluator& evaluate) {
+  StoredPoint p;
+  p.index = sp.index;
+  p.unit = sp.unit;
+  p.physical = sp.physical;
+  p.confinement_kPa = sp.confinement_kPa;
+  p.seed = run.sample.seed;
+  const auto tp = std::chrono::steady_clock::now();
+  try {
+    PointResult r = evaluate(sp);
+    p.status = PointStatus::kOk;
+    p.outputs = std::move(r.outputs);
+    p.curve = std::move(r.curve);
+    p.steps = r.steps;
+  } catch (const std::exception& e) {
+    // An unstable or unequilibrated run is a result of the design, not of the sweep.
+    p.status = PointStatus::kFailed;
+    p.reason = e.what();
+  }
+  p.wall_s = seconds_since(tp);
+  return p;
+}
+
+void print_progress(const std::string& label, std::size_t done, std::size_t total,
+                    const StoredPoint& p, double eta_s) {
+  if (p.status == PointStatus::kOk)
+    std::fprintf(stderr, "%s [%zu/%zu] point %zu ok in %.1f s%s  (ETA %.0f s)\n", label.c_str(),
+                 done, total, p.index, p.wall_s, format_outputs(p.outputs).c_str(), eta_s);
+  else
+    std::fprintf(stderr, "%s [%zu/%zu] point %zu FAILED in %.1f s: %s  (ETA %.0f s)\n",
+                 label.c_str(), done, total, p.index, p.wall_s, p.reason.c_str(), eta_s);
+  std::fflush(stderr);
+}
+
+// A result sent from a rank to rank 0: what the evaluation produced (the rest follows from the
+// plan). JSON writes non-finite numbers as null; they come back as NaN.
+std::string point_message(const StoredPoint& p) {
+  const Curve& c = p.curve;
+  return json{{"index", p.index},
+              {"status", std::string(to_string(p.status))},
+              {"reason", p.reason},
+              {"wall_s", p.wall_s},
+              {"steps", p.steps},
+              {"outputs", p.outputs},
+              {"curve",
+               {c.axial_strain, c.volumetric_strain, c.q_kPa, c.sigma1_kPa, c.sigma3_kPa}}}
+      .dump();
+}
+
+double number_or_nan(const json& x) { return x.is_null() ? kNaN : x.get<double>(); }
+
+std::vector<double> numbers_or_nan(const json& xs) {
+  std::vector<double> out;
+  for (const json& x : xs) out.push_back(number_or_nan(x));
+  return out;
+}
+
+StoredPoint point_from_message(const json& m, const SweepPlan& plan, const RunConfig& run) {
+  const std::size_t index = m.at("index").get<std::size_t>();
+  if (index >= plan.points.size())
+    throw std::runtime_error("a rank sent point " + std::to_string(index) + " of a " +
+                             std::to_string(plan.points.size()) + "-point plan");
+  const SweepPoint& sp = plan.points[index];
+  StoredPoint p;
+  p.index = index;
+  p.unit = sp.unit;
+  p.physical = sp.physical;
+  p.confinement_kPa = sp.confinement_kPa;
+  p.seed = run.sample.seed;
+  p.status = parse_status(m.at("status").get<std::string>(), "point message");
+  p.reason = m.at("reason").get<std::string>();
+  p.wall_s = m.at("wall_s").get<double>();
+  p.steps = m.at("steps").get<std::int64_t>();
+  for (const auto& [name, value] : m.at("outputs").items()) p.outputs[name] = number_or_nan(value);
+  const json& c = m.at("curve");
+  p.curve = {numbers_or_nan(c.at(0)), numbers_or_nan(c.at(1)), numbers_or_nan(c.at(2)),
+             numbers_or_nan(c.at(3)), numbers_or_nan(c.at(4))};
+  return p;
+}
+
+// Rank 0's part before any evaluation: the store claimed, the points it holds read into
+// `points`, the sample prepared. Returns the indices still to run.
+std::vector<std::size_t> open_store(const fs::path& dir, const SweepPlan& plan,
+                                    const SweepOptions& options, std::vector<StoredPoint>& points) {
   ensure_output_dir(dir.string());
   claim_store(dir, plan, options);
-
-  SweepSummary summary;
-  summary.n_points = plan.points.size();
-  std::vector<StoredPoint> points(plan.points.size());
   std::vector<std::size_t> todo;
   for (const SweepPoint& sp : plan.points) {
     const fs::path path = dir / "points" / point_file_name(sp.index);
@@ -579,51 +659,95 @@ SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const
     std::fprintf(stderr, "%s: %zu of %zu points already in %s; %zu to run\n",
                  options.label.c_str(), plan.points.size() - todo.size(), plan.points.size(),
                  dir.string().c_str(), todo.size());
-
   if (!todo.empty() && options.before_first_evaluation) options.before_first_evaluation();
+  return todo;
+}
+
+// Rank 0 tells the team what to run, or why it cannot start (then rethrows).
+std::vector<std::size_t> share_todo(SweepTeam* team, const fs::path& dir, const SweepPlan& plan,
+                                    const SweepOptions& options,
+                                    std::vector<StoredPoint>& points) {
+  if (team && team->rank() != 0) {
+    const json start = json::parse(team->broadcast_from_root(""));
+    if (start.contains("error"))
+      throw std::runtime_error("rank 0 could not start the sweep: " +
+                               start["error"].get<std::string>());
+    return start.at("todo").get<std::vector<std::size_t>>();
+  }
+  std::vector<std::size_t> todo;
+  try {
+    todo = open_store(dir, plan, options, points);
+  } catch (const std::exception& e) {
+    if (team) team->broadcast_from_root(json{{"error", e.what()}}.dump());
+    throw;
+  }
+  if (team) team->broadcast_from_root(json{{"todo", todo}}.dump());
+  return todo;
+}
+
+}  // namespace
+
+SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const RunConfig& run,
+                       const PointEvaluator& evaluate, const SweepOptions& options) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const fs::path dir(dir_text);
+  SweepTeam* team = options.team && options.team->size() > 1 ? options.team : nullptr;
+  const std::size_t rank = team ? std::size_t(team->rank()) : 0;
+  const std::size_t n_ranks = team ? std::size_t(team->size()) : 1;
+  const std::string label =
+      team ? options.label + " (rank " + std::to_string(rank) + ")" : options.label;
+
+  SweepSummary summary;
+  summary.n_points = plan.points.size();
+  summary.store_path = (dir / "sweep.h5").string();
+  std::vector<StoredPoint> points(plan.points.size());
+  const std::vector<std::size_t> todo = share_todo(team, dir, plan, options, points);
+
+  auto commit = [&](StoredPoint p) {
+    commit_point(dir / "points" / point_file_name(p.index), p, plan, run);
+    points[p.index] = std::move(p);
+  };
+  auto take_message = [&](const std::string& text, std::size_t& finished_ranks) {
+    const json m = json::parse(text);
+    if (m.contains("done")) {
+      ++finished_ranks;
+      summary.interrupted = summary.interrupted || m["interrupted"].get<bool>();
+    } else {
+      commit(point_from_message(m, plan, run));
+      ++summary.n_evaluated;
+    }
+  };
+
+  // Rank r takes the to-do points r, r + K, r + 2K, ...
+  const std::size_t n_mine = todo.size() > rank ? (todo.size() - rank + n_ranks - 1) / n_ranks : 0;
+  std::size_t finished_ranks = 0;
   double evaluated_wall_s = 0;
-  for (std::size_t k = 0; k < todo.size(); ++k) {
+  for (std::size_t k = rank, done = 0; k < todo.size(); k += n_ranks) {
     if (options.stop_requested && *options.stop_requested) {
       summary.interrupted = true;
       break;
     }
-    const SweepPoint& sp = plan.points[todo[k]];
-    StoredPoint p;
-    p.index = sp.index;
-    p.unit = sp.unit;
-    p.physical = sp.physical;
-    p.confinement_kPa = sp.confinement_kPa;
-    p.seed = run.sample.seed;
-    const auto tp = std::chrono::steady_clock::now();
-    try {
-      PointResult r = evaluate(sp);
-      p.status = PointStatus::kOk;
-      p.outputs = std::move(r.outputs);
-      p.curve = std::move(r.curve);
-      p.steps = r.steps;
-    } catch (const std::exception& e) {
-      // An unstable or unequilibrated run is a result of the design, not of the sweep.
-      p.status = PointStatus::kFailed;
-      p.reason = e.what();
-    }
-    p.wall_s = seconds_since(tp);
-    commit_point(dir / "points" / point_file_name(sp.index), p, plan, run);
+    StoredPoint p = evaluate_point(plan.points[todo[k]], run, evaluate);
     ++summary.n_evaluated;
+    ++done;
     evaluated_wall_s += p.wall_s;
-    if (!options.quiet) {
-      const double eta = evaluated_wall_s / double(k + 1) * double(todo.size() - k - 1);
-      if (p.status == PointStatus::kOk)
-        std::fprintf(stderr, "%s [%zu/%zu] point %zu ok in %.1f s%s  (ETA %.0f s)\n",
-                     options.label.c_str(), k + 1, todo.size(), sp.index, p.wall_s,
-                     format_outputs(p.outputs).c_str(), eta);
-      else
-        std::fprintf(stderr, "%s [%zu/%zu] point %zu FAILED in %.1f s: %s  (ETA %.0f s)\n",
-                     options.label.c_str(), k + 1, todo.size(), sp.index, p.wall_s,
-                     p.reason.c_str(), eta);
-      std::fflush(stderr);
+    if (!options.quiet)
+      print_progress(label, done, n_mine, p,
+                     evaluated_wall_s / double(done) * double(n_mine - done));
+    if (rank == 0) {
+      commit(std::move(p));
+      if (team)  // the other ranks' results so far, so that they reach the disk early
+        while (auto m = team->receive_at_root(false)) take_message(*m, finished_ranks);
+    } else {
+      team->send_to_root(point_message(p));
     }
-    points[sp.index] = std::move(p);
   }
+  if (rank != 0) {
+    team->send_to_root(json{{"done", true}, {"interrupted", summary.interrupted}}.dump());
+    summary.wall_s = seconds_since(t0);
+    return summary;
+  }
+  while (finished_ranks + 1 < n_ranks) take_message(*team->receive_at_root(true), finished_ranks);
 
   for (std::size_t i = 0; i < points.size(); ++i) {
     StoredPoint& p = points[i];

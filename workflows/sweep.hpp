@@ -104,6 +104,23 @@ SweepPlan make_point_plan(const surrogate::ParameterSpace& space,
                           const std::vector<double>& confinements_kPa, const RunConfig& run,
                           const std::string& label);
 
+// Processes sharing one sweep (the MPI ranks of `mpirun -np K demcal sweep`; workflows/mpi_team
+// implements it). Rank 0 alone reads and writes DIR and prepares the sample; rank r evaluates the
+// points k of rank 0's to-do list with k % size == r and sends each result to rank 0, which
+// commits it: the store is the one a single process would have written.
+class SweepTeam {
+ public:
+  virtual ~SweepTeam() = default;
+  virtual int rank() const = 0;
+  virtual int size() const = 0;
+  // Collective: every rank gets rank 0's `text` (the others' argument is ignored).
+  virtual std::string broadcast_from_root(const std::string& text) = 0;
+  // From a rank > 0 to rank 0, without waiting for rank 0 to take it.
+  virtual void send_to_root(const std::string& text) = 0;
+  // On rank 0: the next message sent to it; nullopt when none is there and `wait` is false.
+  virtual std::optional<std::string> receive_at_root(bool wait) = 0;
+};
+
 struct SweepOptions {
   bool quiet = false;         // no progress lines
   bool retry_failed = false;  // rerun points recorded as failed (default: keep them)
@@ -116,6 +133,7 @@ struct SweepOptions {
   // Called once, after the store checks and before the first evaluation, and only when some
   // point is to be evaluated (e.g. preparing the shared sample). Its exceptions propagate.
   std::function<void()> before_first_evaluation;
+  SweepTeam* team = nullptr;  // nullptr: this process alone
 };
 
 struct SweepSummary {
@@ -126,8 +144,9 @@ struct SweepSummary {
   bool interrupted = false;
 };
 
-// Runs the points missing from DIR (creating it), then rebuilds DIR/sweep.h5. `run` goes into
-// every file's provenance. Throws std::runtime_error for a foreign or corrupt store (unless
+// Runs the points missing from DIR (creating it), then rebuilds DIR/sweep.h5. With a team of
+// several ranks, every rank calls it; the summary is complete on rank 0 only (the others count
+// their own evaluations). `run` goes into every file's provenance. Throws std::runtime_error for a foreign or corrupt store (unless
 // superseded) and whatever the evaluator throws that is not a std::exception.
 SweepSummary run_sweep(const std::string& dir, const SweepPlan& plan, const RunConfig& run,
                        const PointEvaluator& evaluate, const SweepOptions& options = {});
