@@ -122,7 +122,13 @@ int sweep_command(const RunOptions& o) {
   SweepSummary s;
   {
     InterruptGuard guard;
-    s = run_sweep(o.out, plan, c.run, dem_evaluator(c.run, sample), options);
+    try {
+      s = run_sweep(o.out, plan, c.run, dem_evaluator(c.run, sample), options);
+    } catch (const std::exception& e) {
+      if (!team || !root) throw;
+      std::fprintf(stderr, "demcal: error: %s\n", e.what());
+      team->abort_all(2);
+    }
   }
   if (!root) return s.interrupted ? 130 : 0;
   std::printf("%zu points: %zu ok, %zu failed, %zu missing (%zu run now, %.0f s) -> %s\n",

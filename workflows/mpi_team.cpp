@@ -61,6 +61,11 @@ class MpiTeam final : public SweepTeam {
           "MPI_Isend");
   }
 
+  [[noreturn]] void abort_all(int exit_code) override {
+    MPI_Abort(MPI_COMM_WORLD, exit_code);
+    std::abort();  // MPI_Abort does not return; this tells the compiler so
+  }
+
   std::optional<std::string> receive_at_root(bool wait) override {
     MPI_Status status;
     if (wait) {

@@ -119,6 +119,9 @@ class SweepTeam {
   virtual void send_to_root(const std::string& text) = 0;
   // On rank 0: the next message sent to it; nullopt when none is there and `wait` is false.
   virtual std::optional<std::string> receive_at_root(bool wait) = 0;
+  // Ends every rank with `exit_code` (MPI_Abort): for rank 0 failing mid-sweep, since the other
+  // ranks would otherwise wait forever for it to take their results.
+  [[noreturn]] virtual void abort_all(int exit_code) = 0;
 };
 
 struct SweepOptions {
