@@ -674,6 +674,21 @@ double coordination_number(const Simulation& sim) {
   return 2.0 * double(contact_count(sim)) / double(sim.particles().size());
 }
 
+double loaded_overlap_ratio(const Simulation& sim) {
+  const Particles& p = sim.particles();
+  const PairList& pl = sim.pairs();
+  double weighted = 0, total = 0;
+  for (std::size_t q = 0; q < pl.size(); ++q) {
+    const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
+    if (g.overlap_m <= 0) continue;
+    const double ra = p.radius[pl.a[q]], rb = p.radius[pl.b[q]];
+    const double fn = sim.law().normal_force_N(sim.law().pair(ra, rb), g.overlap_m, pl.history[q]);
+    weighted += fn * g.overlap_m / (0.5 * (ra + rb));
+    total += fn;
+  }
+  return total > 0 ? weighted / total : 0.0;
+}
+
 double unbalanced_force_ratio(const Simulation& sim) {
   const Particles& p = sim.particles();
   const PairList& pl = sim.pairs();

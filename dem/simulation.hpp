@@ -135,6 +135,9 @@ double solid_volume_m3(const Particles& p);
 double porosity(const Simulation& sim);
 // Mean number of sphere-sphere contacts per sphere, 2 N_c / N.
 double coordination_number(const Simulation& sim);
+// Force-weighted mean overlap over sphere-sphere contacts, sum(F_n delta / r) / sum(F_n), with r
+// the pair's mean radius: the overlap ratio that carries the load (0 with no contact).
+double loaded_overlap_ratio(const Simulation& sim);
 std::int64_t contact_count(const Simulation& sim);
 // Mean |resultant force| over mean |contact force|; small in equilibrium.
 double unbalanced_force_ratio(const Simulation& sim);

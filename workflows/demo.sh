@@ -22,3 +22,12 @@ print(f"{'q_residual [kPa]':24s}{m['q_residual_kPa']:10.4g}{'-':>10s}")
 print(f"\n{m['particles']} spheres, {m['steps']} steps, {m['wall_s']:.0f} s, "
       f"{m['particle_steps_per_s']:.3g} particle-steps/s; outputs in {sys.argv[1].rsplit('/',1)[0]}/")
 PY
+
+# Then the calibration of issue 5: sweep -> fit -> invert -> DEM verification at 100 kPa -> DEM
+# predictions at 200 and 300 kPa (data/labenne/calibrate.toml: 1000 spheres to 10 %; about
+# 15 minutes on 2 cores). DEMO_CALIBRATE=0 skips it.
+if [ "${DEMO_CALIBRATE:-1}" != 0 ]; then
+  "$build/workflows/demcal" calibrate --config data/labenne/calibrate.toml --threads 1 \
+    --out "${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}"
+  echo "report: ${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}/report/summary.md"
+fi

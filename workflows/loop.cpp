@@ -135,6 +135,16 @@ std::map<std::string, double> parameters_of(const json& calibration) {
   return p;
 }
 
+// The overlap ratio that carries the load in the calibrated model at the start of shear of the
+// calibrate tests (their mean).
+double calibration_overlap_ratio(const std::vector<TestEvaluation>& evs) {
+  double sum = 0;
+  int n = 0;
+  for (const auto& e : evs)
+    if (e.test->role == TestRole::kCalibrate) sum += e.simulated.loaded_overlap_ratio, ++n;
+  return n ? sum / n : 1e-3;
+}
+
 // One candidate's search on the diagnose tests.
 struct CandidateScore {
   std::string effect;
@@ -358,14 +368,13 @@ std::vector<std::string> EffectCandidate::overrides(double value) const {
 }
 
 std::vector<EffectCandidate> default_candidates(double calibration_confinement_kPa,
-                                               double calibrated_kn_Pa) {
+                                               double reference_overlap_ratio) {
   const double p_Pa = calibration_confinement_kPa * 1e3;
-  // The overlap ratio at which the stiffness equals the calibrated linear one: the mean contact
-  // force of a dense packing is about 4 p r^2 (Love's average with porosity 0.4 and 5 contacts
-  // per sphere), k_n = r K^n / 2, so delta / r = 8 p / K^n. The effect then leaves the
-  // calibration confinement nearly as calibrated and changes how stiffness grows with p.
-  const std::string reference =
-      "pressure_dependent_stiffness.reference_overlap_ratio=" + num(8 * p_Pa / calibrated_kn_Pa, "%.6g");
+  // The stiffness equals the calibrated linear one at the overlap that carries the load at the
+  // calibration confinement: the effect leaves that test nearly as calibrated and changes how
+  // the stiffness grows with p.
+  const std::string reference = "pressure_dependent_stiffness.reference_overlap_ratio=" +
+                                num(reference_overlap_ratio, "%.6g");
   return {
       // E ~ p^(e/(1+e)): 0.2, 0.33 (Hertz), 0.5.
       {"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {reference}},
@@ -439,8 +448,12 @@ TestSimulator dem_test_simulator(const RunConfig& run, const std::string& sample
     c.sample.load_from = sample_path;
     c.triaxial.confinement_kPa = confinement_kPa;
     for (const auto& [name, value] : parameters) set_local_parameter(c.material, name, value);
-    TriaxialRun tr = run_triaxial(c, {}, /*quiet=*/true);
     SimulatedTest s;
+    ShearHooks hooks;
+    hooks.observer = [&s](const dem::Simulation& sim, const Curve& curve, bool) {
+      if (curve.size() == 1) s.loaded_overlap_ratio = dem::loaded_overlap_ratio(sim);
+    };
+    TriaxialRun tr = run_triaxial(c, hooks, /*quiet=*/true);
     s.macro = point_outputs(tr.result);
     s.curve = std::move(tr.result.curve);
     return s;
@@ -503,9 +516,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
     if (t.role == TestRole::kDiagnose) diag.push_back(&t);
   const std::vector<EffectCandidate> candidates =
       settings.candidates.empty()
-          ? default_candidates(*targets.confinement_kPa, params_before.count("kn_Pa")
-                                                             ? params_before.at("kn_Pa")
-                                                             : cal.run.material.kn_Pa)
+          ? default_candidates(*targets.confinement_kPa, calibration_overlap_ratio(before))
           : settings.candidates;
   std::vector<CandidateScore> scores;
   if (!diag.empty())
@@ -526,9 +537,14 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
       chosen = &s;
       break;
     }
+  auto candidate = [&](const std::string& name) {
+    return *std::find_if(candidates.begin(), candidates.end(),
+                         [&](const EffectCandidate& c) { return c.name == name; });
+  };
   json ranking = json::array();
   for (const auto& s : scores)
     ranking.push_back({{"effect", s.effect},
+                       {"overrides", candidate(s.effect).overrides(s.best_value)},
                        {"score", s.explained},
                        {"identifiable", s.identifiable},
                        {"value", s.best_value},
@@ -541,9 +557,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
   json cal_after = cal_before;
   std::vector<std::string> effect_overrides;
   if (chosen) {
-    const auto it = std::find_if(candidates.begin(), candidates.end(),
-                                 [&](const EffectCandidate& c) { return c.name == chosen->effect; });
-    effect_overrides = it->overrides(chosen->best_value);
+    effect_overrides = candidate(chosen->effect).overrides(chosen->best_value);
     CalibrationConfig cal2 = cal;
     cal2.run = with_overrides(cal.run, effect_overrides);
     cal_after = calibrate_stage(cal2, "calibrate-after");

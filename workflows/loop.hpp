@@ -43,9 +43,10 @@ struct EffectCandidate {
 };
 
 // pressure_dependent_stiffness, twisting_resistance, platen_friction, contact_cohesion, with
-// grids scaled to the calibration confinement and the calibrated K^n.
+// grids scaled to the calibration confinement; reference_overlap_ratio: where the
+// pressure-dependent stiffness equals the calibrated linear one.
 std::vector<EffectCandidate> default_candidates(double calibration_confinement_kPa,
-                                               double calibrated_kn_Pa);
+                                               double reference_overlap_ratio);
 
 struct LoopSettings {
   double choose_min_explained = 0.2;  // an effect must explain this share of held-out error
@@ -65,6 +66,7 @@ TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::s
 struct SimulatedTest {
   Curve curve;
   std::map<std::string, double> macro;
+  double loaded_overlap_ratio = 0;  // at the start of shear, see dem::loaded_overlap_ratio
 };
 using TestSimulator = std::function<SimulatedTest(const std::map<std::string, double>& parameters,
                                                   double confinement_kPa,
