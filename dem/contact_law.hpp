@@ -16,7 +16,8 @@
 //     F_n = k_n0 (xi r)^-e delta^(1+e) / (1+e); k_s = alpha k_n(delta), k_r = beta_r k_s r^2.
 //     The springs are incremental, so their energy |F|^2 / 2k changes when k does with no work
 //     done: that change is booked in the dissipated energy (signed), so the balance closes.
-//   platen_friction: the walls normal to axis 2 get their own friction angle (engine side).
+//   platen_friction: the two walls normal to the loading axis (2) get their own friction angle
+//     (end restraint); the lateral walls keep the box's (Simulation::wall_friction_tan).
 //
 // The law is data plus a pure function: ContactLaw holds the run's parameters, PairStiffness
 // the per-pair coefficients, ContactKinematics what the engine measured this step, ContactHistory
@@ -94,9 +95,14 @@ struct PressureDependentStiffness {
   double exponent = 0.5;                  // e in k_n = k_n0 (delta / (xi r))^e; 0.5 = Hertz
   double reference_overlap_ratio = 1e-3;  // xi: overlap / r at which k_n = k_n0 [-]
 };
+struct PlatenFriction {
+  bool enabled = false;
+  double mu_deg = 30.0;  // friction angle of the two walls normal to the loading axis [deg]
+};
 struct LawExtensions {
   PressureDependentStiffness pressure_dependent_stiffness;
-  bool any() const { return pressure_dependent_stiffness.enabled; }
+  PlatenFriction platen_friction;
+  bool any() const { return pressure_dependent_stiffness.enabled || platen_friction.enabled; }
 };
 
 // Local parameters of one material, as in the paper's Table B.
@@ -173,6 +179,20 @@ class ContactLaw {
   void set_friction_deg(double mu_deg) {
     material_.mu_deg = mu_deg;
     tan_mu_ = std::tan(mu_deg * std::numbers::pi / 180.0);
+  }
+  void set_platen_friction(const PlatenFriction& p) {
+    LawExtensions x = material_.extensions;
+    x.platen_friction = p;
+    check(x);
+    material_.extensions = x;
+  }
+  // The loading axis, whose two walls are the platens.
+  static constexpr int kPlatenAxis = 2;
+  // tan of the friction of wall `axis`, given the box's wall friction for the others.
+  double wall_friction_tan(int axis, double box_friction_tan) const {
+    const PlatenFriction& p = material_.extensions.platen_friction;
+    return p.enabled && axis == kPlatenAxis ? std::tan(p.mu_deg * std::numbers::pi / 180.0)
+                                            : box_friction_tan;
   }
 
   // Sphere-sphere pair of one material (one pair, or a batch lane by lane).
@@ -401,6 +421,8 @@ T ContactLaw::elastic_energy_J(const PairStiffnessOf<T>& k, const T& overlap_m,
 }
 
 inline void ContactLaw::check(const LawExtensions& x) {
+  if (x.platen_friction.enabled && !(x.platen_friction.mu_deg >= 0 && x.platen_friction.mu_deg < 90))
+    throw std::invalid_argument("platen_friction.mu_deg must be in [0, 90)");
   const PressureDependentStiffness& p = x.pressure_dependent_stiffness;
   if (p.enabled && !(p.exponent >= 0 && p.exponent <= 2 && p.reference_overlap_ratio > 0 &&
                      p.reference_overlap_ratio <= 1))

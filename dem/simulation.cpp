@@ -363,7 +363,7 @@ template <bool Extended> [[gnu::flatten]] void Simulation::compute_contact_force
   std::array<Vec3, 6> wall_normal, wall_velocity;
   std::array<double, 6> wall_friction;  // tan of each wall's friction angle
   for (int k = 0; k < 6; ++k) {
-    wall_friction[k] = wall_tan;
+    wall_friction[k] = law.wall_friction_tan(box.walls[k].axis, wall_tan);
     wall_normal[k] = wall_velocity[k] = Vec3::Zero();
     wall_normal[k][box.walls[k].axis] = -box.walls[k].inward_sign();
     wall_velocity[k][box.walls[k].axis] = box.walls[k].velocity_m_s;

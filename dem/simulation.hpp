@@ -79,6 +79,8 @@ class Simulation {
   // Changes the inter-particle friction (sample preparation -> test). Existing shear springs
   // are capped at the next step.
   void set_friction_deg(double mu_deg) { law_.set_friction_deg(mu_deg); }
+  // Friction of the two walls normal to axis 2 (platen_friction; the preparation runs without).
+  void set_platen_friction(const PlatenFriction& p) { law_.set_platen_friction(p); }
   void set_damping(double lambda);
   // Work done on the sample by moving walls since the start [J].
   double wall_work_J() const { return wall_work_J_; }

@@ -74,6 +74,9 @@ Registry registry(RunConfig& c) {
   pds["exponent"] = {&x.pressure_dependent_stiffness.exponent, 0, 2};
   pds["reference_overlap_ratio"] = {&x.pressure_dependent_stiffness.reference_overlap_ratio, 0, 1,
                                     true, false};
+  auto& pf = r["platen_friction"];
+  pf["enabled"] = {&x.platen_friction.enabled};
+  pf["mu_deg"] = {&x.platen_friction.mu_deg, 0, 90, false, true};
   auto& o = r["output"];
   o["vtk_every_strain"] = {&c.output.vtk_every_strain, 0, 0.5};
   o["checkpoint_every_strain"] = {&c.output.checkpoint_every_strain, 0, 0.5};

@@ -86,6 +86,8 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   box.servo.gain = config.triaxial.servo_gain;
   dem::Material prep = config.material;
   prep.mu_deg = config.sample.preparation_mu_deg;
+  // The platens get their friction for the test, as the walls get theirs (run_triaxial).
+  prep.extensions.platen_friction.enabled = false;
   dem::EngineSettings engine = config.engine;
   engine.damping = config.sample.preparation_damping;
   dem::Simulation sim(std::move(particles), box, prep, engine);
@@ -237,6 +239,7 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
   sim.walls().servo.gain = config.triaxial.servo_gain;
   sim.walls().friction_tan = std::tan(config.triaxial.wall_friction_deg * std::numbers::pi / 180);
   sim.set_friction_deg(config.material.mu_deg);
+  sim.set_platen_friction(config.material.extensions.platen_friction);
   const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
   for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, confinement_Pa);
   set_servo_speed(sim, 20 * strain_rate_per_s(config));

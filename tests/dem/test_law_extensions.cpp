@@ -200,3 +200,71 @@ TEST(PressureDependentStiffness, UndampedRunKeepsTheEnergyBalance) {
 
 }  // namespace
 }  // namespace dem
+
+namespace dem {
+namespace {
+
+// ---- platen_friction ---------------------------------------------------------------------------
+
+// A sphere pressed into each wall and dragged along it (position and velocity reset every
+// step): on the two platens (axis 2) the sliding force is tan(mu_platen) |F_n|; the lateral
+// walls stay frictionless (box friction 0).
+TEST(PlatenFriction, SlidingOnThePlatensOnlyMeetsItsFriction) {
+  test::ThreadCount one_thread(1);
+  Material m;
+  m.extensions.platen_friction.enabled = true;
+  m.extensions.platen_friction.mu_deg = 25.0;
+  const double r = 1e-3, overlap = 3e-6, side = 0.01, kn = 4.8e5, speed = 0.5;
+  for (int w = 0; w < 6; ++w) {
+    SCOPED_TRACE("wall " + std::to_string(w));
+    const int axis = w / 2, tangent = (axis + 1) % 3;
+    Vec3 x = Vec3::Constant(0.5 * side);
+    x[axis] = w % 2 == 0 ? r - overlap : side - r + overlap;
+    Particles p;
+    p.add(x, r, m.density_kg_m3);
+    EngineSettings settings;
+    settings.damping = 0;
+    Simulation sim(std::move(p), cubic_box(side), m, settings);
+    for (int step = 0; step < 400; ++step) {
+      sim.particles().position[0][axis] = x[axis];
+      sim.particles().velocity[0] = Vec3::Zero();
+      sim.particles().velocity[0][tangent] = speed;
+      sim.particles().angular_velocity[0] = Vec3::Zero();
+      sim.step();
+    }
+    const Vec3 f = sim.particles().force[0];
+    EXPECT_NEAR(std::abs(f[axis]), kn * overlap, 1e-9 * kn * overlap) << "|F_n| = k_n delta";
+    const double expected = axis == 2 ? std::tan(25.0 * std::numbers::pi / 180) * kn * overlap : 0.0;
+    EXPECT_NEAR(-f[tangent], expected, 1e-9 * kn * overlap)
+        << "sliding force opposes the motion with tan(mu_platen) |F_n| on the platens only";
+    EXPECT_NEAR(sim.walls().walls[w].force_N[tangent], -f[tangent], 1e-12)
+        << "the wall gets the reaction";
+  }
+}
+
+TEST(PlatenFriction, OffOrZeroLeavesTheWallsAsTheBoxSays) {
+  Material m;
+  m.extensions.platen_friction.mu_deg = 40.0;  // set but off
+  const ContactLaw off(m);
+  for (int axis = 0; axis < 3; ++axis) EXPECT_EQ(off.wall_friction_tan(axis, 0.3), 0.3);
+  EXPECT_EQ(compacted_positions(m, 2), compacted_positions(Material{}, 2));
+  // On: axis 2 gets tan(mu_platen), the lateral walls keep the box friction.
+  m.extensions.platen_friction.enabled = true;
+  m.extensions.platen_friction.mu_deg = std::atan(0.2) * 180 / std::numbers::pi;
+  const ContactLaw on(m);
+  EXPECT_NEAR(on.wall_friction_tan(2, 0.0), 0.2, 1e-15);
+  EXPECT_EQ(on.wall_friction_tan(0, 0.1), 0.1);
+  EXPECT_EQ(on.wall_friction_tan(1, 0.1), 0.1);
+}
+
+TEST(PlatenFriction, UndampedRunKeepsTheEnergyBalance) {
+  Material m;
+  m.extensions.platen_friction.enabled = true;
+  m.extensions.platen_friction.mu_deg = 30.0;
+  const GasRun one = gas(m, 1), two = gas(m, 2);
+  EXPECT_LT(one.max_error_J, 0.01 * one.initial_J);
+  EXPECT_EQ(one.positions, two.positions) << "1 and 2 threads differ";
+}
+
+}  // namespace
+}  // namespace dem
