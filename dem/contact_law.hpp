@@ -17,7 +17,9 @@
 //     The springs are incremental, so their energy |F|^2 / 2k changes when k does with no work
 //     done: that change is booked in the dissipated energy (signed), so the balance closes.
 //   platen_friction: the two walls normal to the loading axis (2) get their own friction angle
-//     (end restraint); the lateral walls keep the box's (Simulation::wall_friction_tan).
+//     (end restraint); the lateral walls keep the box's (ContactLaw::wall_friction_tan).
+//   twisting_resistance: dM_t = -k_t dtheta_t about n, theta_t the relative spin (w_B - w_A).n,
+//     k_t = beta_t k_s r^2, |M_t| <= eta_t r |F_n| (rescaled at the cap); pairs only, not walls.
 //
 // The law is data plus a pure function: ContactLaw holds the run's parameters, PairStiffness
 // the per-pair coefficients, ContactKinematics what the engine measured this step, ContactHistory
@@ -99,10 +101,19 @@ struct PlatenFriction {
   bool enabled = false;
   double mu_deg = 30.0;  // friction angle of the two walls normal to the loading axis [deg]
 };
+struct TwistingResistance {
+  bool enabled = false;
+  double beta_t = 0.1;  // k_t / (k_s r^2) [-]
+  double eta_t = 0.5;   // twisting cap: |M_t| <= eta_t r |F_n| [-]
+};
 struct LawExtensions {
   PressureDependentStiffness pressure_dependent_stiffness;
   PlatenFriction platen_friction;
-  bool any() const { return pressure_dependent_stiffness.enabled || platen_friction.enabled; }
+  TwistingResistance twisting_resistance;
+  bool any() const {
+    return pressure_dependent_stiffness.enabled || platen_friction.enabled ||
+           twisting_resistance.enabled;
+  }
 };
 
 // Local parameters of one material, as in the paper's Table B.
@@ -124,6 +135,8 @@ template <class T> struct PairStiffnessOf {
   T tan_mu = T(0);       // Coulomb coefficient [-]
   T roll_cap_arm = T(0); // eta_r * r [m]: the rolling cap is roll_cap_arm * |F_n|
   T radius_m = T(0);     // r: mean radius (pair) or sphere radius (wall) [m]
+  T kt = T(0);           // twisting stiffness [N m/rad] (twisting_resistance, else 0)
+  T twist_cap_arm = T(0);  // eta_t * r [m]
 };
 using PairStiffness = PairStiffnessOf<double>;
 
@@ -157,6 +170,8 @@ template <class T> struct ContactResultOf {
   T dissipated_J = T(0);            // sliding + rolling plastic work this step [J]
   MaskOf<T> sliding = MaskOf<T>(false);
   MaskOf<T> rolling_plastic = MaskOf<T>(false);
+  T twist_moment_on_b = T(0);       // about n, on B; A gets the opposite [N m]
+  MaskOf<T> twisting_plastic = MaskOf<T>(false);
 };
 using ContactResult = ContactResultOf<double>;
 
@@ -251,8 +266,10 @@ class ContactLaw {
   PairStiffnessOf<T> wall_of(const T& radius_m, const T& wall_friction_tan) const {
     PairStiffnessOf<T> s = with_radius<T>(radius_m, radius_m * kn_same_material_Pa_);
     s.tan_mu = wall_friction_tan;
-    s.kr = T(0);  // walls carry no rolling moment
+    s.kr = T(0);  // walls carry no rolling (or twisting) moment
     s.roll_cap_arm = T(0);
+    s.kt = T(0);
+    s.twist_cap_arm = T(0);
     return s;
   }
   template <class T> PairStiffnessOf<T> with_radius(const T& r, const T& kn) const {
@@ -263,6 +280,11 @@ class ContactLaw {
     s.tan_mu = T(tan_mu_);
     s.roll_cap_arm = material_.eta_r * r;
     s.radius_m = r;
+    const TwistingResistance& t = material_.extensions.twisting_resistance;
+    if (t.enabled) {
+      s.kt = t.beta_t * s.ks * r * r;
+      s.twist_cap_arm = t.eta_t * r;
+    }
     return s;
   }
   template <class T>
@@ -316,8 +338,10 @@ T cap_spring(VectorOf<T>& spring, const T& before2, const T& cap, const T& stiff
 // The springs' energy at the reference stiffness k_0, to be divided by the stiffness scale.
 template <class T> T spring_energy_at_reference_J(const PairStiffnessOf<T>& k, const ContactHistoryOf<T>& h) {
   const T safe_ks = select(k.ks > T(0), k.ks, T(1)), safe_kr = select(k.kr > T(0), k.kr, T(1));
+  const T safe_kt = select(k.kt > T(0), k.kt, T(1));
   return select(k.ks > T(0), T(0.5) * squared_norm(h.shear_force) / safe_ks, T(0)) +
-         select(k.kr > T(0), T(0.5) * squared_norm(h.rolling_moment) / safe_kr, T(0));
+         select(k.kr > T(0), T(0.5) * squared_norm(h.rolling_moment) / safe_kr, T(0)) +
+         select(k.kt > T(0), T(0.5) * h.twist_moment * h.twist_moment / safe_kt, T(0));
 }
 
 template <class T>
@@ -352,6 +376,7 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
     k.kn = k_ref.kn * scale;
     k.ks = k_ref.ks * scale;
     k.kr = k_ref.kr * scale;
+    k.kt = k_ref.kt * scale;
     // The springs keep their forces while k changes: their energy |F|^2/2k changes by this,
     // with no work done, and the change is booked as dissipated (see the header).
     const T old_scale = h.stiffness_scale;
@@ -386,6 +411,23 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
                             zero_vector<T>());
   out.dissipated_J += cap_spring<T>(h.rolling_moment, moment_before2, fn * k.roll_cap_arm, k.kr,
                                     out.rolling_plastic);
+  if (x.twisting_resistance.enabled) {
+    // A scalar about n: the pair's rigid motion does not change it, so nothing to carry.
+    using std::abs;
+    using std::max;
+    const T before = abs(h.twist_moment);
+    const T trial_moment =
+        select(k.kt > T(0), h.twist_moment - (k.kt * dt_s) * kin.twist_velocity_rad_s, T(0));
+    const T trial = abs(trial_moment), cap = abs(fn) * k.twist_cap_arm;
+    out.twisting_plastic = trial > cap;
+    const T safe_kt = select(k.kt > T(0), k.kt, T(1));
+    // Plastic work as for the other caps (cap_spring).
+    out.dissipated_J += select(out.twisting_plastic && k.kt > T(0),
+                               T(0.5) * (max(before, cap) + cap) * (trial - cap) / safe_kt, T(0));
+    h.twist_moment =
+        select(out.twisting_plastic, select(trial_moment < T(0), -cap, cap), trial_moment);
+    out.twist_moment_on_b = h.twist_moment;
+  }
   h.normal = kin.normal;
   out.force_on_b = fn * kin.normal + h.shear_force;
   out.rolling_moment_on_b = h.rolling_moment;
@@ -421,6 +463,9 @@ T ContactLaw::elastic_energy_J(const PairStiffnessOf<T>& k, const T& overlap_m,
 }
 
 inline void ContactLaw::check(const LawExtensions& x) {
+  const TwistingResistance& t = x.twisting_resistance;
+  if (t.enabled && !(t.beta_t >= 0 && t.eta_t >= 0 && std::isfinite(t.beta_t) && std::isfinite(t.eta_t)))
+    throw std::invalid_argument("twisting_resistance: beta_t and eta_t must be finite and >= 0");
   if (x.platen_friction.enabled && !(x.platen_friction.mu_deg >= 0 && x.platen_friction.mu_deg < 90))
     throw std::invalid_argument("platen_friction.mu_deg must be in [0, 90)");
   const PressureDependentStiffness& p = x.pressure_dependent_stiffness;

@@ -247,7 +247,9 @@ double Simulation::critical_time_step_s() const {
   k.kn *= scale;
   k.ks *= scale;
   k.kr *= scale;
-  const double k_rot = 2.5 * (k.ks + k.kr / (r_max * r_max));
+  k.kt *= scale;
+  double k_rot = 2.5 * (k.ks + k.kr / (r_max * r_max));
+  if (law_.extensions().twisting_resistance.enabled) k_rot += 2.5 * k.kt / (r_max * r_max);
   const double k_max = std::max({k.kn, k.ks + k_rot, k_rot});
   return std::sqrt(m_min / k_max);
 }

@@ -77,6 +77,10 @@ Registry registry(RunConfig& c) {
   auto& pf = r["platen_friction"];
   pf["enabled"] = {&x.platen_friction.enabled};
   pf["mu_deg"] = {&x.platen_friction.mu_deg, 0, 90, false, true};
+  auto& tr = r["twisting_resistance"];
+  tr["enabled"] = {&x.twisting_resistance.enabled};
+  tr["beta_t"] = {&x.twisting_resistance.beta_t, 0, inf, false, true};
+  tr["eta_t"] = {&x.twisting_resistance.eta_t, 0, inf, false, true};
   auto& o = r["output"];
   o["vtk_every_strain"] = {&c.output.vtk_every_strain, 0, 0.5};
   o["checkpoint_every_strain"] = {&c.output.checkpoint_every_strain, 0, 0.5};

@@ -268,3 +268,120 @@ TEST(PlatenFriction, UndampedRunKeepsTheEnergyBalance) {
 
 }  // namespace
 }  // namespace dem
+
+namespace dem {
+namespace {
+
+// ---- twisting_resistance -----------------------------------------------------------------------
+
+Material twisting_material(double beta_t, double eta_t) {
+  Material m;
+  m.extensions.twisting_resistance.enabled = true;
+  m.extensions.twisting_resistance.beta_t = beta_t;
+  m.extensions.twisting_resistance.eta_t = eta_t;
+  return m;
+}
+
+ContactKinematics twisted(double overlap_m, double twist_rad_s) {
+  ContactKinematics k = pressed(overlap_m);
+  k.twist_velocity_rad_s = twist_rad_s;
+  return k;
+}
+
+TEST(TwistingResistance, SpringThenCapThenElasticUnloading) {
+  const double beta_t = 0.2, eta_t = 0.3, overlap = 1e-5, dt = 1e-6, w = 20.0;
+  const ContactLaw law(twisting_material(beta_t, eta_t));
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  const double kt = beta_t * 0.04 * kKn0 * kRadius * kRadius;
+  ASSERT_NEAR(k.kt, kt, 1e-15 * kt) << "k_t = beta_t k_s r^2";
+  const double fn = kKn0 * overlap, cap = eta_t * kRadius * fn;
+  const double onset = cap / kt;  // twist angle at which the cap is reached
+  ContactHistory h;
+  double dissipated = 0;
+  const int load_steps = int(2 * onset / (w * dt));
+  int elastic = 0, plastic = 0;
+  for (int step = 1; step <= load_steps; ++step) {
+    const ContactResult r = law.evaluate(k, twisted(overlap, w), dt, h);
+    const double theta = step * w * dt;
+    dissipated += r.dissipated_J;
+    if (kt * theta < cap * (1 - 1e-9)) {
+      ASSERT_NEAR(r.twist_moment_on_b, -kt * theta, 1e-9 * kt * theta) << "M_t = -k_t theta";
+      ASSERT_FALSE(r.twisting_plastic);
+      ++elastic;
+    } else if (kt * theta > cap * (1 + 1e-9)) {
+      ASSERT_NEAR(r.twist_moment_on_b, -cap, 1e-12 * cap) << "capped at eta_t r |F_n|";
+      ASSERT_TRUE(r.twisting_plastic);
+      ASSERT_NEAR(dissipated, cap * (theta - onset), 1e-6 * cap * theta) << "cap x slip";
+      ++plastic;
+    }
+    ASSERT_EQ(r.rolling_moment_on_b, Vec3::Zero()) << "twist makes no rolling moment";
+    ASSERT_EQ(r.force_on_b, fn * Vec3(0, 0, 1)) << "nor any shear";
+  }
+  ASSERT_GT(elastic, 100);
+  ASSERT_GT(plastic, 100);
+  EXPECT_NEAR(law.elastic_energy_J(k, overlap, h) - 0.5 * kKn0 * overlap * overlap,
+              0.5 * cap * cap / kt, 1e-9 * cap * cap / kt);
+  // Reversal unloads with slope k_t, no dissipation, down to the opposite cap.
+  const double at_reversal = dissipated;
+  for (int step = 1; step < int(2 * onset / (w * dt)); ++step) {
+    const ContactResult r = law.evaluate(k, twisted(overlap, -w), dt, h);
+    ASSERT_NEAR(r.twist_moment_on_b, -cap + kt * step * w * dt, 1e-9 * cap);
+    ASSERT_FALSE(r.twisting_plastic) << "unloading step " << step;
+    dissipated += r.dissipated_J;
+  }
+  EXPECT_EQ(dissipated, at_reversal);
+}
+
+TEST(TwistingResistance, OffGivesNoTwistingMoment) {
+  Material off = twisting_material(0.5, 0.5);
+  off.extensions.twisting_resistance.enabled = false;
+  const ContactLaw law(off);
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  EXPECT_EQ(k.kt, 0.0);
+  ContactHistory h;
+  for (int step = 0; step < 100; ++step) {
+    const ContactResult r = law.evaluate(k, twisted(1e-5, 50.0), 1e-6, h);
+    ASSERT_EQ(r.twist_moment_on_b, 0.0);
+    ASSERT_EQ(h.twist_moment, 0.0);
+  }
+  EXPECT_EQ(compacted_positions(off, 2), compacted_positions(Material{}, 2));
+  // On with beta_t = 0: the extensions' engine path, bit for bit the base law.
+  EXPECT_EQ(compacted_positions(twisting_material(0.0, 0.5), 2), compacted_positions(Material{}, 2));
+}
+
+// Two spheres pressed together, B spinning about the normal: the engine applies -k_t theta
+// on B and the opposite on A, both along n.
+TEST(TwistingResistance, EngineAppliesEqualAndOppositeTorquesAlongTheNormal) {
+  test::ThreadCount one_thread(1);
+  const Material m = twisting_material(0.2, 10.0);
+  const Vec3 n = Vec3(1, 2, 2) / 3.0;
+  const Vec3 centre = Vec3::Constant(0.01);
+  const double overlap = 2e-6;
+  Particles p = test::two_spheres(kRadius, centre, kRadius, centre + (2 * kRadius - overlap) * n,
+                                  m.density_kg_m3);
+  const double w = 30.0;
+  p.angular_velocity[1] = w * n;
+  EngineSettings settings;
+  settings.damping = 0;
+  Simulation sim(std::move(p), cubic_box(0.02), m, settings);
+  sim.step();
+  const double kt = 0.2 * 0.04 * kKn0 * kRadius * kRadius;
+  const Vec3 expected_b = -kt * w * sim.time_step_s() * n;
+  EXPECT_LT((sim.particles().torque[1] - expected_b).norm(), 1e-9 * expected_b.norm());
+  EXPECT_LT((sim.particles().torque[0] + expected_b).norm(), 1e-9 * expected_b.norm());
+  EXPECT_NEAR(sim.pairs().history[0].twist_moment, -kt * w * sim.time_step_s(),
+              1e-9 * expected_b.norm());
+}
+
+TEST(TwistingResistance, UndampedRunKeepsTheEnergyBalance) {
+  const Material m = twisting_material(0.2, 0.5);
+  const GasRun one = gas(m, 1), two = gas(m, 2);
+  EXPECT_LT(one.max_error_J, 0.01 * one.initial_J)
+      << "E_k + E_e + D drifted from " << one.initial_J << " J by " << one.max_error_J << " J";
+  EXPECT_EQ(one.positions, two.positions) << "1 and 2 threads differ";
+  // Twisting dissipates on top of the base law's losses.
+  EXPECT_GT(one.dissipated_J, gas(Material{}, 1).dissipated_J);
+}
+
+}  // namespace
+}  // namespace dem
