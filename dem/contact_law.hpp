@@ -20,6 +20,11 @@
 //     (end restraint); the lateral walls keep the box's (ContactLaw::wall_friction_tan).
 //   twisting_resistance: dM_t = -k_t dtheta_t about n, theta_t the relative spin (w_B - w_A).n,
 //     k_t = beta_t k_s r^2, |M_t| <= eta_t r |F_n| (rescaled at the cap); pairs only, not walls.
+//   contact_cohesion: pairs bonded by Simulation::bond_current_contacts() hold a tension
+//     F_n = k_n0 delta (delta < 0) up to normal_strength r^2 and a shear force up to
+//     shear_strength r^2 + tan(mu) max(F_n, 0), with the linear stiffness; past either the bond
+//     breaks for good (history flag) and the contact follows the base law (a break in tension
+//     books the normal spring's energy as dissipated). The caps of moments use |F_n|.
 //
 // The law is data plus a pure function: ContactLaw holds the run's parameters, PairStiffness
 // the per-pair coefficients, ContactKinematics what the engine measured this step, ContactHistory
@@ -106,13 +111,19 @@ struct TwistingResistance {
   double beta_t = 0.1;  // k_t / (k_s r^2) [-]
   double eta_t = 0.5;   // twisting cap: |M_t| <= eta_t r |F_n| [-]
 };
+struct ContactCohesion {
+  bool enabled = false;
+  double normal_strength_Pa = 1e6;  // a bond holds a tension up to this * r^2 [Pa]
+  double shear_strength_Pa = 1e6;   // and a shear force up to this * r^2 + tan(mu) F_n [Pa]
+};
 struct LawExtensions {
   PressureDependentStiffness pressure_dependent_stiffness;
   PlatenFriction platen_friction;
   TwistingResistance twisting_resistance;
+  ContactCohesion contact_cohesion;
   bool any() const {
     return pressure_dependent_stiffness.enabled || platen_friction.enabled ||
-           twisting_resistance.enabled;
+           twisting_resistance.enabled || contact_cohesion.enabled;
   }
 };
 
@@ -172,6 +183,7 @@ template <class T> struct ContactResultOf {
   MaskOf<T> rolling_plastic = MaskOf<T>(false);
   T twist_moment_on_b = T(0);       // about n, on B; A gets the opposite [N m]
   MaskOf<T> twisting_plastic = MaskOf<T>(false);
+  MaskOf<T> bond_broken = MaskOf<T>(false);  // the bond broke at this step
 };
 using ContactResult = ContactResultOf<double>;
 
@@ -355,11 +367,12 @@ T ContactLaw::stiffness_scale(const PairStiffnessOf<T>& k, const T& overlap_m) c
 
 template <class T>
 T ContactLaw::normal_force_N(const PairStiffnessOf<T>& k, const T& overlap_m,
-                             const ContactHistoryOf<T>&) const {
+                             const ContactHistoryOf<T>& h) const {
   const PressureDependentStiffness& p = material_.extensions.pressure_dependent_stiffness;
   if (!p.enabled) return k.kn * overlap_m;
-  // F_n = integral of k_n(delta) = k_n(delta) delta / (1 + e).
-  return (k.kn * stiffness_scale<T>(k, overlap_m)) * overlap_m / (1.0 + p.exponent);
+  // F_n = integral of k_n(delta) = k_n(delta) delta / (1 + e); bonds are linear.
+  return select(h.bond > T(0), k.kn * overlap_m,
+                (k.kn * stiffness_scale<T>(k, overlap_m)) * overlap_m / (1.0 + p.exponent));
 }
 
 template <class T>
@@ -371,8 +384,11 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
   // The extensions change the stiffnesses of this step; k_ref stays the linear law's.
   PairStiffnessOf<T> k = k_ref;
   T stiffness_change_J = T(0);
+  const bool cohesion = x.contact_cohesion.enabled;
+  const MaskOf<T> bonded = cohesion ? h.bond > T(0) : MaskOf<T>(false);
   if (x.pressure_dependent_stiffness.enabled) {
-    const T scale = stiffness_scale<T>(k_ref, kin.overlap_m);
+    // Bonds keep the reference (linear) stiffness.
+    const T scale = select(bonded, T(1), stiffness_scale<T>(k_ref, kin.overlap_m));
     k.kn = k_ref.kn * scale;
     k.ks = k_ref.ks * scale;
     k.kr = k_ref.kr * scale;
@@ -387,10 +403,10 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
                                 T(0));
     h.stiffness_scale = scale;
   }
-  const T fn = x.pressure_dependent_stiffness.enabled
-                   ? k.kn * kin.overlap_m / (1.0 + x.pressure_dependent_stiffness.exponent)
-                   : k.kn * kin.overlap_m;
-  out.normal_force = fn;
+  T fn = x.pressure_dependent_stiffness.enabled
+             ? k.kn * kin.overlap_m / (1.0 + x.pressure_dependent_stiffness.exponent)
+             : k.kn * kin.overlap_m;
+  if (cohesion) fn = select(bonded, k_ref.kn * kin.overlap_m, fn);
   // The springs of an existing contact turn with the pair; a new one (zero normal) has none.
   const MaskOf<T> existing = squared_norm(h.normal) > T(0);
   const VectorOf<T> rotation = cross(h.normal, kin.normal) + (kin.spin_rad_s * dt_s) * kin.normal;
@@ -403,14 +419,32 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
 
   const T shear_before2 = squared_norm(h.shear_force);
   h.shear_force -= (k.ks * dt_s) * kin.tangential_velocity;
-  out.dissipated_J +=
-      cap_spring<T>(h.shear_force, shear_before2, fn * k.tan_mu, k.ks, out.sliding);
+  T shear_cap = fn * k.tan_mu;
+  T moment_fn = fn;  // the normal force the moment caps scale with
+  if (cohesion) {
+    using std::abs;
+    using std::max;
+    const ContactCohesion& c = x.contact_cohesion;
+    const T area = k.radius_m * k.radius_m;
+    const T bond_shear_N = c.shear_strength_Pa * area + k.tan_mu * max(fn, T(0));
+    out.bond_broken = bonded && (-fn > c.normal_strength_Pa * area ||
+                                 squared_norm(h.shear_force) > bond_shear_N * bond_shear_N);
+    const MaskOf<T> intact = bonded && !out.bond_broken;
+    h.bond = select(out.bond_broken, T(0), h.bond);
+    // Broken in tension, the contact opens: the normal spring's energy is lost.
+    out.dissipated_J += select(out.bond_broken && fn < T(0), T(0.5) * fn * fn / k_ref.kn, T(0));
+    fn = select(out.bond_broken, max(fn, T(0)), fn);
+    shear_cap = select(intact, bond_shear_N, fn * k.tan_mu);
+    moment_fn = abs(fn);
+  }
+  out.normal_force = fn;
+  out.dissipated_J += cap_spring<T>(h.shear_force, shear_before2, shear_cap, k.ks, out.sliding);
 
   const T moment_before2 = squared_norm(h.rolling_moment);
   h.rolling_moment = select(k.kr > T(0), h.rolling_moment - (k.kr * dt_s) * kin.rolling_velocity,
                             zero_vector<T>());
-  out.dissipated_J += cap_spring<T>(h.rolling_moment, moment_before2, fn * k.roll_cap_arm, k.kr,
-                                    out.rolling_plastic);
+  out.dissipated_J += cap_spring<T>(h.rolling_moment, moment_before2, moment_fn * k.roll_cap_arm,
+                                    k.kr, out.rolling_plastic);
   if (x.twisting_resistance.enabled) {
     // A scalar about n: the pair's rigid motion does not change it, so nothing to carry.
     using std::abs;
@@ -455,14 +489,19 @@ T ContactLaw::elastic_energy_J(const PairStiffnessOf<T>& k, const T& overlap_m,
   T springs = spring_energy_at_reference_J<T>(k, h);
   if (x.pressure_dependent_stiffness.enabled) {
     // Normal: integral of F_n = F_n delta / (2 + e). Springs: |F|^2 / 2k with the k they had.
-    normal = normal_force_N<T>(k, overlap_m, h) * overlap_m /
-             (2.0 + x.pressure_dependent_stiffness.exponent);
+    normal = select(h.bond > T(0), normal,
+                    normal_force_N<T>(k, overlap_m, h) * overlap_m /
+                        (2.0 + x.pressure_dependent_stiffness.exponent));
     springs = springs / select(h.stiffness_scale > T(0), h.stiffness_scale, T(1));
   }
   return normal + springs;
 }
 
 inline void ContactLaw::check(const LawExtensions& x) {
+  const ContactCohesion& c = x.contact_cohesion;
+  if (c.enabled && !(c.normal_strength_Pa >= 0 && c.shear_strength_Pa >= 0 &&
+                     std::isfinite(c.normal_strength_Pa) && std::isfinite(c.shear_strength_Pa)))
+    throw std::invalid_argument("contact_cohesion: strengths must be finite and >= 0");
   const TwistingResistance& t = x.twisting_resistance;
   if (t.enabled && !(t.beta_t >= 0 && t.eta_t >= 0 && std::isfinite(t.beta_t) && std::isfinite(t.eta_t)))
     throw std::invalid_argument("twisting_resistance: beta_t and eta_t must be finite and >= 0");

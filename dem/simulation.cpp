@@ -296,6 +296,19 @@ void Simulation::rebuild_lists() {
   ++builds_;
 }
 
+std::int64_t Simulation::bond_current_contacts() {
+  if (!law_.extensions().contact_cohesion.enabled)
+    throw std::logic_error("bond_current_contacts: contact_cohesion is not enabled");
+  if (need_rebuild_) rebuild_lists();
+  std::int64_t bonds = 0;
+  for (std::size_t q = 0; q < pairs_.size(); ++q) {
+    const bool touching = pair_geometry(particles_, pairs_.a[q], pairs_.b[q]).overlap_m > 0;
+    pairs_.history[q].bond = touching ? 1.0 : 0.0;
+    bonds += touching;
+  }
+  return bonds;
+}
+
 void Simulation::restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,
                          double time_s) {
   pairs_ = pairs;
@@ -628,7 +641,7 @@ double elastic_energy_J(const Simulation& sim) {
   double e = 0;
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0) continue;
+    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
     e += sim.law().elastic_energy_J(sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]),
                                     g.overlap_m, pl.history[q]);
   }
@@ -684,7 +697,7 @@ double unbalanced_force_ratio(const Simulation& sim) {
   for (std::size_t i = 0; i < p.size(); ++i) resultant += p.force[i].norm();
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0) continue;
+    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
     const PairStiffness k = sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]);
     const double fn = sim.law().normal_force_N(k, g.overlap_m, pl.history[q]);
     contact += (fn * g.normal + pl.history[q].shear_force).norm();
@@ -700,7 +713,7 @@ Eigen::Matrix3d love_weber_stress_Pa(const Simulation& sim) {
   Eigen::Matrix3d s = Eigen::Matrix3d::Zero();
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0) continue;
+    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
     const PairStiffness k = sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]);
     const Vec3 f = sim.law().normal_force_N(k, g.overlap_m, pl.history[q]) * g.normal +
                    pl.history[q].shear_force;

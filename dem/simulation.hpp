@@ -81,6 +81,10 @@ class Simulation {
   void set_friction_deg(double mu_deg) { law_.set_friction_deg(mu_deg); }
   // Friction of the two walls normal to axis 2 (platen_friction; the preparation runs without).
   void set_platen_friction(const PlatenFriction& p) { law_.set_platen_friction(p); }
+  // contact_cohesion: cements every pair touching now (the others lose any bond); returns the
+  // number of bonds. A bonded pair must stay in the pair list: it is, as long as its opening is
+  // below the Verlet skin, far beyond what the bond strengths allow for realistic values.
+  std::int64_t bond_current_contacts();
   void set_damping(double lambda);
   // Work done on the sample by moving walls since the start [J].
   double wall_work_J() const { return wall_work_J_; }

@@ -81,6 +81,10 @@ Registry registry(RunConfig& c) {
   tr["enabled"] = {&x.twisting_resistance.enabled};
   tr["beta_t"] = {&x.twisting_resistance.beta_t, 0, inf, false, true};
   tr["eta_t"] = {&x.twisting_resistance.eta_t, 0, inf, false, true};
+  auto& cc = r["contact_cohesion"];
+  cc["enabled"] = {&x.contact_cohesion.enabled};
+  cc["normal_strength_Pa"] = {&x.contact_cohesion.normal_strength_Pa, 0, inf, false, true};
+  cc["shear_strength_Pa"] = {&x.contact_cohesion.shear_strength_Pa, 0, inf, false, true};
   auto& o = r["output"];
   o["vtk_every_strain"] = {&c.output.vtk_every_strain, 0, 0.5};
   o["checkpoint_every_strain"] = {&c.output.checkpoint_every_strain, 0, 0.5};

@@ -150,6 +150,8 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
     sp.steps_at_start = sim.steps_done();
     sp.porosity_before_shear = dem::porosity(sim);
     sp.coordination_before_shear = dem::coordination_number(sim);
+    // Cemented sand: the contacts of the prepared sample are bonded as the shear starts.
+    if (config.material.extensions.contact_cohesion.enabled) sim.bond_current_contacts();
     for (int axis : kLateral) set_servo(sim, axis, sigma3_Pa);
     sp.initial_height_m = sim.walls().length_m(kAxial);
     sp.initial_volume_m3 = sim.walls().volume_m3();

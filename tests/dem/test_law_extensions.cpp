@@ -385,3 +385,183 @@ TEST(TwistingResistance, UndampedRunKeepsTheEnergyBalance) {
 
 }  // namespace
 }  // namespace dem
+
+namespace dem {
+namespace {
+
+// ---- contact_cohesion --------------------------------------------------------------------------
+
+Material cohesive_material(double normal_Pa, double shear_Pa) {
+  Material m;
+  m.extensions.contact_cohesion.enabled = true;
+  m.extensions.contact_cohesion.normal_strength_Pa = normal_Pa;
+  m.extensions.contact_cohesion.shear_strength_Pa = shear_Pa;
+  return m;
+}
+
+// A bonded pair pulled apart: F_n = k_n delta < 0 up to sigma_n r^2 (1 N here), then the bond
+// breaks, the force drops to zero and the contact is the base law from then on.
+TEST(ContactCohesion, TensionHeldUpToTheStrengthThenBreaksForGood) {
+  const ContactLaw law(cohesive_material(1e6, 1e6));
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  const double strength_N = 1e6 * kRadius * kRadius;
+  ContactHistory h;
+  h.bond = 1;
+  double dissipated = 0;
+  bool broke = false;
+  for (int step = 0; step <= 400 && !broke; ++step) {
+    const double overlap = 1e-6 - step * 1e-8;  // down to -3e-6 m: beyond -strength / k_n
+    const ContactResult r = law.evaluate(k, pressed(overlap), 1e-6, h);
+    dissipated += r.dissipated_J;
+    if (kKn0 * -overlap <= strength_N) {
+      ASSERT_FALSE(r.bond_broken) << "step " << step;
+      ASSERT_EQ(h.bond, 1.0);
+      ASSERT_NEAR(r.normal_force, kKn0 * overlap, 1e-9 * strength_N) << "F_n = k_n delta";
+      ASSERT_NEAR(law.elastic_energy_J(k, overlap, h), 0.5 * kKn0 * overlap * overlap, 1e-20);
+    } else {
+      ASSERT_TRUE(r.bond_broken) << "tension " << kKn0 * -overlap << " N > " << strength_N;
+      EXPECT_EQ(h.bond, 0.0);
+      EXPECT_EQ(r.normal_force, 0.0);
+      EXPECT_EQ(r.force_on_b, Vec3::Zero());
+      EXPECT_NEAR(dissipated, 0.5 * kKn0 * overlap * overlap, 1e-12)
+          << "the bond's stored energy is booked as dissipated";
+      EXPECT_GT(-overlap * kKn0, strength_N);
+      EXPECT_LT(-overlap * kKn0, strength_N + kKn0 * 1e-8 * 1.01) << "broke at the first step past";
+      broke = true;
+    }
+  }
+  ASSERT_TRUE(broke);
+  // Pressed again and pulled: no tension, no re-bonding.
+  for (double overlap : {1e-6, 2e-6, 1e-7}) {
+    const ContactResult r = law.evaluate(k, pressed(overlap), 1e-6, h);
+    EXPECT_EQ(r.normal_force, kKn0 * overlap);
+    EXPECT_EQ(h.bond, 0.0) << "a broken bond never re-forms";
+  }
+}
+
+// Bonded, pressed at 1e-6 m (F_n = 0.48 N) and dragged: the shear spring passes the Coulomb cap
+// and breaks at sigma_s r^2 + tan(mu) F_n; then it slides at the Coulomb cap.
+TEST(ContactCohesion, ShearHeldUpToStrengthPlusFrictionThenCoulomb) {
+  const ContactLaw law(cohesive_material(1e6, 1e5));
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  const double overlap = 1e-6, fn = kKn0 * overlap;
+  const double coulomb = std::tan(30.0 * std::numbers::pi / 180) * fn;
+  const double strength = 1e5 * kRadius * kRadius + coulomb;
+  ContactHistory h;
+  h.bond = 1;
+  const double u = 0.01, dt = 1e-6, ks = 0.04 * kKn0;
+  bool broke = false;
+  for (int step = 1; step <= 5000 && !broke; ++step) {
+    const ContactResult r = law.evaluate(k, pressed(overlap, Vec3(u, 0, 0)), dt, h);
+    const double elastic = ks * u * dt * step;
+    if (elastic <= strength) {
+      ASSERT_FALSE(r.bond_broken);
+      ASSERT_NEAR(-r.force_on_b.x(), elastic, 1e-9 * elastic) << "elastic past the Coulomb cap";
+    } else {
+      ASSERT_TRUE(r.bond_broken);
+      EXPECT_NEAR(-r.force_on_b.x(), coulomb, 1e-12 * coulomb) << "Coulomb once broken";
+      EXPECT_GT(elastic, coulomb * 1.2);
+      broke = true;
+    }
+  }
+  ASSERT_TRUE(broke);
+  const ContactResult r = law.evaluate(k, pressed(overlap, Vec3(u, 0, 0)), dt, h);
+  EXPECT_TRUE(r.sliding);
+  EXPECT_NEAR(-r.force_on_b.x(), coulomb, 1e-12 * coulomb);
+}
+
+// The engine: two touching spheres bonded, then pulled apart (positions imposed every
+// step): B feels the tension k_n delta towards A until it passes sigma_n r^2, then nothing; they
+// never re-bond, even when pushed back into contact and pulled again.
+TEST(ContactCohesion, EngineHoldsTensionBreaksAndNeverRebonds) {
+  test::ThreadCount one_thread(1);
+  const Material m = cohesive_material(2e5, 1e6);  // 0.2 N
+  const Vec3 n(1, 0, 0), xa = Vec3::Constant(0.01);
+  Particles p = test::two_spheres(kRadius, xa, kRadius, xa + (2 * kRadius - 1e-7) * n,
+                                  m.density_kg_m3);
+  EngineSettings settings;
+  settings.damping = 0;
+  Simulation sim(std::move(p), cubic_box(0.02), m, settings);
+  sim.step();
+  EXPECT_EQ(sim.bond_current_contacts(), 1);
+  double max_tension = 0;
+  bool broke = false;
+  const double step_m = 1e-9;  // B's imposed opening per step
+  for (int step = 0; step < 1000; ++step) {
+    const double gap = -1e-7 + step * step_m;
+    sim.particles().position[0] = xa;
+    sim.particles().velocity[0] = Vec3::Zero();
+    sim.particles().position[1] = xa + (2 * kRadius + gap) * n;
+    sim.particles().velocity[1] = Vec3::Zero();
+    sim.step();
+    const double f = sim.particles().force[1].dot(n);  // < 0: pulled back towards A
+    if (!broke && sim.pairs().history[0].bond == 0) broke = true;
+    if (!broke) {
+      max_tension = std::max(max_tension, -f);
+    } else if (gap > 0) {
+      ASSERT_EQ(f, 0.0) << "no tension once broken";
+    }
+  }
+  EXPECT_TRUE(broke);
+  EXPECT_GT(max_tension, 0.9 * 0.2);
+  EXPECT_LE(max_tension, 0.2 * (1 + 1e-9)) << "tension capped at sigma_n r^2";
+  EXPECT_GT(max_tension, 0.2 - kKn0 * 2e-9) << "held up to the strength";
+  // Back into contact and apart again: compression only, no bond.
+  sim.particles().position[1] = xa + (2 * kRadius - 1e-7) * n;
+  sim.particles().velocity[1] = Vec3::Zero();
+  sim.step();
+  EXPECT_EQ(sim.pairs().history[0].bond, 0.0);
+  EXPECT_GT(sim.particles().force[1].dot(n), 0.0);
+  sim.particles().position[1] = xa + (2 * kRadius + 1e-7) * n;
+  sim.step();
+  EXPECT_EQ(sim.particles().force[1], Vec3::Zero());
+}
+
+TEST(ContactCohesion, OffOrUnbondedIsTheBaseLaw) {
+  Material off = cohesive_material(1e6, 1e6);
+  off.extensions.contact_cohesion.enabled = false;
+  EXPECT_EQ(compacted_positions(off, 2), compacted_positions(Material{}, 2));
+  // On but no bond made: the extensions' engine path, bit for bit the base law.
+  EXPECT_EQ(compacted_positions(cohesive_material(1e6, 1e6), 2), compacted_positions(Material{}, 2));
+  Particles p = test::two_spheres(kRadius, Vec3::Constant(0.005), kRadius, Vec3::Constant(0.008),
+                                  off.density_kg_m3);
+  Simulation sim(std::move(p), cubic_box(0.02), off);
+  EXPECT_THROW(sim.bond_current_contacts(), std::logic_error) << "bonds need the effect on";
+}
+
+// The gas of the other energy tests, its contacts bonded after 500 steps: the balance closes
+// through bonding, tension and breaks.
+TEST(ContactCohesion, UndampedRunKeepsTheEnergyBalance) {
+  for (int threads : {1, 2}) {
+    test::ThreadCount scope(threads);
+    const Material m = cohesive_material(2e5, 2e5);
+    CloudSpec cloud;
+    cloud.particles = 200;
+    cloud.solid_fraction = 0.3;
+    cloud.seed = 11;
+    double side = 0;
+    Particles p = random_cloud(cloud, m.density_kg_m3, side);
+    test::randomise_velocities(p, 2.0, 2000.0, 5);
+    EngineSettings settings;
+    settings.damping = 0;
+    settings.time_step_safety = 0.05;
+    Simulation sim(std::move(p), cubic_box(side), m, settings);
+    const double e0 = kinetic_energy_J(sim);
+    double max_error = 0;
+    std::int64_t bonds = 0, max_bonded = 0;
+    for (int sample = 0; sample < 30; ++sample) {
+      sim.run(100);
+      if (sample == 4) bonds = sim.bond_current_contacts();
+      std::int64_t bonded = 0;
+      for (const ContactHistory& h : sim.pairs().history) bonded += h.bond > 0;
+      max_bonded = std::max(max_bonded, bonded);
+      const double total = kinetic_energy_J(sim) + elastic_energy_J(sim) + dissipated_energy_J(sim);
+      max_error = std::max(max_error, std::abs(total - e0));
+    }
+    EXPECT_GT(bonds, 3) << "the run must bond some contacts";
+    EXPECT_LT(max_error, 0.01 * e0) << "threads " << threads;
+  }
+}
+
+}  // namespace
+}  // namespace dem
