@@ -247,7 +247,9 @@ double Simulation::critical_time_step_s() const {
   k.kn *= scale;
   k.ks *= scale;
   k.kr *= scale;
-  const double k_rot = 2.5 * (k.ks + k.kr / (r_max * r_max));
+  k.kt *= scale;
+  double k_rot = 2.5 * (k.ks + k.kr / (r_max * r_max));
+  if (law_.extensions().twisting_resistance.enabled) k_rot += 2.5 * k.kt / (r_max * r_max);
   const double k_max = std::max({k.kn, k.ks + k_rot, k_rot});
   return std::sqrt(m_min / k_max);
 }
@@ -292,6 +294,19 @@ void Simulation::rebuild_lists() {
   for (int w = 0; w < 6; ++w) wall_position_at_build_[w] = walls_.walls[w].position_m;
   need_rebuild_ = false;
   ++builds_;
+}
+
+std::int64_t Simulation::bond_current_contacts() {
+  if (!law_.extensions().contact_cohesion.enabled)
+    throw std::logic_error("bond_current_contacts: contact_cohesion is not enabled");
+  if (need_rebuild_) rebuild_lists();
+  std::int64_t bonds = 0;
+  for (std::size_t q = 0; q < pairs_.size(); ++q) {
+    const bool touching = pair_geometry(particles_, pairs_.a[q], pairs_.b[q]).overlap_m > 0;
+    pairs_.history[q].bond = touching ? 1.0 : 0.0;
+    bonds += touching;
+  }
+  return bonds;
 }
 
 void Simulation::restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,
@@ -363,7 +378,7 @@ template <bool Extended> [[gnu::flatten]] void Simulation::compute_contact_force
   std::array<Vec3, 6> wall_normal, wall_velocity;
   std::array<double, 6> wall_friction;  // tan of each wall's friction angle
   for (int k = 0; k < 6; ++k) {
-    wall_friction[k] = wall_tan;
+    wall_friction[k] = law.wall_friction_tan(box.walls[k].axis, wall_tan);
     wall_normal[k] = wall_velocity[k] = Vec3::Zero();
     wall_normal[k][box.walls[k].axis] = -box.walls[k].inward_sign();
     wall_velocity[k][box.walls[k].axis] = box.walls[k].velocity_m_s;
@@ -626,7 +641,7 @@ double elastic_energy_J(const Simulation& sim) {
   double e = 0;
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0) continue;
+    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
     e += sim.law().elastic_energy_J(sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]),
                                     g.overlap_m, pl.history[q]);
   }
@@ -697,7 +712,7 @@ double unbalanced_force_ratio(const Simulation& sim) {
   for (std::size_t i = 0; i < p.size(); ++i) resultant += p.force[i].norm();
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0) continue;
+    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
     const PairStiffness k = sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]);
     const double fn = sim.law().normal_force_N(k, g.overlap_m, pl.history[q]);
     contact += (fn * g.normal + pl.history[q].shear_force).norm();
@@ -713,7 +728,7 @@ Eigen::Matrix3d love_weber_stress_Pa(const Simulation& sim) {
   Eigen::Matrix3d s = Eigen::Matrix3d::Zero();
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0) continue;
+    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
     const PairStiffness k = sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]);
     const Vec3 f = sim.law().normal_force_N(k, g.overlap_m, pl.history[q]) * g.normal +
                    pl.history[q].shear_force;

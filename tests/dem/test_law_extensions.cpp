@@ -200,3 +200,368 @@ TEST(PressureDependentStiffness, UndampedRunKeepsTheEnergyBalance) {
 
 }  // namespace
 }  // namespace dem
+
+namespace dem {
+namespace {
+
+// ---- platen_friction ---------------------------------------------------------------------------
+
+// A sphere pressed into each wall and dragged along it (position and velocity reset every
+// step): on the two platens (axis 2) the sliding force is tan(mu_platen) |F_n|; the lateral
+// walls stay frictionless (box friction 0).
+TEST(PlatenFriction, SlidingOnThePlatensOnlyMeetsItsFriction) {
+  test::ThreadCount one_thread(1);
+  Material m;
+  m.extensions.platen_friction.enabled = true;
+  m.extensions.platen_friction.mu_deg = 25.0;
+  const double r = 1e-3, overlap = 3e-6, side = 0.01, kn = 4.8e5, speed = 0.5;
+  for (int w = 0; w < 6; ++w) {
+    SCOPED_TRACE("wall " + std::to_string(w));
+    const int axis = w / 2, tangent = (axis + 1) % 3;
+    Vec3 x = Vec3::Constant(0.5 * side);
+    x[axis] = w % 2 == 0 ? r - overlap : side - r + overlap;
+    Particles p;
+    p.add(x, r, m.density_kg_m3);
+    EngineSettings settings;
+    settings.damping = 0;
+    Simulation sim(std::move(p), cubic_box(side), m, settings);
+    for (int step = 0; step < 400; ++step) {
+      sim.particles().position[0][axis] = x[axis];
+      sim.particles().velocity[0] = Vec3::Zero();
+      sim.particles().velocity[0][tangent] = speed;
+      sim.particles().angular_velocity[0] = Vec3::Zero();
+      sim.step();
+    }
+    const Vec3 f = sim.particles().force[0];
+    EXPECT_NEAR(std::abs(f[axis]), kn * overlap, 1e-9 * kn * overlap) << "|F_n| = k_n delta";
+    const double expected = axis == 2 ? std::tan(25.0 * std::numbers::pi / 180) * kn * overlap : 0.0;
+    EXPECT_NEAR(-f[tangent], expected, 1e-9 * kn * overlap)
+        << "sliding force opposes the motion with tan(mu_platen) |F_n| on the platens only";
+    EXPECT_NEAR(sim.walls().walls[w].force_N[tangent], -f[tangent], 1e-12)
+        << "the wall gets the reaction";
+  }
+}
+
+TEST(PlatenFriction, OffOrZeroLeavesTheWallsAsTheBoxSays) {
+  Material m;
+  m.extensions.platen_friction.mu_deg = 40.0;  // set but off
+  const ContactLaw off(m);
+  for (int axis = 0; axis < 3; ++axis) EXPECT_EQ(off.wall_friction_tan(axis, 0.3), 0.3);
+  EXPECT_EQ(compacted_positions(m, 2), compacted_positions(Material{}, 2));
+  // On: axis 2 gets tan(mu_platen), the lateral walls keep the box friction.
+  m.extensions.platen_friction.enabled = true;
+  m.extensions.platen_friction.mu_deg = std::atan(0.2) * 180 / std::numbers::pi;
+  const ContactLaw on(m);
+  EXPECT_NEAR(on.wall_friction_tan(2, 0.0), 0.2, 1e-15);
+  EXPECT_EQ(on.wall_friction_tan(0, 0.1), 0.1);
+  EXPECT_EQ(on.wall_friction_tan(1, 0.1), 0.1);
+}
+
+TEST(PlatenFriction, UndampedRunKeepsTheEnergyBalance) {
+  Material m;
+  m.extensions.platen_friction.enabled = true;
+  m.extensions.platen_friction.mu_deg = 30.0;
+  const GasRun one = gas(m, 1), two = gas(m, 2);
+  EXPECT_LT(one.max_error_J, 0.01 * one.initial_J);
+  EXPECT_EQ(one.positions, two.positions) << "1 and 2 threads differ";
+}
+
+}  // namespace
+}  // namespace dem
+
+namespace dem {
+namespace {
+
+// ---- twisting_resistance -----------------------------------------------------------------------
+
+Material twisting_material(double beta_t, double eta_t) {
+  Material m;
+  m.extensions.twisting_resistance.enabled = true;
+  m.extensions.twisting_resistance.beta_t = beta_t;
+  m.extensions.twisting_resistance.eta_t = eta_t;
+  return m;
+}
+
+ContactKinematics twisted(double overlap_m, double twist_rad_s) {
+  ContactKinematics k = pressed(overlap_m);
+  k.twist_velocity_rad_s = twist_rad_s;
+  return k;
+}
+
+TEST(TwistingResistance, SpringThenCapThenElasticUnloading) {
+  const double beta_t = 0.2, eta_t = 0.3, overlap = 1e-5, dt = 1e-6, w = 20.0;
+  const ContactLaw law(twisting_material(beta_t, eta_t));
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  const double kt = beta_t * 0.04 * kKn0 * kRadius * kRadius;
+  ASSERT_NEAR(k.kt, kt, 1e-15 * kt) << "k_t = beta_t k_s r^2";
+  const double fn = kKn0 * overlap, cap = eta_t * kRadius * fn;
+  const double onset = cap / kt;  // twist angle at which the cap is reached
+  ContactHistory h;
+  double dissipated = 0;
+  const int load_steps = int(2 * onset / (w * dt));
+  int elastic = 0, plastic = 0;
+  for (int step = 1; step <= load_steps; ++step) {
+    const ContactResult r = law.evaluate(k, twisted(overlap, w), dt, h);
+    const double theta = step * w * dt;
+    dissipated += r.dissipated_J;
+    if (kt * theta < cap * (1 - 1e-9)) {
+      ASSERT_NEAR(r.twist_moment_on_b, -kt * theta, 1e-9 * kt * theta) << "M_t = -k_t theta";
+      ASSERT_FALSE(r.twisting_plastic);
+      ++elastic;
+    } else if (kt * theta > cap * (1 + 1e-9)) {
+      ASSERT_NEAR(r.twist_moment_on_b, -cap, 1e-12 * cap) << "capped at eta_t r |F_n|";
+      ASSERT_TRUE(r.twisting_plastic);
+      ASSERT_NEAR(dissipated, cap * (theta - onset), 1e-6 * cap * theta) << "cap x slip";
+      ++plastic;
+    }
+    ASSERT_EQ(r.rolling_moment_on_b, Vec3::Zero()) << "twist makes no rolling moment";
+    ASSERT_EQ(r.force_on_b, fn * Vec3(0, 0, 1)) << "nor any shear";
+  }
+  ASSERT_GT(elastic, 100);
+  ASSERT_GT(plastic, 100);
+  EXPECT_NEAR(law.elastic_energy_J(k, overlap, h) - 0.5 * kKn0 * overlap * overlap,
+              0.5 * cap * cap / kt, 1e-9 * cap * cap / kt);
+  // Reversal unloads with slope k_t, no dissipation, down to the opposite cap.
+  const double at_reversal = dissipated;
+  for (int step = 1; step < int(2 * onset / (w * dt)); ++step) {
+    const ContactResult r = law.evaluate(k, twisted(overlap, -w), dt, h);
+    ASSERT_NEAR(r.twist_moment_on_b, -cap + kt * step * w * dt, 1e-9 * cap);
+    ASSERT_FALSE(r.twisting_plastic) << "unloading step " << step;
+    dissipated += r.dissipated_J;
+  }
+  EXPECT_EQ(dissipated, at_reversal);
+}
+
+TEST(TwistingResistance, OffGivesNoTwistingMoment) {
+  Material off = twisting_material(0.5, 0.5);
+  off.extensions.twisting_resistance.enabled = false;
+  const ContactLaw law(off);
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  EXPECT_EQ(k.kt, 0.0);
+  ContactHistory h;
+  for (int step = 0; step < 100; ++step) {
+    const ContactResult r = law.evaluate(k, twisted(1e-5, 50.0), 1e-6, h);
+    ASSERT_EQ(r.twist_moment_on_b, 0.0);
+    ASSERT_EQ(h.twist_moment, 0.0);
+  }
+  EXPECT_EQ(compacted_positions(off, 2), compacted_positions(Material{}, 2));
+  // On with beta_t = 0: the extensions' engine path, bit for bit the base law.
+  EXPECT_EQ(compacted_positions(twisting_material(0.0, 0.5), 2), compacted_positions(Material{}, 2));
+}
+
+// Two spheres pressed together, B spinning about the normal: the engine applies -k_t theta
+// on B and the opposite on A, both along n.
+TEST(TwistingResistance, EngineAppliesEqualAndOppositeTorquesAlongTheNormal) {
+  test::ThreadCount one_thread(1);
+  const Material m = twisting_material(0.2, 10.0);
+  const Vec3 n = Vec3(1, 2, 2) / 3.0;
+  const Vec3 centre = Vec3::Constant(0.01);
+  const double overlap = 2e-6;
+  Particles p = test::two_spheres(kRadius, centre, kRadius, centre + (2 * kRadius - overlap) * n,
+                                  m.density_kg_m3);
+  const double w = 30.0;
+  p.angular_velocity[1] = w * n;
+  EngineSettings settings;
+  settings.damping = 0;
+  Simulation sim(std::move(p), cubic_box(0.02), m, settings);
+  sim.step();
+  const double kt = 0.2 * 0.04 * kKn0 * kRadius * kRadius;
+  const Vec3 expected_b = -kt * w * sim.time_step_s() * n;
+  EXPECT_LT((sim.particles().torque[1] - expected_b).norm(), 1e-9 * expected_b.norm());
+  EXPECT_LT((sim.particles().torque[0] + expected_b).norm(), 1e-9 * expected_b.norm());
+  EXPECT_NEAR(sim.pairs().history[0].twist_moment, -kt * w * sim.time_step_s(),
+              1e-9 * expected_b.norm());
+}
+
+TEST(TwistingResistance, UndampedRunKeepsTheEnergyBalance) {
+  const Material m = twisting_material(0.2, 0.5);
+  const GasRun one = gas(m, 1), two = gas(m, 2);
+  EXPECT_LT(one.max_error_J, 0.01 * one.initial_J)
+      << "E_k + E_e + D drifted from " << one.initial_J << " J by " << one.max_error_J << " J";
+  EXPECT_EQ(one.positions, two.positions) << "1 and 2 threads differ";
+  // Twisting dissipates on top of the base law's losses.
+  EXPECT_GT(one.dissipated_J, gas(Material{}, 1).dissipated_J);
+}
+
+}  // namespace
+}  // namespace dem
+
+namespace dem {
+namespace {
+
+// ---- contact_cohesion --------------------------------------------------------------------------
+
+Material cohesive_material(double normal_Pa, double shear_Pa) {
+  Material m;
+  m.extensions.contact_cohesion.enabled = true;
+  m.extensions.contact_cohesion.normal_strength_Pa = normal_Pa;
+  m.extensions.contact_cohesion.shear_strength_Pa = shear_Pa;
+  return m;
+}
+
+// A bonded pair pulled apart: F_n = k_n delta < 0 up to sigma_n r^2 (1 N here), then the bond
+// breaks, the force drops to zero and the contact is the base law from then on.
+TEST(ContactCohesion, TensionHeldUpToTheStrengthThenBreaksForGood) {
+  const ContactLaw law(cohesive_material(1e6, 1e6));
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  const double strength_N = 1e6 * kRadius * kRadius;
+  ContactHistory h;
+  h.bond = 1;
+  double dissipated = 0;
+  bool broke = false;
+  for (int step = 0; step <= 400 && !broke; ++step) {
+    const double overlap = 1e-6 - step * 1e-8;  // down to -3e-6 m: beyond -strength / k_n
+    const ContactResult r = law.evaluate(k, pressed(overlap), 1e-6, h);
+    dissipated += r.dissipated_J;
+    if (kKn0 * -overlap <= strength_N) {
+      ASSERT_FALSE(r.bond_broken) << "step " << step;
+      ASSERT_EQ(h.bond, 1.0);
+      ASSERT_NEAR(r.normal_force, kKn0 * overlap, 1e-9 * strength_N) << "F_n = k_n delta";
+      ASSERT_NEAR(law.elastic_energy_J(k, overlap, h), 0.5 * kKn0 * overlap * overlap, 1e-20);
+    } else {
+      ASSERT_TRUE(r.bond_broken) << "tension " << kKn0 * -overlap << " N > " << strength_N;
+      EXPECT_EQ(h.bond, 0.0);
+      EXPECT_EQ(r.normal_force, 0.0);
+      EXPECT_EQ(r.force_on_b, Vec3::Zero());
+      EXPECT_NEAR(dissipated, 0.5 * kKn0 * overlap * overlap, 1e-12)
+          << "the bond's stored energy is booked as dissipated";
+      EXPECT_GT(-overlap * kKn0, strength_N);
+      EXPECT_LT(-overlap * kKn0, strength_N + kKn0 * 1e-8 * 1.01) << "broke at the first step past";
+      broke = true;
+    }
+  }
+  ASSERT_TRUE(broke);
+  // Pressed again and pulled: no tension, no re-bonding.
+  for (double overlap : {1e-6, 2e-6, 1e-7}) {
+    const ContactResult r = law.evaluate(k, pressed(overlap), 1e-6, h);
+    EXPECT_EQ(r.normal_force, kKn0 * overlap);
+    EXPECT_EQ(h.bond, 0.0) << "a broken bond never re-forms";
+  }
+}
+
+// Bonded, pressed at 1e-6 m (F_n = 0.48 N) and dragged: the shear spring passes the Coulomb cap
+// and breaks at sigma_s r^2 + tan(mu) F_n; then it slides at the Coulomb cap.
+TEST(ContactCohesion, ShearHeldUpToStrengthPlusFrictionThenCoulomb) {
+  const ContactLaw law(cohesive_material(1e6, 1e5));
+  const PairStiffness k = law.pair(kRadius, kRadius);
+  const double overlap = 1e-6, fn = kKn0 * overlap;
+  const double coulomb = std::tan(30.0 * std::numbers::pi / 180) * fn;
+  const double strength = 1e5 * kRadius * kRadius + coulomb;
+  ContactHistory h;
+  h.bond = 1;
+  const double u = 0.01, dt = 1e-6, ks = 0.04 * kKn0;
+  bool broke = false;
+  for (int step = 1; step <= 5000 && !broke; ++step) {
+    const ContactResult r = law.evaluate(k, pressed(overlap, Vec3(u, 0, 0)), dt, h);
+    const double elastic = ks * u * dt * step;
+    if (elastic <= strength) {
+      ASSERT_FALSE(r.bond_broken);
+      ASSERT_NEAR(-r.force_on_b.x(), elastic, 1e-9 * elastic) << "elastic past the Coulomb cap";
+    } else {
+      ASSERT_TRUE(r.bond_broken);
+      EXPECT_NEAR(-r.force_on_b.x(), coulomb, 1e-12 * coulomb) << "Coulomb once broken";
+      EXPECT_GT(elastic, coulomb * 1.2);
+      broke = true;
+    }
+  }
+  ASSERT_TRUE(broke);
+  const ContactResult r = law.evaluate(k, pressed(overlap, Vec3(u, 0, 0)), dt, h);
+  EXPECT_TRUE(r.sliding);
+  EXPECT_NEAR(-r.force_on_b.x(), coulomb, 1e-12 * coulomb);
+}
+
+// The engine: two touching spheres bonded, then pulled apart (positions imposed every
+// step): B feels the tension k_n delta towards A until it passes sigma_n r^2, then nothing; they
+// never re-bond, even when pushed back into contact and pulled again.
+TEST(ContactCohesion, EngineHoldsTensionBreaksAndNeverRebonds) {
+  test::ThreadCount one_thread(1);
+  const Material m = cohesive_material(2e5, 1e6);  // 0.2 N
+  const Vec3 n(1, 0, 0), xa = Vec3::Constant(0.01);
+  Particles p = test::two_spheres(kRadius, xa, kRadius, xa + (2 * kRadius - 1e-7) * n,
+                                  m.density_kg_m3);
+  EngineSettings settings;
+  settings.damping = 0;
+  Simulation sim(std::move(p), cubic_box(0.02), m, settings);
+  sim.step();
+  EXPECT_EQ(sim.bond_current_contacts(), 1);
+  double max_tension = 0;
+  bool broke = false;
+  const double step_m = 1e-9;  // B's imposed opening per step
+  for (int step = 0; step < 1000; ++step) {
+    const double gap = -1e-7 + step * step_m;
+    sim.particles().position[0] = xa;
+    sim.particles().velocity[0] = Vec3::Zero();
+    sim.particles().position[1] = xa + (2 * kRadius + gap) * n;
+    sim.particles().velocity[1] = Vec3::Zero();
+    sim.step();
+    const double f = sim.particles().force[1].dot(n);  // < 0: pulled back towards A
+    if (!broke && sim.pairs().history[0].bond == 0) broke = true;
+    if (!broke) {
+      max_tension = std::max(max_tension, -f);
+    } else if (gap > 0) {
+      ASSERT_EQ(f, 0.0) << "no tension once broken";
+    }
+  }
+  EXPECT_TRUE(broke);
+  EXPECT_GT(max_tension, 0.9 * 0.2);
+  EXPECT_LE(max_tension, 0.2 * (1 + 1e-9)) << "tension capped at sigma_n r^2";
+  EXPECT_GT(max_tension, 0.2 - kKn0 * 2e-9) << "held up to the strength";
+  // Back into contact and apart again: compression only, no bond.
+  sim.particles().position[1] = xa + (2 * kRadius - 1e-7) * n;
+  sim.particles().velocity[1] = Vec3::Zero();
+  sim.step();
+  EXPECT_EQ(sim.pairs().history[0].bond, 0.0);
+  EXPECT_GT(sim.particles().force[1].dot(n), 0.0);
+  sim.particles().position[1] = xa + (2 * kRadius + 1e-7) * n;
+  sim.step();
+  EXPECT_EQ(sim.particles().force[1], Vec3::Zero());
+}
+
+TEST(ContactCohesion, OffOrUnbondedIsTheBaseLaw) {
+  Material off = cohesive_material(1e6, 1e6);
+  off.extensions.contact_cohesion.enabled = false;
+  EXPECT_EQ(compacted_positions(off, 2), compacted_positions(Material{}, 2));
+  // On but no bond made: the extensions' engine path, bit for bit the base law.
+  EXPECT_EQ(compacted_positions(cohesive_material(1e6, 1e6), 2), compacted_positions(Material{}, 2));
+  Particles p = test::two_spheres(kRadius, Vec3::Constant(0.005), kRadius, Vec3::Constant(0.008),
+                                  off.density_kg_m3);
+  Simulation sim(std::move(p), cubic_box(0.02), off);
+  EXPECT_THROW(sim.bond_current_contacts(), std::logic_error) << "bonds need the effect on";
+}
+
+// The gas of the other energy tests, its contacts bonded after 500 steps: the balance closes
+// through bonding, tension and breaks.
+TEST(ContactCohesion, UndampedRunKeepsTheEnergyBalance) {
+  for (int threads : {1, 2}) {
+    test::ThreadCount scope(threads);
+    const Material m = cohesive_material(2e5, 2e5);
+    CloudSpec cloud;
+    cloud.particles = 200;
+    cloud.solid_fraction = 0.3;
+    cloud.seed = 11;
+    double side = 0;
+    Particles p = random_cloud(cloud, m.density_kg_m3, side);
+    test::randomise_velocities(p, 2.0, 2000.0, 5);
+    EngineSettings settings;
+    settings.damping = 0;
+    settings.time_step_safety = 0.05;
+    Simulation sim(std::move(p), cubic_box(side), m, settings);
+    const double e0 = kinetic_energy_J(sim);
+    double max_error = 0;
+    std::int64_t bonds = 0, max_bonded = 0;
+    for (int sample = 0; sample < 30; ++sample) {
+      sim.run(100);
+      if (sample == 4) bonds = sim.bond_current_contacts();
+      std::int64_t bonded = 0;
+      for (const ContactHistory& h : sim.pairs().history) bonded += h.bond > 0;
+      max_bonded = std::max(max_bonded, bonded);
+      const double total = kinetic_energy_J(sim) + elastic_energy_J(sim) + dissipated_energy_J(sim);
+      max_error = std::max(max_error, std::abs(total - e0));
+    }
+    EXPECT_GT(bonds, 3) << "the run must bond some contacts";
+    EXPECT_LT(max_error, 0.01 * e0) << "threads " << threads;
+  }
+}
+
+}  // namespace
+}  // namespace dem
