@@ -135,6 +135,25 @@ std::map<std::string, double> parameters_of(const json& calibration) {
   return p;
 }
 
+// The calibration box shrunk to +-`half_width` (unit coordinates) around `estimate`, kept inside
+// the original box: the recalibration with an effect added is a correction of the base
+// estimate, and a small box keeps the quadratic surrogates accurate there.
+surrogate::ParameterSpace box_around(const surrogate::ParameterSpace& space,
+                                     const std::map<std::string, double>& estimate,
+                                     double half_width) {
+  surrogate::ParameterSpace out = space;
+  for (auto& d : out.dimensions) {
+    const auto it = estimate.find(d.name);
+    if (d.is_fixed() || it == estimate.end()) continue;
+    const double u = std::clamp(d.to_unit(it->second), 0.0, 1.0);
+    const double lo = std::max(0.0, u - half_width), hi = std::min(1.0, u + half_width);
+    const double low = d.to_physical(lo), high = d.to_physical(hi);
+    d.low = low;
+    d.high = high;
+  }
+  return out;
+}
+
 // The overlap ratio that carries the load in the calibrated model at the start of shear of the
 // calibrate tests (their mean).
 double calibration_overlap_ratio(const std::vector<TestEvaluation>& evs) {
@@ -181,9 +200,12 @@ bool changes_like_base(const std::vector<std::map<std::string, double>>& base,
   return alike;
 }
 
+using Recalibration =
+    std::function<std::map<std::string, double>(const std::vector<std::string>& overrides)>;
+
 CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<const MeasuredTest*>& diag,
                                const std::vector<TestEvaluation>& base_evs,
-                               const std::map<std::string, double>& params,
+                               const Recalibration& recalibrate,
                                const TestSimulator& simulate, double max_strain, double tol,
                                const std::function<void(const std::string&)>& say) {
   CandidateScore s;
@@ -191,10 +213,18 @@ CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<co
   std::vector<std::vector<std::map<std::string, double>>> macro(cand.values.size());
   for (std::size_t v = 0; v < cand.values.size(); ++v) {
     s.cost.emplace_back();
+    std::map<std::string, double> params;
+    try {
+      params = recalibrate(cand.overrides(cand.values[v]));
+    } catch (const std::exception& ex) {
+      say(cand.name + " " + cand.parameter + "=" + num(cand.values[v]) +
+          ": recalibration failed: " + ex.what());
+    }
     for (const MeasuredTest* t : diag) {
       double c = std::numeric_limits<double>::infinity();
       std::map<std::string, double> m;
       try {
+        if (params.empty()) throw std::runtime_error("no parameters");
         const SimulatedTest sim =
             simulate(params, t->confinement_kPa, cand.overrides(cand.values[v]));
         const TestEvaluation e = evaluate_test(*t, sim, max_strain);
@@ -518,10 +548,33 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
       settings.candidates.empty()
           ? default_candidates(*targets.confinement_kPa, calibration_overlap_ratio(before))
           : settings.candidates;
+  // Each candidate value comes with the base parameters recalibrated for it: the effect's
+  // shift of the calibrate tests' properties (DEM with minus without, at the base estimate) is
+  // taken off the targets and the base surrogates are inverted again. One DEM run per value, and
+  // the candidate is judged as "effect + recalibration", not as the effect on top of parameters
+  // that already absorbed part of it.
+  const SurrogateSet base_surrogates =
+      load_surrogates((dir / "calibrate-before" / "surrogates.json").string());
+  const TestEvaluation* calibrate_eval = nullptr;
+  for (const auto& e : before)
+    if (e.test->role == TestRole::kCalibrate) calibrate_eval = &e;
+  const Recalibration recalibrate = [&](const std::vector<std::string>& overrides) {
+    const SimulatedTest with_effect =
+        simulate_before(params_before, *targets.confinement_kPa, overrides);
+    ++dem_runs;
+    std::vector<surrogate::Target> shifted = targets.targets;
+    for (auto& t : shifted)
+      t.value -= with_effect.macro.at(t.property) - calibrate_eval->simulated.macro.at(t.property);
+    const InversionReport inv = invert_targets(base_surrogates, shifted, cal.inversion_starts);
+    std::map<std::string, double> p = params_before;
+    for (std::size_t i = 0; i < inv.space.size(); ++i)
+      p[inv.space[i].name] = inv.result.parameters_physical[i];
+    return p;
+  };
   std::vector<CandidateScore> scores;
   if (!diag.empty())
     for (const auto& cand : candidates) {
-      scores.push_back(score_candidate(cand, diag, before, params_before, simulate_before,
+      scores.push_back(score_candidate(cand, diag, before, recalibrate, simulate_before,
                                        max_strain, settings.identifiability_tol, say));
       dem_runs += int(cand.values.size() * diag.size());
     }
@@ -560,6 +613,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
     effect_overrides = candidate(chosen->effect).overrides(chosen->best_value);
     CalibrationConfig cal2 = cal;
     cal2.run = with_overrides(cal.run, effect_overrides);
+    cal2.space = box_around(cal.space, params_before, settings.recalibration_half_width);
     cal_after = calibrate_stage(cal2, "calibrate-after");
     const TestSimulator simulate_after =
         dem_test_simulator(cal2.run, (dir / "calibrate-after" / "sample.h5").string());

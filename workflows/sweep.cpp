@@ -831,17 +831,11 @@ void set_local_parameter(dem::Material& m, std::string_view name, double value) 
 }
 
 std::map<std::string, double> point_outputs(const TriaxialResult& r) {
-  const MacroProperties& m = r.macro;
-  return {{"E_MPa", m.E_MPa},
-          {"E0_MPa", m.E0_MPa},
-          {"nu", m.nu},
-          {"phi_peak_deg", m.phi_peak_deg},
-          {"psi_deg", m.psi_deg},
-          {"q_peak_kPa", m.q_peak_kPa},
-          {"q_residual_kPa", m.q_residual_kPa},
-          {"porosity", r.porosity_before_shear},
-          {"axial_strain_at_peak", m.axial_strain_at_peak},
-          {"volumetric_strain_at_peak", m.volumetric_strain_at_peak}};
+  std::map<std::string, double> out;
+  const nlohmann::json macro = to_json(r.macro);  // items() must not outlive it
+  for (const auto& [name, value] : macro.items()) out[name] = value.get<double>();
+  out["porosity"] = r.porosity_before_shear;
+  return out;
 }
 
 namespace {
