@@ -135,25 +135,6 @@ std::map<std::string, double> parameters_of(const json& calibration) {
   return p;
 }
 
-// The calibration box shrunk to +-`half_width` (unit coordinates) around `estimate`, kept inside
-// the original box: the recalibration with an effect added is a correction of the base
-// estimate, and a small box keeps the quadratic surrogates accurate there.
-surrogate::ParameterSpace box_around(const surrogate::ParameterSpace& space,
-                                     const std::map<std::string, double>& estimate,
-                                     double half_width) {
-  surrogate::ParameterSpace out = space;
-  for (auto& d : out.dimensions) {
-    const auto it = estimate.find(d.name);
-    if (d.is_fixed() || it == estimate.end()) continue;
-    const double u = std::clamp(d.to_unit(it->second), 0.0, 1.0);
-    const double lo = std::max(0.0, u - half_width), hi = std::min(1.0, u + half_width);
-    const double low = d.to_physical(lo), high = d.to_physical(hi);
-    d.low = low;
-    d.high = high;
-  }
-  return out;
-}
-
 // The overlap ratio that carries the load in the calibrated model at the start of shear of the
 // calibrate tests (their mean).
 double calibration_overlap_ratio(const std::vector<TestEvaluation>& evs) {
@@ -172,6 +153,8 @@ struct CandidateScore {
   bool identifiable = true;
   std::string evidence;
   std::vector<std::vector<double>> cost;  // [value][diagnose test]
+  std::vector<std::map<std::string, double>> parameters;  // [value]: the base, recalibrated
+  std::map<std::string, double> best_parameters;
 };
 
 // How the effect at `value` changes the response at each diagnose test: ln of the E and q_peak
@@ -220,6 +203,7 @@ CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<co
       say(cand.name + " " + cand.parameter + "=" + num(cand.values[v]) +
           ": recalibration failed: " + ex.what());
     }
+    s.parameters.push_back(params);
     for (const MeasuredTest* t : diag) {
       double c = std::numeric_limits<double>::infinity();
       std::map<std::string, double> m;
@@ -268,6 +252,7 @@ CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<co
     if (total < best_total) best_total = total, best = v;
   }
   s.best_value = cand.values[best];
+  s.best_parameters = s.parameters[best];
   s.evidence = cand.parameter + " = " + num(s.best_value) + " explains " +
                num(100 * s.explained, "%.0f") + " % of the diagnose tests' error held out (" +
                (n > 1 ? "leave one test out" : "one diagnose test: in sample") + "); ";
@@ -607,17 +592,15 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
 
   // ---- 4: the chosen effect added, recalibrated, predicting again ----
   std::vector<TestEvaluation> after = before;
-  json cal_after = cal_before;
+  std::map<std::string, double> params_after = params_before;
   std::vector<std::string> effect_overrides;
   if (chosen) {
+    // The base parameters as recalibrated for the chosen value (see `recalibrate`), the effect's
+    // parameter as chosen on the diagnose tests; every test is predicted again, the calibrate
+    // tests included, so their error says whether the recalibration holds in the DEM.
     effect_overrides = candidate(chosen->effect).overrides(chosen->best_value);
-    CalibrationConfig cal2 = cal;
-    cal2.run = with_overrides(cal.run, effect_overrides);
-    cal2.space = box_around(cal.space, params_before, settings.recalibration_half_width);
-    cal_after = calibrate_stage(cal2, "calibrate-after");
-    const TestSimulator simulate_after =
-        dem_test_simulator(cal2.run, (dir / "calibrate-after" / "sample.h5").string());
-    after = evaluate_all(simulate_after, parameters_of(cal_after), effect_overrides);
+    params_after = chosen->best_parameters;
+    after = evaluate_all(simulate_before, params_after, effect_overrides);
   }
 
   json doc;
@@ -637,7 +620,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
                                  "confinement marked not identifiable"}};
   doc["effect_overrides"] = effect_overrides;
   doc["parameters_before"] = params_before;
-  doc["parameters_after"] = parameters_of(cal_after);
+  doc["parameters_after"] = params_after;
   doc["predict_error_before"] = mean_nrmse_q(before, TestRole::kPredict);
   doc["predict_error_after"] = mean_nrmse_q(after, TestRole::kPredict);
   doc["dem_runs"] = dem_runs;

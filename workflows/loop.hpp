@@ -51,8 +51,6 @@ std::vector<EffectCandidate> default_candidates(double calibration_confinement_k
 struct LoopSettings {
   double choose_min_explained = 0.2;  // an effect must explain this share of held-out error
   double identifiability_tol = 0.25;  // relative spread of the effect's change across tests
-  // The recalibration with the effect searches +-this (unit coordinates) around the estimate.
-  double recalibration_half_width = 0.2;
   std::vector<EffectCandidate> candidates;  // empty: default_candidates()
 };
 
