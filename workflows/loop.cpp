@@ -39,14 +39,10 @@ double target_sd(const std::string& property, double value) {
 }
 
 double macro_value(const MacroProperties& m, const std::string& property) {
-  if (property == "E_MPa") return m.E_MPa;
-  if (property == "E0_MPa") return m.E0_MPa;
-  if (property == "nu") return m.nu;
-  if (property == "phi_peak_deg") return m.phi_peak_deg;
-  if (property == "psi_deg") return m.psi_deg;
-  if (property == "q_peak_kPa") return m.q_peak_kPa;
-  if (property == "q_residual_kPa") return m.q_residual_kPa;
-  throw std::invalid_argument("'" + property + "' is not a macro property of a measured curve");
+  const json all = to_json(m);  // the one list of macro properties
+  if (!all.contains(property))
+    throw std::invalid_argument("'" + property + "' is not a macro property of a measured curve");
+  return all[property].get<double>();
 }
 
 MacroProperties measured_macro(const MeasuredTest& t) {

@@ -204,10 +204,14 @@ int main(int argc, char** argv) {
           workflows::read_measured_curve(macro_curve, workflows::parse_data_format(macro_format));
       workflows::MacroOptions options;
       options.confinement_kPa = macro_confinement_kPa;
-      if (!(macro_confinement_kPa > 0) && m.curve.sigma3_kPa.empty())
-        throw std::invalid_argument(macro_curve + " has no sigma3_kPa column: give "
-                                                  "--confinement-kPa (> 0)");
-      nlohmann::json j = workflows::to_json(workflows::extract_macro_properties(m.curve, options));
+      nlohmann::json j;
+      try {
+        j = workflows::to_json(workflows::extract_macro_properties(m.curve, options));
+      } catch (const std::invalid_argument& e) {  // the extraction's message, with the file
+        const bool no_sigma3 = m.curve.sigma3_kPa.empty() && !(macro_confinement_kPa > 0);
+        throw std::invalid_argument(macro_curve + ": " + e.what() +
+                                    (no_sigma3 ? " (the file has no sigma3_kPa: give --confinement-kPa)" : ""));
+      }
       j["source"] = macro_curve;
       std::cout << j.dump(2) << std::endl;
       return 0;
