@@ -242,13 +242,20 @@ class ContactLaw {
   // Advances the springs by one step dt_s and returns the forces. Pure but for `history`.
   ContactResult evaluate(const PairStiffness& k, const ContactKinematics& kin, double dt_s,
                          ContactHistory& history) const {
-    return evaluate_of<double>(k, kin, dt_s, history);
+    return evaluate_of<double, true>(k, kin, dt_s, history);
   }
   // The same for a batch of contacts, one per lane.
   ContactResultOf<Pack> evaluate(const PairStiffnessOf<Pack>& k,
                                  const ContactKinematicsOf<Pack>& kin, double dt_s,
                                  ContactHistoryOf<Pack>& history) const {
-    return evaluate_of<Pack>(k, kin, dt_s, history);
+    return evaluate_of<Pack, true>(k, kin, dt_s, history);
+  }
+  // The paper's law alone, with no code for the extensions compiled in: the engine's hot path
+  // when none is enabled (the same numbers as evaluate() then, bit for bit).
+  ContactResultOf<Pack> evaluate_base(const PairStiffnessOf<Pack>& k,
+                                      const ContactKinematicsOf<Pack>& kin, double dt_s,
+                                      ContactHistoryOf<Pack>& history) const {
+    return evaluate_of<Pack, false>(k, kin, dt_s, history);
   }
 
   // k(delta) / k_0 of the springs at this overlap: 1 for the linear law.
@@ -299,7 +306,7 @@ class ContactLaw {
     }
     return s;
   }
-  template <class T>
+  template <class T, bool Extended>
   ContactResultOf<T> evaluate_of(const PairStiffnessOf<T>& k, const ContactKinematicsOf<T>& kin,
                                  double dt_s, ContactHistoryOf<T>& history) const;
 
@@ -375,7 +382,7 @@ T ContactLaw::normal_force_N(const PairStiffnessOf<T>& k, const T& overlap_m,
                 (k.kn * stiffness_scale<T>(k, overlap_m)) * overlap_m / (1.0 + p.exponent));
 }
 
-template <class T>
+template <class T, bool Extended>
 ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
                                            const ContactKinematicsOf<T>& kin, double dt_s,
                                            ContactHistoryOf<T>& h) const {
@@ -384,9 +391,11 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
   // The extensions change the stiffnesses of this step; k_ref stays the linear law's.
   PairStiffnessOf<T> k = k_ref;
   T stiffness_change_J = T(0);
-  const bool cohesion = x.contact_cohesion.enabled;
+  // Extended = false folds every extension branch away at compile time.
+  const bool cohesion = Extended && x.contact_cohesion.enabled;
+  const bool pressure_dependent = Extended && x.pressure_dependent_stiffness.enabled;
   const MaskOf<T> bonded = cohesion ? h.bond > T(0) : MaskOf<T>(false);
-  if (x.pressure_dependent_stiffness.enabled) {
+  if (pressure_dependent) {
     // Bonds keep the reference (linear) stiffness.
     const T scale = select(bonded, T(1), stiffness_scale<T>(k_ref, kin.overlap_m));
     k.kn = k_ref.kn * scale;
@@ -403,7 +412,7 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
                                 T(0));
     h.stiffness_scale = scale;
   }
-  T fn = x.pressure_dependent_stiffness.enabled
+  T fn = pressure_dependent
              ? k.kn * kin.overlap_m / (1.0 + x.pressure_dependent_stiffness.exponent)
              : k.kn * kin.overlap_m;
   if (cohesion) fn = select(bonded, k_ref.kn * kin.overlap_m, fn);
@@ -445,7 +454,7 @@ ContactResultOf<T> ContactLaw::evaluate_of(const PairStiffnessOf<T>& k_ref,
                             zero_vector<T>());
   out.dissipated_J += cap_spring<T>(h.rolling_moment, moment_before2, moment_fn * k.roll_cap_arm,
                                     k.kr, out.rolling_plastic);
-  if (x.twisting_resistance.enabled) {
+  if (Extended && x.twisting_resistance.enabled) {
     // A scalar about n: the pair's rigid motion does not change it, so nothing to carry.
     using std::abs;
     using std::max;

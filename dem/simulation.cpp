@@ -434,7 +434,9 @@ template <bool Extended> [[gnu::flatten]] void Simulation::compute_contact_force
         released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
                           Pack(0.0));
       }
-      const ContactResultOf<Pack> res = law.evaluate(stiffness, kin, dt, h);
+      ContactResultOf<Pack> res;
+      if constexpr (Extended) res = law.evaluate(stiffness, kin, dt, h);
+      else res = law.evaluate_base(stiffness, kin, dt, h);
       // Springs survive while the pair touches (or, bonded, holds together).
       const Pack::mask_type kept = Extended ? geometric || h.bond > 0.0 : touching;
       h.shear_force = select(kept, h.shear_force, zero_vector<Pack>());
@@ -488,7 +490,9 @@ template <bool Extended> [[gnu::flatten]] void Simulation::compute_contact_force
         released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
                           Pack(0.0));
       }
-      const ContactResultOf<Pack> res = law.evaluate(stiffness, kin, dt, h);
+      ContactResultOf<Pack> res;
+      if constexpr (Extended) res = law.evaluate(stiffness, kin, dt, h);
+      else res = law.evaluate_base(stiffness, kin, dt, h);
       h.shear_force = select(touching, h.shear_force, zero_vector<Pack>());
       h.rolling_moment = select(touching, h.rolling_moment, zero_vector<Pack>());
       h.normal = select(touching, h.normal, zero_vector<Pack>());
@@ -502,7 +506,9 @@ template <bool Extended> [[gnu::flatten]] void Simulation::compute_contact_force
       scatter<Extended>(h, wall_hist, e);
       scatter(-force, torque, select(touching, res.dissipated_J, released), to_wall_particle, e);
       // The servo's stiffness: the tangent k_n of this step.
-      const Pack kn = select(touching, stiffness.kn * law.stiffness_scale(stiffness, overlap), Pack(0.0));
+      const Pack kn_tangent =
+          Extended ? stiffness.kn * law.stiffness_scale(stiffness, overlap) : stiffness.kn;
+      const Pack kn = select(touching, kn_tangent, Pack(0.0));
       for (int l = 0; l < kLanes; ++l) wall_kn[e[l]] = kn[l];
     }
     worst = std::experimental::hmax(worst_lane);

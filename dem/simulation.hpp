@@ -100,7 +100,9 @@ class Simulation {
  private:
   void rebuild_lists();
   void compute_contact_forces();
-  template <bool Extended> void compute_contact_forces_of();
+  // Flattened (everything inlined into the SIMD loops); the attribute must be on the declaration
+  // to reach the template's instantiations.
+  template <bool Extended> [[gnu::flatten]] void compute_contact_forces_of();
   void integrate_particles();
   void update_walls();
   void check_time_step() const;

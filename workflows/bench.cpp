@@ -4,6 +4,7 @@
 
 #include <chrono>
 
+#include "workflows/state_io.hpp"
 #include "workflows/triaxial.hpp"
 
 namespace workflows {
@@ -11,8 +12,13 @@ namespace workflows {
 nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, bool quiet) {
   RunConfig config = base;
   config.sample.particles = options.particles;
+  // A prepared sample ([sample] load_from) skips the (untimed) preparation; its size wins.
   PreparationReport prep;
-  dem::Simulation sim = prepare_sample(config, prep, quiet);
+  dem::Simulation sim = config.sample.load_from.empty()
+                            ? prepare_sample(config, prep, quiet)
+                            : load_sample(config.sample.load_from, config);
+  if (!options.save_sample_to.empty()) save_sample(options.save_sample_to, sim, config);
+  const std::int64_t particles = static_cast<std::int64_t>(sim.particles().size());
   sim.set_friction_deg(config.material.mu_deg);
   omp_set_num_threads(options.threads);
 
@@ -35,19 +41,19 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const dem::StepTimings& t = sim.timings();
   nlohmann::json j;
-  j["particles"] = options.particles;
+  j["particles"] = particles;
   j["steps"] = options.steps;
   j["threads"] = options.threads;
   j["porosity"] = dem::porosity(sim);
   j["contacts_per_particle"] = dem::coordination_number(sim);
-  j["verlet_pairs_per_particle"] = double(sim.pairs().size()) / double(options.particles);
+  j["verlet_pairs_per_particle"] = double(sim.pairs().size()) / double(particles);
   j["list_builds"] = sim.list_builds() - builds0;
   j["wall_s"] = wall_s;
   j["time_share"] = {{"lists", (t.lists_s - before.lists_s) / wall_s},
                      {"contact_forces", (t.forces_s - before.forces_s) / wall_s},
                      {"integration", (t.integrate_s - before.integrate_s) / wall_s},
                      {"walls_servo", (t.walls_s - before.walls_s) / wall_s}};
-  j["particle_steps_per_s"] = double(options.particles) * double(options.steps) / wall_s;
+  j["particle_steps_per_s"] = double(particles) * double(options.steps) / wall_s;
   return j;
 }
 

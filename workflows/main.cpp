@@ -182,6 +182,8 @@ int main(int argc, char** argv) {
   bench->add_option("--particles", bench_options.particles, "number of spheres");
   bench->add_option("--steps", bench_options.steps, "timed steps");
   bench->add_option("--threads", bench_options.threads, "OpenMP threads");
+  bench->add_option("--save-sample", bench_options.save_sample_to,
+                    "save the prepared packing here; reuse it with --set sample.load_from=FILE");
 
   try {
     app.parse(argc, argv);
