@@ -767,6 +767,7 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
     options.stop_requested = hooks.stop_requested;
     options.label = label;
     options.before_first_evaluation = prepare;
+    options.side_by_side = hooks.evaluate ? 1 : hooks.side_by_side;  // a test's evaluator: serial
     const SweepSummary summary = run_sweep((dir / sub).string(), plan, config.run, evaluate, options);
     if (summary.interrupted) throw StageInterrupted{};
     SweepStore store = read_sweep_store((dir / sub).string());

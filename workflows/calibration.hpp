@@ -156,6 +156,7 @@ struct CalibrationHooks {
   bool quiet = false;
   bool plots = true;  // PNG plots in DIR/report (gnuplot)
   const volatile std::sig_atomic_t* stop_requested = nullptr;  // stop between points
+  std::size_t side_by_side = 0;  // DEM points run at once (SweepOptions::side_by_side; 0 = auto)
 };
 
 struct CalibrationOutcome {

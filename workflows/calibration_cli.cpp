@@ -64,6 +64,7 @@ struct RunOptions {
   int threads = -1;
   bool retry_failed = false;
   bool no_plots = false;
+  std::size_t side_by_side = 0;  // 0 = auto (SweepOptions::side_by_side)
 };
 
 void add_run_options(CLI::App* sub, RunOptions& o) {
@@ -73,6 +74,9 @@ void add_run_options(CLI::App* sub, RunOptions& o) {
   sub->add_option("--points", o.points, "design points (overrides [design] points)");
   sub->add_option("--particles", o.particles, "spheres per sample (overrides sample.particles)");
   sub->add_option("--threads", o.threads, "OpenMP threads per DEM run (0 = all)");
+  sub->add_option("--side-by-side", o.side_by_side,
+                  "DEM runs at once (0 = auto: as many as the cores hold at --threads, 1 thread "
+                  "each by default; 1 = one at a time)");
   sub->add_option("--set", o.overrides,
                   "override a run config value: section.key=value (repeatable)");
 }
@@ -120,6 +124,7 @@ int sweep_command(const RunOptions& o) {
   options.stop_requested = &g_stop;
   options.before_first_evaluation = [&] { ensure_shared_sample(c.run, sample, false); };
   options.team = team.get();
+  options.side_by_side = o.side_by_side;
   SweepSummary s;
   {
     InterruptGuard guard;
@@ -159,6 +164,7 @@ int calibrate_command(const RunOptions& o) {
   CalibrationHooks hooks;
   hooks.plots = !o.no_plots;
   hooks.stop_requested = &g_stop;
+  hooks.side_by_side = o.side_by_side;
   CalibrationOutcome out;
   {
     InterruptGuard guard;
@@ -205,6 +211,7 @@ int loop_command(const LoopOptions& o) {
   LoopHooks hooks;
   hooks.plots = !o.run.no_plots;
   hooks.stop_requested = &g_stop;
+  hooks.side_by_side = o.run.side_by_side;
   nlohmann::json doc;
   {
     InterruptGuard guard;

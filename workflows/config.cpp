@@ -59,6 +59,7 @@ Registry registry(RunConfig& c) {
   t["inertial_number"] = {&c.triaxial.inertial_number, 0, 0.1, true, false};
   t["record_every_strain"] = {&c.triaxial.record_every_strain, 0, 0.05, true, false};
   t["servo_gain"] = {&c.triaxial.servo_gain, 0, 1, true, false};
+  t["servo_integral_gain"] = {&c.triaxial.servo_integral_gain, 0, 0.1};
   t["loading_ramp_strain"] = {&c.triaxial.loading_ramp_strain, 0, 0.05};
   t["wall_friction_deg"] = {&c.triaxial.wall_friction_deg, 0, 90, false, true};
   auto& e = r["engine"];

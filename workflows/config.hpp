@@ -33,7 +33,8 @@ struct TriaxialSpec {
   double inertial_number = 1e-3;         // I = rate * d_mean * sqrt(rho / p); sets the strain rate
   double record_every_strain = 5e-4;     // curve row spacing in axial strain
   double servo_gain = 0.5;               // fraction of the wall-force error corrected per step
-  double loading_ramp_strain = 0;        // platens accelerate smoothly over this axial strain
+  double servo_integral_gain = 2e-3;     // per step: how fast the servo learns a steady wall speed
+  double loading_ramp_strain = 5e-3;     // platens accelerate smoothly over this axial strain
   double wall_friction_deg = 0;          // frictionless platens and side walls by default
 };
 

@@ -491,6 +491,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
   CalibrationHooks ch;
   ch.quiet = hooks.quiet;
   ch.plots = hooks.plots;
+  ch.side_by_side = hooks.side_by_side;
   ch.stop_requested = hooks.stop_requested;
 
   auto calibrate_stage = [&](const CalibrationConfig& c, const std::string& sub) {

@@ -103,6 +103,7 @@ void write_state(H5File& f, const std::string& g, const dem::Simulation& sim) {
   }
   f.write(g + "/walls/" + kWallColumns, walls, 6);
   f.set_attribute(g + "/walls", "servo_gain", sim.walls().servo.gain);
+  f.set_attribute(g + "/walls", "servo_integral_gain", sim.walls().servo.integral_gain);
   f.set_attribute(g + "/walls", "servo_max_speed_m_s", sim.walls().servo.max_speed_m_s);
   f.set_attribute(g + "/walls", "friction_tan", sim.walls().friction_tan);
   f.set_attribute(g, "complete", "yes");
@@ -151,6 +152,9 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
     w.servo_integral_m_s = row[5];
   }
   box.servo.gain = f.number_attribute(g + "/walls", "servo_gain");
+  // Files written before the integral gain was saved used the default.
+  if (f.has_attribute(g + "/walls", "servo_integral_gain"))
+    box.servo.integral_gain = f.number_attribute(g + "/walls", "servo_integral_gain");
   box.servo.max_speed_m_s = f.number_attribute(g + "/walls", "servo_max_speed_m_s");
   box.friction_tan = f.number_attribute(g + "/walls", "friction_tan");
 
@@ -167,6 +171,8 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
               std::isfinite(w.servo_integral_m_s) && std::isfinite(w.normal_force_N),
           "a wall velocity, target, force or servo memory is not finite");
   check(box.servo.gain > 0 && box.servo.gain <= 1, "walls servo_gain must be in (0, 1]");
+  check(box.servo.integral_gain >= 0 && box.servo.integral_gain <= 0.1,
+        "walls servo_integral_gain must be in [0, 0.1]");
   check(box.servo.max_speed_m_s >= 0 && std::isfinite(box.servo.max_speed_m_s),
         "walls servo_max_speed_m_s must be finite and >= 0");
   check(box.friction_tan >= 0 && std::isfinite(box.friction_tan),

@@ -2,6 +2,13 @@
 
 #include <algorithm>
 #include <chrono>
+#include <condition_variable>
+#include <deque>
+#include <exception>
+#include <functional>
+#include <mutex>
+#include <optional>
+#include <thread>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -10,6 +17,8 @@
 #include <limits>
 #include <sstream>
 #include <stdexcept>
+
+#include <omp.h>
 
 #include "workflows/hdf5_file.hpp"
 #include "workflows/state_io.hpp"
@@ -685,6 +694,97 @@ std::vector<std::size_t> share_todo(SweepTeam* team, const fs::path& dir, const 
   return todo;
 }
 
+// How many points run at once on this machine: as set, or (0) as many as the cores hold at the
+// run's thread count (engine.threads 0 = one thread per point). On 2 cores, two 1-thread runs
+// of 1000 spheres side by side finish a sweep faster than one 2-thread run at a time (README).
+std::size_t points_side_by_side(const SweepOptions& options, const RunConfig& run) {
+  if (options.side_by_side > 0) return options.side_by_side;
+  const int cores = std::max(1, omp_get_num_procs());
+  const int per_run = run.threads > 0 ? run.threads : 1;
+  return std::size_t(std::max(1, cores / per_run));
+}
+// OpenMP threads of each run: the run's own setting, or the cores shared among the points.
+int threads_per_point(const SweepOptions& options, const RunConfig& run) {
+  if (run.threads > 0) return run.threads;
+  const int cores = std::max(1, omp_get_num_procs());
+  return std::max(1, cores / int(points_side_by_side(options, run)));
+}
+
+// Evaluates `indices` with `at_once` worker threads (each with `omp_threads` OpenMP threads) and
+// hands every result to `on_result` in the calling thread, as it finishes. `stopped` is polled
+// before each new point; returns false if it stopped early (the points begun are finished). An
+// exception from `on_result` (a commit that cannot write) stops the workers and propagates.
+bool evaluate_side_by_side(const std::vector<std::size_t>& indices, std::size_t at_once,
+                           int omp_threads, const std::function<bool()>& stopped,
+                           const std::function<StoredPoint(std::size_t)>& evaluate,
+                           const std::function<void(StoredPoint)>& on_result) {
+  if (at_once <= 1) {  // in this thread: no thread is started, any exception propagates as is
+    for (std::size_t i : indices) {
+      if (stopped()) return false;
+      on_result(evaluate(i));
+    }
+    return true;
+  }
+  std::mutex m;
+  std::condition_variable ready;
+  std::deque<StoredPoint> finished;
+  std::size_t next = 0, running = 0;
+  bool stop = false;
+  std::exception_ptr failure;  // the first exception of a worker or of on_result
+  auto worker = [&] {
+    omp_set_num_threads(omp_threads);  // this thread's own OpenMP setting
+    for (;;) {
+      std::size_t i;
+      {
+        std::lock_guard lock(m);
+        if (!stop && stopped()) stop = true;
+        if (stop || next == indices.size()) return;
+        i = indices[next++];
+        ++running;
+      }
+      std::optional<StoredPoint> p;
+      std::exception_ptr error;
+      try {
+        p = evaluate(i);  // evaluate_point turns std::exceptions into a failed point
+      } catch (...) {
+        error = std::current_exception();
+      }
+      std::lock_guard lock(m);
+      if (p) finished.push_back(std::move(*p));
+      if (error && !failure) failure = error;
+      if (error) stop = true;
+      --running;
+      ready.notify_one();
+      if (error) return;
+    }
+  };
+  std::vector<std::thread> workers;
+  for (std::size_t w = 0; w < at_once; ++w) workers.emplace_back(worker);
+  try {
+    std::unique_lock lock(m);
+    for (std::size_t handed = 0; handed < indices.size();) {
+      ready.wait_for(lock, std::chrono::milliseconds(200), [&] { return !finished.empty(); });
+      while (!finished.empty()) {
+        StoredPoint p = std::move(finished.front());
+        finished.pop_front();
+        lock.unlock();
+        on_result(std::move(p));
+        ++handed;
+        lock.lock();
+      }
+      if (!stop && stopped()) stop = true;
+      if (stop && running == 0) break;
+    }
+  } catch (...) {
+    std::lock_guard lock(m);
+    if (!failure) failure = std::current_exception();
+    stop = true;
+  }
+  for (std::thread& t : workers) t.join();
+  if (failure) std::rethrow_exception(failure);
+  return !stop;
+}
+
 }  // namespace
 
 SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const RunConfig& run,
@@ -719,21 +819,24 @@ SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const
   };
 
   // Rank r takes the to-do points r, r + K, r + 2K, ...
-  const std::size_t n_mine = todo.size() > rank ? (todo.size() - rank + n_ranks - 1) / n_ranks : 0;
+  std::vector<std::size_t> mine;
+  for (std::size_t k = rank; k < todo.size(); k += n_ranks) mine.push_back(todo[k]);
   std::size_t finished_ranks = 0;
   double evaluated_wall_s = 0;
-  for (std::size_t k = rank, done = 0; k < todo.size(); k += n_ranks) {
-    if (options.stop_requested && *options.stop_requested) {
-      summary.interrupted = true;
-      break;
-    }
-    StoredPoint p = evaluate_point(plan.points[todo[k]], run, evaluate);
+  std::size_t done = 0;
+  const std::size_t at_once = std::min(points_side_by_side(options, run), std::max<std::size_t>(mine.size(), 1));
+  if (!options.quiet && at_once > 1 && !mine.empty())
+    std::fprintf(stderr, "%s: %zu points side by side, %d OpenMP thread(s) each\n", label.c_str(),
+                 at_once, threads_per_point(options, run));
+  // Results are committed here, in this thread (the store's files are written by one thread),
+  // in the order they finish; the store is indexed by point, so the order does not matter.
+  auto on_result = [&](StoredPoint p) {
     ++summary.n_evaluated;
     ++done;
     evaluated_wall_s += p.wall_s;
     if (!options.quiet)
-      print_progress(label, done, n_mine, p,
-                     evaluated_wall_s / double(done) * double(n_mine - done));
+      print_progress(label, done, mine.size(), p,
+                     evaluated_wall_s / double(done) * double(mine.size() - done) / double(at_once));
     if (rank == 0) {
       commit(std::move(p));
       if (team)  // the other ranks' results so far, so that they reach the disk early
@@ -741,7 +844,13 @@ SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const
     } else {
       team->send_to_root(point_message(p));
     }
-  }
+  };
+  auto stopped = [&] { return options.stop_requested && *options.stop_requested; };
+  summary.interrupted = !evaluate_side_by_side(mine, at_once, threads_per_point(options, run), stopped,
+                                               [&](std::size_t i) {
+                                                 return evaluate_point(plan.points[i], run, evaluate);
+                                               },
+                                               on_result);
   if (rank != 0) {
     team->send_to_root(json{{"done", true}, {"interrupted", summary.interrupted}}.dump());
     summary.wall_s = seconds_since(t0);

@@ -137,6 +137,10 @@ struct SweepOptions {
   // point is to be evaluated (e.g. preparing the shared sample). Its exceptions propagate.
   std::function<void()> before_first_evaluation;
   SweepTeam* team = nullptr;  // nullptr: this process alone
+  // Points evaluated at once in this process, each with its share of the cores: 1 = one at a
+  // time (the default; the evaluator need not be thread-safe); 0 = as many as the cores hold at
+  // the run's engine.threads (the DEM commands' default).
+  std::size_t side_by_side = 1;
 };
 
 struct SweepSummary {

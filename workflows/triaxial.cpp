@@ -92,6 +92,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   dem::Particles particles = dem::random_cloud(cloud, config.material.density_kg_m3, side_m);
   dem::WallBox box = dem::cubic_box(side_m);
   box.servo.gain = config.triaxial.servo_gain;
+  box.servo.integral_gain = config.triaxial.servo_integral_gain;
   dem::Material prep = config.material;
   prep.mu_deg = config.sample.preparation_mu_deg;
   // The platens get their friction for the test, as the walls get theirs (run_triaxial).
@@ -253,6 +254,7 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
   }
   dem::Simulation& sim = *run.sim;
   sim.walls().servo.gain = config.triaxial.servo_gain;
+  sim.walls().servo.integral_gain = config.triaxial.servo_integral_gain;
   sim.walls().friction_tan = std::tan(config.triaxial.wall_friction_deg * std::numbers::pi / 180);
   sim.set_friction_deg(config.material.mu_deg);
   sim.set_platen_friction(config.material.extensions.platen_friction);

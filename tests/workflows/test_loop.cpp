@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -49,6 +50,19 @@ refine_points = 4
 shrink = 0.2
 )";
 
+std::vector<std::string> tmp_env_set() {
+  std::vector<std::string> out;
+  if (const char* e = std::getenv("DEMCAL_TEST_SET")) {
+    std::string t = e;
+    for (std::size_t a = 0, b; a < t.size(); a = b + 1) {
+      b = t.find(',', a);
+      if (b == std::string::npos) b = t.size();
+      out.push_back(t.substr(a, b - a));
+    }
+  }
+  return out;
+}
+
 fs::path fresh_dir(const std::string& name) {
   const fs::path dir =
       fs::temp_directory_path() / ("demcal_test_loop_" + std::to_string(::getpid())) / name;
@@ -65,7 +79,7 @@ double noise(std::size_t i, std::size_t salt) {
 
 // Writes the "measured" tests of the hidden model (with `effect` overrides) and their manifest.
 fs::path make_measured_set(const fs::path& dir, const std::vector<std::string>& effect) {
-  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "", tmp_env_set());
   RunConfig run = with_overrides(c.run, effect);
   run.material.kn_Pa = kHiddenKn;
   run.material.mu_deg = kHiddenMu;
@@ -105,10 +119,11 @@ nlohmann::json loop_on(const std::string& name, const std::vector<std::string>& 
   const fs::path dir = fresh_dir(name);
   fs::create_directories(dir / "measured");
   const fs::path manifest = make_measured_set(dir / "measured", effect);
-  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "", tmp_env_set());
   LoopHooks hooks;
   hooks.quiet = true;
   hooks.plots = false;
+  if (const char* sbs = std::getenv("DEMCAL_TEST_SIDE_BY_SIDE")) hooks.side_by_side = std::stoul(sbs);
   return run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), hooks);
 }
 

@@ -2,12 +2,14 @@
 // crash (an escaping exception and a real abort), interruption, foreign and corrupt stores,
 // design limits.
 #include <gtest/gtest.h>
+#include <omp.h>
 #include <unistd.h>
 
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <mutex>
 #include <fstream>
 #include <set>
 #include <string>
@@ -129,6 +131,71 @@ TEST(Sweep, StoresEveryPointWithInputsOutputsCurveStatusAndProvenance) {
       quiet());
   EXPECT_EQ(calls, 0);
   EXPECT_EQ(again.n_ok, 8u);
+}
+
+// Points side by side (worker threads): every point evaluated once, on a worker with the OpenMP
+// thread count asked for, and the same store as one at a time; a failing commit-free point and
+// an evaluator's escaping exception behave as in the serial sweep.
+TEST(Sweep, PointsSideBySideGiveTheSameStoreAsOneAtATime) {
+  const SweepPlan plan = plan_of(9);
+  SweepOptions serial = quiet();
+  const fs::path one = fresh_dir("side_by_side_1"), three = fresh_dir("side_by_side_3");
+  run_sweep(one.string(), plan, run_config(), analytic, serial);
+
+  std::mutex m;
+  std::multiset<std::size_t> seen;
+  std::set<int> omp_threads;
+  SweepOptions parallel = quiet();
+  parallel.side_by_side = 3;
+  RunConfig run = run_config();
+  run.threads = 1;
+  const SweepSummary s = run_sweep(
+      three.string(), plan, run,
+      [&](const SweepPoint& p) {
+        {
+          std::lock_guard lock(m);
+          seen.insert(p.index);
+          omp_threads.insert(omp_get_max_threads());
+        }
+        if (p.index == 4) throw std::runtime_error("unstable at point 4");
+        return analytic(p);
+      },
+      parallel);
+  EXPECT_EQ(s.n_evaluated, 9u);
+  EXPECT_EQ(s.n_ok, 8u);
+  EXPECT_EQ(s.n_failed, 1u);
+  EXPECT_EQ(seen.size(), 9u);
+  for (std::size_t i = 0; i < 9; ++i) EXPECT_EQ(seen.count(i), 1u) << "point " << i;
+  EXPECT_EQ(omp_threads, std::set<int>{1});
+
+  const SweepStore a = read_sweep_store(one.string()), b = read_sweep_store(three.string());
+  ASSERT_EQ(b.points.size(), 9u);
+  for (std::size_t i = 0; i < 9; ++i) {
+    EXPECT_EQ(b.points[i].index, i);
+    if (i == 4) {
+      EXPECT_EQ(b.points[i].status, PointStatus::kFailed);
+      EXPECT_EQ(b.points[i].reason, "unstable at point 4");
+      continue;
+    }
+    EXPECT_EQ(b.points[i].outputs, a.points[i].outputs) << "point " << i;
+    EXPECT_EQ(b.points[i].physical, a.points[i].physical) << "point " << i;
+  }
+
+  // An exception that is not a point's failure (here not a std::exception) stops the sweep and
+  // reaches the caller once the running points are done; the finished ones are on disk.
+  struct Crash {};
+  const fs::path crashed = fresh_dir("side_by_side_crash");
+  EXPECT_THROW(run_sweep(crashed.string(), plan, run,
+                         [&](const SweepPoint& p) -> PointResult {
+                           if (p.index == 2) throw Crash{};
+                           return analytic(p);
+                         },
+                         parallel),
+               Crash);
+  EXPECT_GE(files_in(crashed / "points", ".h5"), 2u);
+  const SweepSummary rerun = run_sweep(crashed.string(), plan, run, analytic, parallel);
+  EXPECT_EQ(rerun.n_ok, 9u);
+  EXPECT_LE(rerun.n_evaluated, 7u);
 }
 
 TEST(Sweep, FailedPointIsRecordedWithItsReasonAndTheSweepGoesOn) {

@@ -56,9 +56,14 @@ std::filesystem::path Triaxial::dir_;
 
 TEST_F(Triaxial, FrictionlessSpheresHaveTheLowKnownFrictionAngle) {
   const auto r = run(on_sample(0, 0, 0));
-  // Frictionless sphere packings: about 5 to 7 degrees (e.g. Peyneau & Roux 2008: sin(phi) ~ 0.1).
-  EXPECT_GT(r.macro.phi_peak_deg, 3.5) << "got " << r.macro.phi_peak_deg;
-  EXPECT_LT(r.macro.phi_peak_deg, 9.5) << "got " << r.macro.phi_peak_deg;
+  // Frictionless sphere packings keep a small macroscopic friction and no dilatancy: sin(phi)
+  // ~ 0.1 in large periodic samples (Peyneau & Roux 2008). With six rigid walls it is higher:
+  // 0.17 (9.6 deg) at 2000 spheres, 0.15-0.17 at 400. The large-strain value (q_residual over
+  // the last quarter) is checked: the peak of such a flat, noisy curve is a single fluctuation
+  // (9.5-13 deg at 400 spheres, depending on the start of loading). mu = 10 deg gives ~20 deg.
+  const double sin_phi = r.macro.q_residual_kPa / (r.macro.q_residual_kPa + 2 * 100.0);
+  EXPECT_GT(sin_phi, 0.06) << "q_residual " << r.macro.q_residual_kPa << " kPa";
+  EXPECT_LT(sin_phi, 0.2) << "q_residual " << r.macro.q_residual_kPa << " kPa";
 }
 
 TEST_F(Triaxial, FrictionAngleGrowsWithMuAndWithRollingStiffness) {
