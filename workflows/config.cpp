@@ -1,11 +1,13 @@
 #include "workflows/config.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <functional>
 #include <limits>
 #include <map>
 #include <sstream>
+#include <string_view>
 #include <variant>
 
 #include <toml.hpp>
@@ -155,7 +157,75 @@ void apply_table(Registry& reg, const Table& root, const std::string& source) {
   }
 }
 
+// toml11 parses arrays and inline tables recursively: values nested thousands deep overflow the
+// stack. No config nests this deep.
+constexpr int kMaxNestingDepth = 64;
+
+// Index just past the string whose opening quote is text[i], counting the newlines it spans.
+// Basic strings ("...", """...""") have backslash escapes, literal ones ('...', '''...''') none;
+// a multi-line string may end in up to two more quotes (TOML 1.0). An unterminated one-line
+// string ends at its newline (toml11 rejects it).
+std::size_t end_of_string(std::string_view text, std::size_t i, int& line) {
+  const char quote = text[i];
+  const bool escapes = quote == '"';
+  const bool multi_line = text.substr(i, 3) == std::string(3, quote);
+  for (i += multi_line ? 3 : 1; i < text.size();) {
+    const char ch = text[i];
+    if (escapes && ch == '\\' && i + 1 < text.size() && text[i + 1] != '\n') {
+      i += 2;  // \" or \\ does not end the string
+    } else if (ch == '\n') {
+      if (!multi_line) return i;
+      ++line;
+      ++i;
+    } else if (ch == quote && !multi_line) {
+      return i + 1;
+    } else if (ch == quote) {
+      std::size_t run = 0;
+      while (i + run < text.size() && text[i + run] == quote) ++run;
+      if (run >= 3) return i + std::min<std::size_t>(run, 5);
+      i += run;
+    } else {
+      ++i;
+    }
+  }
+  return i;
+}
+
+// The line (from 1) where `text` first nests `[` and `{` deeper than max_depth, or 0 if it does
+// not. Brackets in strings and comments do not count; `[table]` and `[[array]]` headers nest 2 at
+// most. Unbalanced closing brackets do not lower the depth below 0.
+int line_nested_too_deep(std::string_view text, int max_depth) {
+  int depth = 0, line = 1;
+  for (std::size_t i = 0; i < text.size();) {
+    const char ch = text[i];
+    if (ch == '"' || ch == '\'') {
+      i = end_of_string(text, i, line);
+      continue;
+    }
+    if (ch == '#') {
+      i = std::min(text.find('\n', i), text.size());
+      continue;
+    }
+    if (ch == '\n') ++line;
+    if (ch == '[' || ch == '{') {
+      if (++depth > max_depth) return line;
+    }
+    if (ch == ']' || ch == '}') depth = std::max(0, depth - 1);
+    ++i;
+  }
+  return 0;
+}
+
+// Throws before toml11 would recurse too deep; `name` is the file or the --set override.
+void check_nesting(std::string_view text, const std::string& name) {
+  if (const int line = line_nested_too_deep(text, kMaxNestingDepth))
+    throw ConfigError(name + ": line " + std::to_string(line) +
+                      ": arrays or inline tables nested deeper than the allowed " +
+                      std::to_string(kMaxNestingDepth) + " levels");
+}
+
 Table parse_text(const std::string& text, const std::string& name) {
+  check_nesting(text, name);
   std::istringstream in(text);
   try {
     return toml::parse<toml::discard_comments, std::map, std::vector>(in, name);
@@ -172,6 +242,7 @@ void apply_overrides(Registry& reg, const std::vector<std::string>& overrides) {
       throw ConfigError("--set " + o + ": expected section.key=value");
     const std::string section = o.substr(0, dot), key = o.substr(dot + 1, eq - dot - 1);
     std::string value = o.substr(eq + 1);
+    check_nesting(value, "--set " + o);  // not to be retried below as a bare word
     Table t;
     try {
       t = parse_text("[" + section + "]\n" + key + " = " + value + "\n", "--set " + o);

@@ -1,6 +1,10 @@
 // The config parser: defaults, overrides, and errors that name the key and range.
 #include <gtest/gtest.h>
 
+#include <string>
+#include <utility>
+#include <vector>
+
 #include "workflows/config.hpp"
 
 namespace {
@@ -77,6 +81,53 @@ TEST(Config, ResolvedJsonHoldsEveryKey) {
   EXPECT_DOUBLE_EQ(j["material"]["alpha"].get<double>(), 0.5);
   EXPECT_EQ(j["sample"]["particles"].get<std::int64_t>(), 10000);
   EXPECT_TRUE(j["engine"].contains("time_step_safety"));
+}
+
+// `depth` arrays nested in one another around `inner`.
+std::string nested_arrays(int depth, const std::string& inner = "1") {
+  return std::string(depth, '[') + inner + std::string(depth, ']');
+}
+
+TEST(Config, NestingDeeperThanTheLimitNamesFileLineAndDepth) {
+  // 64 levels reach toml11 (which rejects an array for kn_Pa); 65 stop before it.
+  const std::string allowed = error_of("[material]\nkn_Pa = " + nested_arrays(64) + "\n");
+  EXPECT_NE(allowed.find("must be a number"), std::string::npos) << allowed;
+  const std::string arrays =
+      error_of("# a comment\n[material]\nkn_Pa = " + nested_arrays(65) + "\n");
+  EXPECT_NE(arrays.find("test.toml: line 3:"), std::string::npos) << arrays;
+  EXPECT_NE(arrays.find("allowed 64 levels"), std::string::npos) << arrays;
+  std::string tables = "x = ";
+  for (int k = 0; k < 100; ++k) tables += "{a=";
+  const std::string inline_tables = error_of(tables + "1" + std::string(100, '}') + "\n");
+  EXPECT_NE(inline_tables.find("test.toml: line 1:"), std::string::npos) << inline_tables;
+  EXPECT_NE(inline_tables.find("nested deeper"), std::string::npos) << inline_tables;
+  // Through --set the error names the override (it is not retried as a bare string).
+  const std::string set = error_of("", {"material.kn_Pa=" + nested_arrays(5000)});
+  EXPECT_EQ(set.rfind("--set material.kn_Pa=[[[", 0), 0u) << set.substr(0, 200);
+  EXPECT_NE(set.find("allowed 64 levels"), std::string::npos) << set.substr(set.size() - 200);
+}
+
+TEST(Config, BracketsInStringsAndCommentsDoNotCountAsNesting) {
+  const std::string deep = std::string(100, '[') + std::string(100, '{');
+  // Every kind of TOML string, with quotes and escapes that do not end it, and a comment.
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {"\"" + deep + " \\\" \\\\\"", deep + " \" \\"},
+      {"'" + deep + " \\'", deep + " \\"},
+      {"\"\"\"\n" + deep + "\n\"\" \\\"\"\" \"\"\"", deep + "\n\"\" \"\"\" "},
+      {"'''" + deep + "\n'' '''", deep + "\n'' "},
+  };
+  for (const auto& [toml_string, expected] : cases) {
+    const std::string text = "# " + deep + "\n[sample]\nload_from = " + toml_string + "  # " +
+                             deep + "\n[material]\nalpha = 0.5\n";
+    SCOPED_TRACE(text);
+    const auto c = parse_config(text, "t");
+    EXPECT_EQ(c.sample.load_from, expected);
+    EXPECT_DOUBLE_EQ(c.material.alpha, 0.5);
+  }
+  // Lines are counted through a multi-line string.
+  const std::string e = error_of(
+      "[sample]\nload_from = '''\n[\n[\n'''\n[material]\nkn_Pa = " + nested_arrays(70) + "\n");
+  EXPECT_NE(e.find("test.toml: line 7:"), std::string::npos) << e;
 }
 
 }  // namespace
