@@ -2,8 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <fstream>
 #include <functional>
+#include <iomanip>
 #include <limits>
 #include <map>
 #include <sstream>
@@ -17,6 +19,18 @@ namespace {
 
 using Table = toml::basic_value<toml::discard_comments, std::map, std::vector>;
 
+// The shortest text (from the stream's usual 6 digits up) that reads back as x: a bound such as
+// 2^53 - 1 is shown exactly, 1e6 still as 1e+06.
+std::string number_text(double x) {
+  std::ostringstream s;
+  for (int digits = 6; digits <= 17; ++digits) {
+    s.str("");
+    s << std::setprecision(digits) << x;
+    if (std::strtod(s.str().c_str(), nullptr) == x) break;
+  }
+  return s.str();
+}
+
 // One config key: where it lives in RunConfig and its allowed range.
 struct Key {
   std::variant<double*, std::int64_t*, std::uint64_t*, int*, bool*, std::string*> target;
@@ -25,7 +39,8 @@ struct Key {
   bool low_open = false, high_open = false;
   std::string range_text() const {
     std::ostringstream s;
-    s << (low_open ? "(" : "[") << low << ", " << high << (high_open ? ")" : "]");
+    s << (low_open ? "(" : "[") << number_text(low) << ", " << number_text(high)
+      << (high_open ? ")" : "]");
     return s.str();
   }
 };
@@ -33,6 +48,9 @@ struct Key {
 using Registry = std::map<std::string, std::map<std::string, Key>>;
 
 constexpr double inf = std::numeric_limits<double>::infinity();
+// Values pass through a double, exact for integers up to 2^53 only (the largest JSON integer that
+// every reader holds, too): so the seed read is the seed written, in TOML and in to_json's JSON.
+constexpr double kMaxSeed = 9007199254740991.0;  // 2^53 - 1
 
 Registry registry(RunConfig& c) {
   Registry r;
@@ -53,7 +71,7 @@ Registry registry(RunConfig& c) {
   s["equilibrium_unbalanced"] = {&c.sample.equilibrium_unbalanced, 0, 0.5, true, false};
   s["preparation_damping"] = {&c.sample.preparation_damping, 0, 1, false, true};
   s["preparation_unbalanced"] = {&c.sample.preparation_unbalanced, 0, 0.5, true, false};
-  s["seed"] = {&c.sample.seed, 0, 1.8e19};
+  s["seed"] = {&c.sample.seed, 0, kMaxSeed};
   s["load_from"] = {&c.sample.load_from};
   auto& t = r["triaxial"];
   t["confinement_kPa"] = {&c.triaxial.confinement_kPa, 0, 1e6, true, false};
@@ -125,7 +143,8 @@ void assign(const Key& key, const Table& value, const std::string& name) {
           const bool above = key.high_open ? !(x < key.high) : !(x <= key.high);
           if (!std::isfinite(x) || below || above) {
             std::ostringstream s;
-            s << name << " = " << x << " is outside the allowed range " << key.range_text();
+            s << name << " = " << number_text(x) << " is outside the allowed range "
+              << key.range_text();
             throw ConfigError(s.str());
           }
           *target = static_cast<T>(x);

@@ -130,4 +130,23 @@ TEST(Config, BracketsInStringsAndCommentsDoNotCountAsNesting) {
   EXPECT_NE(e.find("test.toml: line 7:"), std::string::npos) << e;
 }
 
+TEST(Config, SeedIsBoundedToWhatReadsBackExactly) {
+  const std::string range = "[0, 9007199254740991]";  // 2^53 - 1
+  for (const char* toml : {"[sample]\nseed = 1.0e19\n", "[sample]\nseed = 9007199254740992\n",
+                           "[sample]\nseed = -1\n"}) {
+    const std::string e = error_of(toml);
+    EXPECT_NE(e.find("[sample] seed = "), std::string::npos) << e;
+    EXPECT_NE(e.find("outside the allowed range " + range), std::string::npos) << e;
+  }
+  const std::string set = error_of("", {"sample.seed=1e19"});
+  EXPECT_NE(set.find("--set: [sample] seed = 1e+19 is outside the allowed range " + range),
+            std::string::npos)
+      << set;
+  // The largest seed is kept exactly, and to_json writes what config_from_json reads back.
+  const auto c = parse_config("[sample]\nseed = 9007199254740991\n", "t");
+  EXPECT_EQ(c.sample.seed, 9007199254740991u);
+  const auto j = workflows::to_json(c);
+  EXPECT_EQ(workflows::config_from_json(j, "t").sample.seed, 9007199254740991u);
+}
+
 }  // namespace
