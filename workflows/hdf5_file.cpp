@@ -1,6 +1,8 @@
 #include "workflows/hdf5_file.hpp"
 
+#include <limits>
 #include <stdexcept>
+#include <string>
 
 namespace workflows {
 namespace {
@@ -22,6 +24,18 @@ template <class T>
 hid_t native_type() {
   if constexpr (std::is_same_v<T, double>) return H5T_NATIVE_DOUBLE;
   else return H5T_NATIVE_INT64;
+}
+
+bool is_number(hid_t type) {
+  const H5T_class_t c = H5Tget_class(type);
+  return c == H5T_INTEGER || c == H5T_FLOAT;
+}
+
+// Values an attribute holds: 1 for a scalar, the element count for an array, 0 for a null
+// dataspace, negative if unreadable.
+hssize_t values_in(hid_t attr) {
+  Handle space{H5Aget_space(attr), H5Sclose};
+  return space.id < 0 ? -1 : H5Sget_simple_extent_npoints(space.id);
 }
 
 template <class T>
@@ -52,6 +66,14 @@ std::vector<T> read_impl(hid_t file, const std::string& name, std::size_t* cols,
   if (rank < 1 || rank > 2 || H5Sget_simple_extent_dims(space.id, dims, nullptr) < 0)
     throw std::runtime_error(self.path() + ": dataset " + name + " has an unexpected shape");
   if (rank == 1) dims[1] = 1;
+  Handle type{H5Dget_type(set.id), H5Tclose};
+  if (!is_number(type.id))
+    throw std::runtime_error(self.path() + ": dataset " + name + " does not hold numbers");
+  // rows * cols must not wrap around: the buffer below would be too small for H5Dread.
+  if (dims[1] != 0 && dims[0] > std::numeric_limits<std::size_t>::max() / sizeof(T) / dims[1])
+    throw std::runtime_error(self.path() + ": dataset " + name + " claims " +
+                             std::to_string(dims[0]) + " x " + std::to_string(dims[1]) +
+                             " values, more than memory can hold (corrupt file?)");
   std::vector<T> out(dims[0] * dims[1]);
   if (!out.empty() &&
       H5Dread(set.id, native_type<T>(), H5S_ALL, H5S_ALL, H5P_DEFAULT, out.data()) < 0)
@@ -152,9 +174,25 @@ std::string H5File::string_attribute(const std::string& object, const std::strin
               H5Aclose};
   if (attr.id < 0) fail("missing attribute " + name + " of " + object);
   Handle type{H5Aget_type(attr.id), H5Tclose};
-  if (H5Tget_class(type.id) != H5T_STRING) fail("attribute " + name + " is not a string");
-  std::string value(H5Tget_size(type.id), '\0');
-  if (H5Aread(attr.id, type.id, value.data()) < 0) fail("cannot read attribute " + name);
+  if (H5Tget_class(type.id) != H5T_STRING)
+    fail("attribute " + name + " of " + object + " is not a string");
+  // H5Aread writes every element: one string fits the buffer, an array of them would overflow it.
+  if (const hssize_t n = values_in(attr.id); n != 1)
+    fail("attribute " + name + " of " + object + " holds " + std::to_string(n) +
+         " values, expected one string");
+  if (H5Tis_variable_str(type.id) > 0) {  // as h5py writes them: HDF5 allocates the text
+    char* text = nullptr;                 // stays null for an empty string
+    if (H5Aread(attr.id, type.id, &text) < 0)
+      fail("cannot read attribute " + name + " of " + object);
+    const std::string value = text ? text : "";
+    H5free_memory(text);
+    return value;
+  }
+  const std::size_t size = H5Tget_size(type.id);
+  if (size == 0) fail("cannot read the size of attribute " + name + " of " + object);
+  std::string value(size, '\0');
+  if (H5Aread(attr.id, type.id, value.data()) < 0)
+    fail("cannot read attribute " + name + " of " + object);
   while (!value.empty() && value.back() == '\0') value.pop_back();
   return value;
 }
@@ -163,8 +201,15 @@ double H5File::number_attribute(const std::string& object, const std::string& na
   Handle attr{H5Aopen_by_name(file_, object.c_str(), name.c_str(), H5P_DEFAULT, H5P_DEFAULT),
               H5Aclose};
   if (attr.id < 0) fail("missing attribute " + name + " of " + object);
+  Handle type{H5Aget_type(attr.id), H5Tclose};
+  if (!is_number(type.id)) fail("attribute " + name + " of " + object + " is not a number");
+  // H5Aread writes every element: an array would overflow the one double.
+  if (const hssize_t n = values_in(attr.id); n != 1)
+    fail("attribute " + name + " of " + object + " holds " + std::to_string(n) +
+         " values, expected one number");
   double value = 0;
-  if (H5Aread(attr.id, H5T_NATIVE_DOUBLE, &value) < 0) fail("cannot read attribute " + name);
+  if (H5Aread(attr.id, H5T_NATIVE_DOUBLE, &value) < 0)
+    fail("cannot read attribute " + name + " of " + object);
   return value;
 }
 
