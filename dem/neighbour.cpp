@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <limits>
 #include <omp.h>
 #include <stdexcept>
 #include <string>
@@ -27,7 +28,30 @@ struct CellGrid {
   }
 };
 
-CellGrid make_grid(const Particles& p, double cell_m) {
+// Cells of side cell_m over a box of `extent_m`, as a double (it may exceed any integer type).
+double cell_count(const Vec3& extent_m, double cell_m) {
+  double cells = 1;
+  for (int d = 0; d < 3; ++d) cells *= std::floor(extent_m[d] / cell_m) + 1;
+  return cells;
+}
+
+// Most cells a grid of n particles gets: a loose cloud (solid fraction 0.01: ~52 cells of two
+// radii per particle) keeps its own, particles far apart do not ask for petabytes; and cell
+// indices are ints.
+double max_cells(std::size_t n) {
+  return std::min(std::max(double(1 << 20), 128.0 * double(n)),
+                  double(std::numeric_limits<int>::max()));
+}
+
+// The cell side for a grid over `extent_m`: reach_m (the search looks one cell around), grown
+// until the grid has at most max_cells cells. Larger cells find the same pairs, only slower.
+double cell_side_m(const Vec3& extent_m, double reach_m, std::size_t n) {
+  double side = reach_m;
+  while (cell_count(extent_m, side) > max_cells(n)) side *= 1.25;
+  return side;
+}
+
+CellGrid make_grid(const Particles& p, double reach_m) {
   CellGrid g;
   const std::size_t n = p.size();
   Vec3 lo = Vec3::Constant(1e300), hi = Vec3::Constant(-1e300);
@@ -36,17 +60,17 @@ CellGrid make_grid(const Particles& p, double cell_m) {
     hi = hi.cwiseMax(p.position[i]);
   }
   if (n == 0) lo = hi = Vec3::Zero();
-  g.origin = lo;
-  g.cell_m = cell_m;
   for (int d = 0; d < 3; ++d) {
-    const double cells = std::floor((hi[d] - lo[d]) / cell_m) + 1;
-    if (!(cells < 2e5)) {
+    if (!(std::floor((hi[d] - lo[d]) / reach_m) + 1 < 2e5)) {
       throw std::runtime_error("neighbour search: particles spread over " +
                                std::to_string(hi[d] - lo[d]) + " m along axis " +
                                std::to_string(d) + " (non-finite or exploded positions)");
     }
-    g.dims[d] = static_cast<int>(cells);
   }
+  g.origin = lo;
+  g.cell_m = cell_side_m(hi - lo, reach_m, n);
+  for (int d = 0; d < 3; ++d)
+    g.dims[d] = static_cast<int>(std::floor((hi[d] - lo[d]) / g.cell_m) + 1);
   const std::size_t cells = std::size_t(g.dims[0]) * g.dims[1] * g.dims[2];
   std::vector<std::int32_t> cell_index(n);
   g.cell_first.assign(cells + 1, 0);

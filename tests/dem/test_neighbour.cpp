@@ -77,6 +77,28 @@ TEST(VerletList, EqualsBruteForce) {
   }
 }
 
+// Two small clusters 250 m apart along each axis: 1e5 cells of the reach per axis, 1e15 in all if
+// nothing bounded the product. The grid coarsens its cells and still finds every pair.
+TEST(VerletList, ClustersFarApartEqualBruteForce) {
+  CloudSpec cloud;
+  cloud.particles = 100;
+  cloud.solid_fraction = 0.3;
+  double side = 0;
+  Particles p = random_cloud(cloud, 2650.0, side);
+  for (Vec3& x : p.position) x *= 0.8;  // overlapping spheres, as above
+  for (std::size_t i = 0; i < p.size(); i += 2) p.position[i] += Vec3::Constant(250.0);
+  const double skin = 0.3e-3;
+  const PairList l = build_pair_list(p, skin, PairList{});
+  check_structure(l, p.size());
+  const PairSet expected = brute_force(p, skin);
+  EXPECT_EQ(listed(l), expected) << "list has " << l.size() << " pairs, brute force "
+                                 << expected.size();
+  EXPECT_GT(expected.size(), 10u);
+  std::vector<std::size_t> order = spatial_order(p, 2 * cloud.mean_radius_m);
+  std::sort(order.begin(), order.end());
+  for (std::size_t i = 0; i < order.size(); ++i) ASSERT_EQ(order[i], i) << "not a permutation";
+}
+
 TEST(VerletList, HistoryCarriedForPersistingPairsOnly) {
   CloudSpec cloud;
   cloud.particles = 200;
