@@ -1,11 +1,15 @@
 #include "workflows/config.hpp"
 
+#include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <fstream>
 #include <functional>
+#include <iomanip>
 #include <limits>
 #include <map>
 #include <sstream>
+#include <string_view>
 #include <variant>
 
 #include <toml.hpp>
@@ -15,6 +19,18 @@ namespace {
 
 using Table = toml::basic_value<toml::discard_comments, std::map, std::vector>;
 
+// The shortest text (from the stream's usual 6 digits up) that reads back as x: a bound such as
+// 2^53 - 1 is shown exactly, 1e6 still as 1e+06.
+std::string number_text(double x) {
+  std::ostringstream s;
+  for (int digits = 6; digits <= 17; ++digits) {
+    s.str("");
+    s << std::setprecision(digits) << x;
+    if (std::strtod(s.str().c_str(), nullptr) == x) break;
+  }
+  return s.str();
+}
+
 // One config key: where it lives in RunConfig and its allowed range.
 struct Key {
   std::variant<double*, std::int64_t*, std::uint64_t*, int*, bool*, std::string*> target;
@@ -23,7 +39,8 @@ struct Key {
   bool low_open = false, high_open = false;
   std::string range_text() const {
     std::ostringstream s;
-    s << (low_open ? "(" : "[") << low << ", " << high << (high_open ? ")" : "]");
+    s << (low_open ? "(" : "[") << number_text(low) << ", " << number_text(high)
+      << (high_open ? ")" : "]");
     return s.str();
   }
 };
@@ -31,6 +48,9 @@ struct Key {
 using Registry = std::map<std::string, std::map<std::string, Key>>;
 
 constexpr double inf = std::numeric_limits<double>::infinity();
+// Values pass through a double, exact for integers up to 2^53 only (the largest JSON integer that
+// every reader holds, too): so the seed read is the seed written, in TOML and in to_json's JSON.
+constexpr double kMaxSeed = 9007199254740991.0;  // 2^53 - 1
 
 Registry registry(RunConfig& c) {
   Registry r;
@@ -51,7 +71,7 @@ Registry registry(RunConfig& c) {
   s["equilibrium_unbalanced"] = {&c.sample.equilibrium_unbalanced, 0, 0.5, true, false};
   s["preparation_damping"] = {&c.sample.preparation_damping, 0, 1, false, true};
   s["preparation_unbalanced"] = {&c.sample.preparation_unbalanced, 0, 0.5, true, false};
-  s["seed"] = {&c.sample.seed, 0, 1.8e19};
+  s["seed"] = {&c.sample.seed, 0, kMaxSeed};
   s["load_from"] = {&c.sample.load_from};
   auto& t = r["triaxial"];
   t["confinement_kPa"] = {&c.triaxial.confinement_kPa, 0, 1e6, true, false};
@@ -124,7 +144,8 @@ void assign(const Key& key, const Table& value, const std::string& name) {
           const bool above = key.high_open ? !(x < key.high) : !(x <= key.high);
           if (!std::isfinite(x) || below || above) {
             std::ostringstream s;
-            s << name << " = " << x << " is outside the allowed range " << key.range_text();
+            s << name << " = " << number_text(x) << " is outside the allowed range "
+              << key.range_text();
             throw ConfigError(s.str());
           }
           *target = static_cast<T>(x);
@@ -156,7 +177,75 @@ void apply_table(Registry& reg, const Table& root, const std::string& source) {
   }
 }
 
+// toml11 parses arrays and inline tables recursively: values nested thousands deep overflow the
+// stack. No config nests this deep.
+constexpr int kMaxNestingDepth = 64;
+
+// Index just past the string whose opening quote is text[i], counting the newlines it spans.
+// Basic strings ("...", """...""") have backslash escapes, literal ones ('...', '''...''') none;
+// a multi-line string may end in up to two more quotes (TOML 1.0). An unterminated one-line
+// string ends at its newline (toml11 rejects it).
+std::size_t end_of_string(std::string_view text, std::size_t i, int& line) {
+  const char quote = text[i];
+  const bool escapes = quote == '"';
+  const bool multi_line = text.substr(i, 3) == std::string(3, quote);
+  for (i += multi_line ? 3 : 1; i < text.size();) {
+    const char ch = text[i];
+    if (escapes && ch == '\\' && i + 1 < text.size() && text[i + 1] != '\n') {
+      i += 2;  // \" or \\ does not end the string
+    } else if (ch == '\n') {
+      if (!multi_line) return i;
+      ++line;
+      ++i;
+    } else if (ch == quote && !multi_line) {
+      return i + 1;
+    } else if (ch == quote) {
+      std::size_t run = 0;
+      while (i + run < text.size() && text[i + run] == quote) ++run;
+      if (run >= 3) return i + std::min<std::size_t>(run, 5);
+      i += run;
+    } else {
+      ++i;
+    }
+  }
+  return i;
+}
+
+// The line (from 1) where `text` first nests `[` and `{` deeper than max_depth, or 0 if it does
+// not. Brackets in strings and comments do not count; `[table]` and `[[array]]` headers nest 2 at
+// most. Unbalanced closing brackets do not lower the depth below 0.
+int line_nested_too_deep(std::string_view text, int max_depth) {
+  int depth = 0, line = 1;
+  for (std::size_t i = 0; i < text.size();) {
+    const char ch = text[i];
+    if (ch == '"' || ch == '\'') {
+      i = end_of_string(text, i, line);
+      continue;
+    }
+    if (ch == '#') {
+      i = std::min(text.find('\n', i), text.size());
+      continue;
+    }
+    if (ch == '\n') ++line;
+    if (ch == '[' || ch == '{') {
+      if (++depth > max_depth) return line;
+    }
+    if (ch == ']' || ch == '}') depth = std::max(0, depth - 1);
+    ++i;
+  }
+  return 0;
+}
+
+// Throws before toml11 would recurse too deep; `name` is the file or the --set override.
+void check_nesting(std::string_view text, const std::string& name) {
+  if (const int line = line_nested_too_deep(text, kMaxNestingDepth))
+    throw ConfigError(name + ": line " + std::to_string(line) +
+                      ": arrays or inline tables nested deeper than the allowed " +
+                      std::to_string(kMaxNestingDepth) + " levels");
+}
+
 Table parse_text(const std::string& text, const std::string& name) {
+  check_nesting(text, name);
   std::istringstream in(text);
   try {
     return toml::parse<toml::discard_comments, std::map, std::vector>(in, name);
@@ -173,6 +262,7 @@ void apply_overrides(Registry& reg, const std::vector<std::string>& overrides) {
       throw ConfigError("--set " + o + ": expected section.key=value");
     const std::string section = o.substr(0, dot), key = o.substr(dot + 1, eq - dot - 1);
     std::string value = o.substr(eq + 1);
+    check_nesting(value, "--set " + o);  // not to be retried below as a bare word
     Table t;
     try {
       t = parse_text("[" + section + "]\n" + key + " = " + value + "\n", "--set " + o);
