@@ -3,7 +3,7 @@ BUILD ?= build
 JOBS  ?= $(shell nproc)
 CMAKE_FLAGS ?=
 
-.PHONY: all deps configure build test demo bench clean
+.PHONY: all deps configure build test demo bench bench-scaling clean
 
 all: build
 
@@ -23,8 +23,17 @@ demo: build
 	@bash workflows/demo.sh $(BUILD)
 
 bench: build
-	@$(BUILD)/demcal bench --particles 10000 --steps 2000 --threads 1
-	@$(BUILD)/demcal bench --particles 10000 --steps 2000 --threads 2
+	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 1
+	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 2
+
+# Cost against size (README): each size in its own process, then a Markdown table on stdout.
+# Preparing 100 000 spheres takes long; BENCH_SIZES=1000,10000 for a quicker look.
+BENCH_SIZES   ?= 1000,10000,100000
+BENCH_STEPS   ?= 2000
+BENCH_THREADS ?= 1
+bench-scaling: build
+	@$(BUILD)/workflows/demcal bench --sizes $(BENCH_SIZES) --steps $(BENCH_STEPS) \
+	  --threads $(BENCH_THREADS)
 
 clean:
 	rm -rf $(BUILD)

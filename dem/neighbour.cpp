@@ -27,7 +27,8 @@ struct CellGrid {
   }
 };
 
-CellGrid make_grid(const Particles& p, double cell_m) {
+// The cells of side cell_m covering the particles' bounding box (no members yet).
+CellGrid grid_shape(const Particles& p, double cell_m) {
   CellGrid g;
   const std::size_t n = p.size();
   Vec3 lo = Vec3::Constant(1e300), hi = Vec3::Constant(-1e300);
@@ -47,7 +48,17 @@ CellGrid make_grid(const Particles& p, double cell_m) {
     }
     g.dims[d] = static_cast<int>(cells);
   }
-  const std::size_t cells = std::size_t(g.dims[0]) * g.dims[1] * g.dims[2];
+  return g;
+}
+
+std::size_t cell_count(const CellGrid& g) {
+  return std::size_t(g.dims[0]) * g.dims[1] * g.dims[2];
+}
+
+CellGrid make_grid(const Particles& p, double cell_m) {
+  CellGrid g = grid_shape(p, cell_m);
+  const std::size_t n = p.size();
+  const std::size_t cells = cell_count(g);
   std::vector<std::int32_t> cell_index(n);
   g.cell_first.assign(cells + 1, 0);
   for (std::size_t i = 0; i < n; ++i) {
@@ -66,6 +77,9 @@ double max_radius(const Particles& p) {
   for (double x : p.radius) r = std::max(r, x);
   return r;
 }
+
+// Cells wide enough that every pair within reach is in neighbouring cells.
+double pair_cell_m(const Particles& p, double skin_m) { return 2 * max_radius(p) + skin_m; }
 
 // Writes to `out` every j > i within r_i + r_j + skin of particle i, unsorted; returns how many.
 // Branch-free: every candidate of the 27 cells is written, and kept if it qualifies.
@@ -102,7 +116,7 @@ PairList build_pair_list(const Particles& p, double skin_m, const PairList& old)
 
 void build_pair_list(const Particles& p, double skin_m, const PairList& old, PairList& list) {
   const std::int64_t n = std::int64_t(p.size());
-  const CellGrid grid = make_grid(p, 2 * max_radius(p) + skin_m);
+  const CellGrid grid = make_grid(p, pair_cell_m(p, skin_m));
   const bool has_old = old.first.size() == std::size_t(n) + 1;
   list.first.assign(n + 1, 0);
 
@@ -178,6 +192,12 @@ WallContactList build_wall_list(const Particles& p, const WallBox& box, double s
     list.first[i + 1] = std::int32_t(list.particle.size());
   }
   return list;
+}
+
+std::size_t cell_grid_bytes(const Particles& p, double skin_m) {
+  // make_grid's cell_first and fill (per cell), cell_index and members (per particle).
+  const std::size_t cells = cell_count(grid_shape(p, pair_cell_m(p, skin_m)));
+  return (2 * cells + 1 + 2 * p.size()) * sizeof(std::int32_t);
 }
 
 std::vector<std::size_t> spatial_order(const Particles& p, double cell_m) {

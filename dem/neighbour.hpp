@@ -4,6 +4,7 @@
 // some sphere has moved more than skin/2 (or a wall more than skin/2 minus the largest sphere
 // displacement); contact history is carried over for pairs that are in both lists.
 // Lists are always sorted (by a, then b), so results do not depend on the thread count.
+#include <cstddef>
 #include <cstdint>
 #include <vector>
 
@@ -40,6 +41,9 @@ PairList build_pair_list(const Particles& p, double skin_m, const PairList& old)
 void build_pair_list(const Particles& p, double skin_m, const PairList& old, PairList& out);
 WallContactList build_wall_list(const Particles& p, const WallBox& box, double skin_m,
                                 const WallContactList& old);
+
+// Bytes of the linked cells a pair-list build allocates for these positions (freed after it).
+std::size_t cell_grid_bytes(const Particles& p, double skin_m);
 
 // Orders particles along a space-filling walk of cells, for memory locality.
 std::vector<std::size_t> spatial_order(const Particles& p, double cell_m);

@@ -200,6 +200,27 @@ std::array<std::int64_t, 2> thread_slice(std::int64_t n) {
   return {n * thread / threads, n * (thread + 1) / threads};
 }
 
+template <class T> std::size_t capacity_bytes(const std::vector<T>& v) {
+  return v.capacity() * sizeof(T);
+}
+
+std::size_t capacity_bytes(const Particles& p) {
+  return capacity_bytes(p.position) + capacity_bytes(p.velocity) +
+         capacity_bytes(p.angular_velocity) + capacity_bytes(p.force) + capacity_bytes(p.torque) +
+         capacity_bytes(p.rotation) + capacity_bytes(p.radius) + capacity_bytes(p.mass) +
+         capacity_bytes(p.inertia) + capacity_bytes(p.dissipated_J) + capacity_bytes(p.id);
+}
+
+std::size_t capacity_bytes(const PairList& l) {
+  return capacity_bytes(l.first) + capacity_bytes(l.a) + capacity_bytes(l.b) +
+         capacity_bytes(l.history) + capacity_bytes(l.b_first) + capacity_bytes(l.b_pairs);
+}
+
+std::size_t capacity_bytes(const WallContactList& l) {
+  return capacity_bytes(l.first) + capacity_bytes(l.particle) + capacity_bytes(l.wall) +
+         capacity_bytes(l.history);
+}
+
 }  // namespace
 
 Simulation::Simulation(Particles particles, WallBox walls, const Material& material,
@@ -294,6 +315,18 @@ void Simulation::rebuild_lists() {
   for (int w = 0; w < 6; ++w) wall_position_at_build_[w] = walls_.walls[w].position_m;
   need_rebuild_ = false;
   ++builds_;
+}
+
+EngineMemory Simulation::memory() const {
+  EngineMemory m;
+  m.particles_bytes = capacity_bytes(particles_) + capacity_bytes(position_at_build_) +
+                      capacity_bytes(inv_mass_) + capacity_bytes(inv_inertia_);
+  m.pair_lists_bytes = capacity_bytes(pairs_) + capacity_bytes(spare_pairs_);
+  m.wall_list_bytes = capacity_bytes(wall_list_) + capacity_bytes(wall_entry_kn_);
+  m.contributions_bytes = capacity_bytes(contributions_) + capacity_bytes(contribution_slots_) +
+                          capacity_bytes(wall_contributions_);
+  m.cell_grid_bytes = cell_grid_bytes(particles_, skin_m_);
+  return m;
 }
 
 std::int64_t Simulation::bond_current_contacts() {

@@ -6,6 +6,7 @@
 // Time step: dt = safety * sqrt(m_min / k_max), k_max the stiffest translational or rotational
 // spring a sphere can see (see critical_time_step()).
 #include <array>
+#include <cstddef>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -50,6 +51,20 @@ struct StepTimings {
   double walls_s = 0;
 };
 
+// Bytes the engine's arrays hold (their capacity: what is allocated, not what is in use), for
+// benchmarks. Not counted: the list build's per-thread buffers (about 4 bytes per pair).
+struct EngineMemory {
+  std::size_t particles_bytes = 0;      // particle arrays and per-particle caches
+  std::size_t pair_lists_bytes = 0;     // pair list with its springs, and the spare list
+  std::size_t wall_list_bytes = 0;      // sphere-wall entries with their springs
+  std::size_t contributions_bytes = 0;  // per-contact results gathered per particle
+  std::size_t cell_grid_bytes = 0;      // linked cells of a list build (transient)
+  std::size_t total_bytes() const {
+    return particles_bytes + pair_lists_bytes + wall_list_bytes + contributions_bytes +
+           cell_grid_bytes;
+  }
+};
+
 class Simulation {
  public:
   Simulation(Particles particles, WallBox walls, const Material& material,
@@ -92,6 +107,7 @@ class Simulation {
   void invalidate_lists() { need_rebuild_ = true; }
   std::int64_t list_builds() const { return builds_; }
   const StepTimings& timings() const { return timings_; }
+  EngineMemory memory() const;
   // Restores contact springs saved from an earlier state (pairs sorted by a, then b) and the
   // clock; pairs no longer within reach are dropped.
   void restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,

@@ -1,15 +1,116 @@
 #include "workflows/bench.hpp"
 
 #include <omp.h>
+#include <spawn.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
+#include <cerrno>
 #include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <iostream>
+#include <sstream>
+#include <stdexcept>
 
 #include "workflows/state_io.hpp"
 #include "workflows/triaxial.hpp"
 
+extern char** environ;
+
 namespace workflows {
+namespace {
+
+nlohmann::json to_json(const dem::EngineMemory& m) {
+  return {{"particles", m.particles_bytes}, {"pair_lists", m.pair_lists_bytes},
+          {"wall_list", m.wall_list_bytes}, {"contributions", m.contributions_bytes},
+          {"cell_grid", m.cell_grid_bytes}, {"total", m.total_bytes()}};
+}
+
+std::string joined(const std::vector<std::string>& words) {
+  std::string s;
+  for (const std::string& w : words) s += (s.empty() ? "" : " ") + w;
+  return s;
+}
+
+// Runs argv[0] with argv (no shell), its stderr shared with ours; returns what it wrote to stdout.
+std::string run_capturing_stdout(const std::vector<std::string>& argv) {
+  int pipe_fd[2];
+  if (pipe(pipe_fd) != 0) throw std::runtime_error("bench: cannot create a pipe");
+  posix_spawn_file_actions_t actions;
+  posix_spawn_file_actions_init(&actions);
+  posix_spawn_file_actions_adddup2(&actions, pipe_fd[1], STDOUT_FILENO);
+  posix_spawn_file_actions_addclose(&actions, pipe_fd[0]);
+  posix_spawn_file_actions_addclose(&actions, pipe_fd[1]);
+  std::vector<char*> args;
+  for (const std::string& a : argv) args.push_back(const_cast<char*>(a.c_str()));
+  args.push_back(nullptr);
+  pid_t pid = 0;
+  const int spawn_error = posix_spawn(&pid, args[0], &actions, nullptr, args.data(), environ);
+  posix_spawn_file_actions_destroy(&actions);
+  close(pipe_fd[1]);
+  if (spawn_error != 0) {
+    close(pipe_fd[0]);
+    throw std::runtime_error("bench: cannot start " + argv[0] + ": " + std::strerror(spawn_error));
+  }
+  std::string out;
+  char buffer[4096];
+  for (;;) {
+    const ssize_t got = read(pipe_fd[0], buffer, sizeof buffer);
+    if (got > 0)
+      out.append(buffer, std::size_t(got));
+    else if (got == 0 || errno != EINTR)
+      break;
+  }
+  close(pipe_fd[0]);
+  int status = 0;
+  while (waitpid(pid, &status, 0) < 0) {
+    if (errno != EINTR) throw std::runtime_error("bench: lost track of " + joined(argv));
+  }
+  if (!WIFEXITED(status) || WEXITSTATUS(status) != 0) {
+    const std::string why = WIFEXITED(status)
+                                ? "exit status " + std::to_string(WEXITSTATUS(status))
+                                : "killed by signal " + std::to_string(WTERMSIG(status));
+    throw std::runtime_error("bench: " + joined(argv) + " failed (" + why + ")");
+  }
+  return out;
+}
+
+// The last non-empty line of a child's output, as JSON.
+nlohmann::json last_json_line(const std::string& out, const std::string& command) {
+  std::istringstream lines(out);
+  std::string line, last;
+  while (std::getline(lines, line))
+    if (!line.empty()) last = line;
+  try {
+    return nlohmann::json::parse(last);
+  } catch (const nlohmann::json::exception&) {
+    throw std::runtime_error("bench: " + command + " printed no JSON line (got \"" + last + "\")");
+  }
+}
+
+std::string format(const char* spec, double value) {
+  char s[64];
+  std::snprintf(s, sizeof s, spec, value);
+  return s;
+}
+
+}  // namespace
+
+std::size_t peak_rss_bytes() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  return std::size_t(usage.ru_maxrss) * 1024;  // Linux reports kilobytes
+}
 
 nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, bool quiet) {
+  if (options.steps < 1)
+    throw std::invalid_argument("bench --steps = " + std::to_string(options.steps) +
+                                " must be >= 1");
+  // Libraries and config only: what the process holds before any sphere exists.
+  const std::size_t rss_before_sample = peak_rss_bytes();
   RunConfig config = base;
   config.sample.particles = options.particles;
   // A prepared sample ([sample] load_from) skips the (untimed) preparation; its size wins.
@@ -38,8 +139,12 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   const std::int64_t builds0 = sim.list_builds();
   const auto t0 = std::chrono::steady_clock::now();
   sim.run(options.steps);
-  const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const double wall_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const dem::StepTimings& t = sim.timings();
+  // After the timed steps: the lists have their shear-phase size.
+  const dem::EngineMemory memory = sim.memory();
+  const std::size_t peak_rss = peak_rss_bytes();
   nlohmann::json j;
   j["particles"] = particles;
   j["steps"] = options.steps;
@@ -49,12 +154,58 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   j["verlet_pairs_per_particle"] = double(sim.pairs().size()) / double(particles);
   j["list_builds"] = sim.list_builds() - builds0;
   j["wall_s"] = wall_s;
+  j["seconds_per_step"] = wall_s / double(options.steps);
   j["time_share"] = {{"lists", (t.lists_s - before.lists_s) / wall_s},
                      {"contact_forces", (t.forces_s - before.forces_s) / wall_s},
                      {"integration", (t.integrate_s - before.integrate_s) / wall_s},
                      {"walls_servo", (t.walls_s - before.walls_s) / wall_s}};
   j["particle_steps_per_s"] = double(particles) * double(options.steps) / wall_s;
+  j["engine_memory_bytes"] = to_json(memory);
+  j["engine_bytes_per_particle"] = double(memory.total_bytes()) / double(particles);
+  j["peak_rss_bytes"] = peak_rss;
+  j["peak_rss_bytes_per_particle"] = double(peak_rss) / double(particles);
+  j["peak_rss_before_sample_bytes"] = rss_before_sample;
   return j;
+}
+
+std::vector<nlohmann::json> run_bench_sizes(const std::vector<std::string>& command,
+                                            const std::vector<std::int64_t>& sizes) {
+  std::vector<nlohmann::json> runs;
+  for (const std::int64_t n : sizes) {
+    std::vector<std::string> argv = command;
+    argv.insert(argv.end(), {"--particles", std::to_string(n)});
+    runs.push_back(last_json_line(run_capturing_stdout(argv), joined(argv)));
+    std::cerr << "bench: " << runs.back().dump() << std::endl;  // each size's full record
+  }
+  return runs;
+}
+
+double growth_exponent(double n1, double seconds_per_step1, double n2, double seconds_per_step2) {
+  return std::log(seconds_per_step2 / seconds_per_step1) / std::log(n2 / n1);
+}
+
+std::string scaling_table_markdown(const std::vector<nlohmann::json>& runs) {
+  std::string s =
+      "| N | threads | particle-steps/s | s/step | engine bytes/particle | peak RSS bytes/particle "
+      "| list builds | cost growth exponent |\n"
+      "|---:|---:|---:|---:|---:|---:|---:|---:|\n";
+  for (std::size_t k = 0; k < runs.size(); ++k) {
+    const nlohmann::json& r = runs[k];
+    const double n = r.at("particles").get<double>(), t = r.at("seconds_per_step").get<double>();
+    std::string exponent = "-";
+    if (k > 0) {
+      const nlohmann::json& prev = runs[k - 1];
+      exponent = format("%.2f", growth_exponent(prev.at("particles").get<double>(),
+                                                prev.at("seconds_per_step").get<double>(), n, t));
+    }
+    s += "| " + std::to_string(r.at("particles").get<std::int64_t>()) + " | " +
+         std::to_string(r.at("threads").get<int>()) + " | " +
+         format("%.3g", r.at("particle_steps_per_s").get<double>()) + " | " + format("%.3g", t) +
+         " | " + format("%.0f", r.at("engine_bytes_per_particle").get<double>()) + " | " +
+         format("%.0f", r.at("peak_rss_bytes_per_particle").get<double>()) + " | " +
+         std::to_string(r.at("list_builds").get<std::int64_t>()) + " | " + exponent + " |\n";
+  }
+  return s;
 }
 
 }  // namespace workflows

@@ -4,6 +4,7 @@
 #include <CLI/CLI.hpp>
 #include <csignal>
 #include <cstdio>
+#include <filesystem>
 #include <iostream>
 
 #include "viz/plot.hpp"
@@ -19,6 +20,8 @@
 
 namespace {
 
+namespace fs = std::filesystem;
+
 // Set by SIGINT/SIGTERM; the shear loop polls it, checkpoints and stops cleanly.
 volatile std::sig_atomic_t stop_requested = 0;
 extern "C" void on_stop_signal(int) { stop_requested = 1; }
@@ -32,6 +35,34 @@ struct CommonOptions {
 void add_common(CLI::App* app, CommonOptions& o) {
   app->add_option("--config", o.config_path, "TOML configuration file (defaults if omitted)");
   app->add_option("--set", o.overrides, "override a config value: section.key=value (repeatable)");
+}
+
+// Refuses --sizes that could not give a table of cost against size, before any child runs:
+// each size goes through the config's own check of sample.particles.
+void check_bench_sizes(const CommonOptions& common, const std::vector<std::int64_t>& sizes) {
+  for (std::size_t k = 1; k < sizes.size(); ++k)
+    if (sizes[k] <= sizes[k - 1])
+      throw std::invalid_argument("bench --sizes must be increasing (" +
+                                  std::to_string(sizes[k - 1]) + " then " +
+                                  std::to_string(sizes[k]) + ")");
+  for (const std::int64_t n : sizes) {
+    std::vector<std::string> overrides = common.overrides;
+    overrides.push_back("sample.particles=" + std::to_string(n));
+    if (!workflows::load_config(common.config_path, overrides).sample.load_from.empty())
+      throw std::invalid_argument(
+          "bench --sizes prepares each size: sample.load_from must be unset");
+  }
+}
+
+// This demcal's bench with the options every size shares; the size is added per child.
+std::vector<std::string> bench_command(const CommonOptions& common,
+                                       const workflows::BenchOptions& options) {
+  std::vector<std::string> command = {fs::read_symlink("/proc/self/exe").string(), "bench",
+                                      "--steps", std::to_string(options.steps),
+                                      "--threads", std::to_string(options.threads)};
+  if (!common.config_path.empty()) command.insert(command.end(), {"--config", common.config_path});
+  for (const std::string& o : common.overrides) command.insert(command.end(), {"--set", o});
+  return command;
 }
 
 void print_summary(const workflows::TriaxialResult& r, const std::string& out_dir) {
@@ -184,6 +215,13 @@ int main(int argc, char** argv) {
   bench->add_option("--threads", bench_options.threads, "OpenMP threads");
   bench->add_option("--save-sample", bench_options.save_sample_to,
                     "save the prepared packing here; reuse it with --set sample.load_from=FILE");
+  std::vector<std::int64_t> bench_sizes;
+  auto* o_sizes = bench->add_option("--sizes", bench_sizes,
+                                    "increasing sizes, e.g. 1000,10000,100000: one child process "
+                                    "each, then a Markdown table of cost against size")
+                      ->delimiter(',')
+                      ->excludes("--particles")
+                      ->excludes("--save-sample");
 
   try {
     app.parse(argc, argv);
@@ -216,6 +254,13 @@ int main(int argc, char** argv) {
       }
       j["source"] = macro_curve;
       std::cout << j.dump(2) << std::endl;
+      return 0;
+    }
+    if (*bench && *o_sizes) {
+      check_bench_sizes(bench_common, bench_sizes);
+      const auto runs =
+          workflows::run_bench_sizes(bench_command(bench_common, bench_options), bench_sizes);
+      std::cout << workflows::scaling_table_markdown(runs) << std::flush;
       return 0;
     }
     if (*bench) {

@@ -3,12 +3,14 @@
 #include <unistd.h>
 #include <sys/wait.h>
 
+#include <cctype>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <thread>
+#include <vector>
 
 #include "workflows/hdf5_file.hpp"
 
@@ -21,9 +23,11 @@ struct Result {
   std::string output;
 };
 
-Result run(const std::string& args) {
+// Runs demcal with `args`; `output` is its stdout and, unless told otherwise, its stderr.
+Result run(const std::string& args, bool with_stderr = true) {
   const fs::path log = fs::temp_directory_path() / ("demcal_cli_test_" + std::to_string(::getpid()) + ".log");
-  const std::string cmd = std::string(DEMCAL_BINARY) + " " + args + " > " + log.string() + " 2>&1";
+  const std::string cmd = std::string(DEMCAL_BINARY) + " " + args + " > " + log.string() +
+                          (with_stderr ? " 2>&1" : " 2>/dev/null");
   const int status = std::system(cmd.c_str());
   std::ifstream in(log);
   std::stringstream s;
@@ -67,6 +71,43 @@ TEST(Cli, BadInputExitsNonZeroNamingTheProblem) {
   r = run("triaxial --particles 100 --set engine.time_step_s=1 --out " + dir.string());
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_NE(r.output.find("unstable"), std::string::npos) << r.output;
+}
+
+// Lines of a Markdown table whose first cell is a number: its data rows.
+std::vector<std::string> table_rows(const std::string& output) {
+  std::vector<std::string> rows;
+  std::istringstream in(output);
+  for (std::string line; std::getline(in, line);)
+    if (line.size() > 2 && line.rfind("| ", 0) == 0 && std::isdigit((unsigned char)line[2]))
+      rows.push_back(line);
+  return rows;
+}
+
+TEST(Cli, BenchSizesPrintsOneTableRowPerSize) {
+  const Result r = run("bench --sizes 60,120 --steps 20 --threads 1", false);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("| N | threads | particle-steps/s | s/step |"), std::string::npos)
+      << r.output;
+  const std::vector<std::string> rows = table_rows(r.output);
+  ASSERT_EQ(rows.size(), 2u) << r.output;
+  EXPECT_EQ(rows[0].rfind("| 60 | 1 |", 0), 0u) << rows[0];
+  EXPECT_EQ(rows[1].rfind("| 120 | 1 |", 0), 0u) << rows[1];
+  EXPECT_EQ(rows[0].substr(rows[0].size() - 5), "| - |") << "no exponent without a row above";
+  EXPECT_EQ(rows[1].find("| - |"), std::string::npos) << "the second row has its exponent";
+}
+
+TEST(Cli, BenchSizesRefusesSizesItCannotTabulate) {
+  Result r = run("bench --sizes 200,100 --steps 10");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("increasing"), std::string::npos) << r.output;
+
+  r = run("bench --sizes 10,100 --steps 10");  // the config's own range of sample.particles
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.output.find("particles"), std::string::npos) << r.output;
+
+  r = run("bench --sizes 100,200 --particles 300");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("excludes"), std::string::npos) << r.output;
 }
 
 bool has_checkpoint(const fs::path& h5) {
