@@ -51,7 +51,9 @@ double cell_side_m(const Vec3& extent_m, double reach_m, std::size_t n) {
   return side;
 }
 
-CellGrid make_grid(const Particles& p, double reach_m) {
+// The cells covering the particles' bounding box (no members yet): of side reach_m, or larger
+// when that many cells would be too many (cell_side_m).
+CellGrid grid_shape(const Particles& p, double reach_m) {
   CellGrid g;
   const std::size_t n = p.size();
   Vec3 lo = Vec3::Constant(1e300), hi = Vec3::Constant(-1e300);
@@ -71,7 +73,17 @@ CellGrid make_grid(const Particles& p, double reach_m) {
   g.cell_m = cell_side_m(hi - lo, reach_m, n);
   for (int d = 0; d < 3; ++d)
     g.dims[d] = static_cast<int>(std::floor((hi[d] - lo[d]) / g.cell_m) + 1);
-  const std::size_t cells = std::size_t(g.dims[0]) * g.dims[1] * g.dims[2];
+  return g;
+}
+
+std::size_t cell_count(const CellGrid& g) {
+  return std::size_t(g.dims[0]) * g.dims[1] * g.dims[2];
+}
+
+CellGrid make_grid(const Particles& p, double reach_m) {
+  CellGrid g = grid_shape(p, reach_m);
+  const std::size_t n = p.size();
+  const std::size_t cells = cell_count(g);
   std::vector<std::int32_t> cell_index(n);
   g.cell_first.assign(cells + 1, 0);
   for (std::size_t i = 0; i < n; ++i) {
@@ -90,6 +102,9 @@ double max_radius(const Particles& p) {
   for (double x : p.radius) r = std::max(r, x);
   return r;
 }
+
+// Cells wide enough that every pair within reach is in neighbouring cells.
+double pair_cell_m(const Particles& p, double skin_m) { return 2 * max_radius(p) + skin_m; }
 
 // Writes to `out` every j > i within r_i + r_j + skin of particle i, unsorted; returns how many.
 // Branch-free: every candidate of the 27 cells is written, and kept if it qualifies.
@@ -126,7 +141,7 @@ PairList build_pair_list(const Particles& p, double skin_m, const PairList& old)
 
 void build_pair_list(const Particles& p, double skin_m, const PairList& old, PairList& list) {
   const std::int64_t n = std::int64_t(p.size());
-  const CellGrid grid = make_grid(p, 2 * max_radius(p) + skin_m);
+  const CellGrid grid = make_grid(p, pair_cell_m(p, skin_m));
   const bool has_old = old.first.size() == std::size_t(n) + 1;
   list.first.assign(n + 1, 0);
 
@@ -202,6 +217,12 @@ WallContactList build_wall_list(const Particles& p, const WallBox& box, double s
     list.first[i + 1] = std::int32_t(list.particle.size());
   }
   return list;
+}
+
+std::size_t cell_grid_bytes(const Particles& p, double skin_m) {
+  // make_grid's cell_first and fill (per cell), cell_index and members (per particle).
+  const std::size_t cells = cell_count(grid_shape(p, pair_cell_m(p, skin_m)));
+  return (2 * cells + 1 + 2 * p.size()) * sizeof(std::int32_t);
 }
 
 std::vector<std::size_t> spatial_order(const Particles& p, double cell_m) {
