@@ -13,6 +13,7 @@
 
 #include "viz/plot.hpp"
 #include "workflows/macro_properties.hpp"
+#include "workflows/side_by_side.hpp"
 #include "workflows/sweep.hpp"
 #include "workflows/triaxial.hpp"
 #include "workflows/triaxial_output.hpp"
@@ -182,16 +183,22 @@ bool changes_like_base(const std::vector<std::map<std::string, double>>& base,
 using Recalibration =
     std::function<std::map<std::string, double>(const std::vector<std::string>& overrides)>;
 
+// Where independent DEM runs of the loop go: how many at once, with how many threads each.
+struct RunsSideBySide {
+  std::size_t at_once = 1;
+  int omp_threads = 1;
+};
+
 CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<const MeasuredTest*>& diag,
                                const std::vector<TestEvaluation>& base_evs,
                                const Recalibration& recalibrate,
                                const TestSimulator& simulate, double max_strain, double tol,
+                               const RunsSideBySide& runs,
                                const std::function<void(const std::string&)>& say) {
   CandidateScore s;
   s.effect = cand.name;
-  std::vector<std::vector<std::map<std::string, double>>> macro(cand.values.size());
-  for (std::size_t v = 0; v < cand.values.size(); ++v) {
-    s.cost.emplace_back();
+  const std::size_t n_values = cand.values.size(), n_diag = diag.size();
+  for (std::size_t v = 0; v < n_values; ++v) {
     std::map<std::string, double> params;
     try {
       params = recalibrate(cand.overrides(cand.values[v]));
@@ -200,22 +207,39 @@ CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<co
           ": recalibration failed: " + ex.what());
     }
     s.parameters.push_back(params);
-    for (const MeasuredTest* t : diag) {
-      double c = std::numeric_limits<double>::infinity();
-      std::map<std::string, double> m;
-      try {
-        if (params.empty()) throw std::runtime_error("no parameters");
-        const SimulatedTest sim =
-            simulate(params, t->confinement_kPa, cand.overrides(cand.values[v]));
-        const TestEvaluation e = evaluate_test(*t, sim, max_strain);
-        c = e.cost();
-        m = sim.macro;
-      } catch (const std::exception& ex) {
+  }
+  // Every (value, diagnose test) run is independent: side by side.
+  struct Run {
+    double cost = std::numeric_limits<double>::infinity();
+    std::map<std::string, double> macro;
+    std::string error;
+  };
+  const std::vector<Run> done = map_side_by_side<Run>(
+      n_values * n_diag, runs.at_once, runs.omp_threads, [&](std::size_t job) {
+        const std::size_t v = job / n_diag;
+        const MeasuredTest* t = diag[job % n_diag];
+        Run r;
+        try {
+          if (s.parameters[v].empty()) throw std::runtime_error("no parameters");
+          const SimulatedTest sim =
+              simulate(s.parameters[v], t->confinement_kPa, cand.overrides(cand.values[v]));
+          r.cost = evaluate_test(*t, sim, max_strain).cost();
+          r.macro = sim.macro;
+        } catch (const std::exception& ex) {
+          r.error = ex.what();
+        }
+        return r;
+      });
+  std::vector<std::vector<std::map<std::string, double>>> macro(n_values);
+  for (std::size_t v = 0; v < n_values; ++v) {
+    s.cost.emplace_back();
+    for (std::size_t k = 0; k < n_diag; ++k) {
+      const Run& r = done[v * n_diag + k];
+      if (!r.error.empty())
         say(cand.name + " " + cand.parameter + "=" + num(cand.values[v]) + " at " +
-            num(t->confinement_kPa) + " kPa failed: " + ex.what());
-      }
-      s.cost.back().push_back(c);
-      macro[v].push_back(m);
+            num(diag[k]->confinement_kPa) + " kPa failed: " + r.error);
+      s.cost.back().push_back(r.cost);
+      macro[v].push_back(r.macro);
     }
     say(cand.name + " " + cand.parameter + " = " + num(cand.values[v]) + ": diagnose cost " +
         num(std::accumulate(s.cost.back().begin(), s.cost.back().end(), 0.0)));
@@ -504,15 +528,20 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
     dem_runs += out.document.value("dem_runs", 0);
     return out.document;
   };
+  const std::size_t at_once = runs_side_by_side(hooks.side_by_side, cal.run.threads);
+  const RunsSideBySide runs{at_once, threads_of_each_run(at_once, cal.run.threads)};
   auto evaluate_all = [&](const TestSimulator& simulate, const std::map<std::string, double>& params,
                           const std::vector<std::string>& overrides) {
-    std::vector<TestEvaluation> evs;
-    for (const auto& t : set.tests) {
-      say("predicting " + fs::path(t.file).filename().string() + " at " + num(t.confinement_kPa) + " kPa");
-      evs.push_back(evaluate_test(t, simulate(params, t.confinement_kPa, overrides), max_strain));
-      ++dem_runs;
-    }
-    return evs;
+    say("predicting " + std::to_string(set.tests.size()) + " tests (" + std::to_string(runs.at_once) +
+        " side by side)");
+    dem_runs += int(set.tests.size());
+    return map_side_by_side<TestEvaluation>(set.tests.size(), runs.at_once, runs.omp_threads,
+                                            [&](std::size_t i) {
+                                              const MeasuredTest& t = set.tests[i];
+                                              return evaluate_test(
+                                                  t, simulate(params, t.confinement_kPa, overrides),
+                                                  max_strain);
+                                            });
   };
 
   // ---- 1-2: the paper's model, calibrated and predicting every test ----
@@ -557,7 +586,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
   if (!diag.empty())
     for (const auto& cand : candidates) {
       scores.push_back(score_candidate(cand, diag, before, recalibrate, simulate_before,
-                                       max_strain, settings.identifiability_tol, say));
+                                       max_strain, settings.identifiability_tol, runs, say));
       dem_runs += int(cand.values.size() * diag.size());
     }
   std::sort(scores.begin(), scores.end(),

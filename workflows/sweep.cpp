@@ -2,13 +2,6 @@
 
 #include <algorithm>
 #include <chrono>
-#include <condition_variable>
-#include <deque>
-#include <exception>
-#include <functional>
-#include <mutex>
-#include <optional>
-#include <thread>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -18,9 +11,8 @@
 #include <sstream>
 #include <stdexcept>
 
-#include <omp.h>
-
 #include "workflows/hdf5_file.hpp"
+#include "workflows/side_by_side.hpp"
 #include "workflows/state_io.hpp"
 #include "workflows/triaxial_output.hpp"
 
@@ -694,97 +686,6 @@ std::vector<std::size_t> share_todo(SweepTeam* team, const fs::path& dir, const 
   return todo;
 }
 
-// How many points run at once on this machine: as set, or (0) as many as the cores hold at the
-// run's thread count (engine.threads 0 = one thread per point). On 2 cores, two 1-thread runs
-// of 1000 spheres side by side finish a sweep faster than one 2-thread run at a time (README).
-std::size_t points_side_by_side(const SweepOptions& options, const RunConfig& run) {
-  if (options.side_by_side > 0) return options.side_by_side;
-  const int cores = std::max(1, omp_get_num_procs());
-  const int per_run = run.threads > 0 ? run.threads : 1;
-  return std::size_t(std::max(1, cores / per_run));
-}
-// OpenMP threads of each run: the run's own setting, or the cores shared among the points.
-int threads_per_point(const SweepOptions& options, const RunConfig& run) {
-  if (run.threads > 0) return run.threads;
-  const int cores = std::max(1, omp_get_num_procs());
-  return std::max(1, cores / int(points_side_by_side(options, run)));
-}
-
-// Evaluates `indices` with `at_once` worker threads (each with `omp_threads` OpenMP threads) and
-// hands every result to `on_result` in the calling thread, as it finishes. `stopped` is polled
-// before each new point; returns false if it stopped early (the points begun are finished). An
-// exception from `on_result` (a commit that cannot write) stops the workers and propagates.
-bool evaluate_side_by_side(const std::vector<std::size_t>& indices, std::size_t at_once,
-                           int omp_threads, const std::function<bool()>& stopped,
-                           const std::function<StoredPoint(std::size_t)>& evaluate,
-                           const std::function<void(StoredPoint)>& on_result) {
-  if (at_once <= 1) {  // in this thread: no thread is started, any exception propagates as is
-    for (std::size_t i : indices) {
-      if (stopped()) return false;
-      on_result(evaluate(i));
-    }
-    return true;
-  }
-  std::mutex m;
-  std::condition_variable ready;
-  std::deque<StoredPoint> finished;
-  std::size_t next = 0, running = 0;
-  bool stop = false;
-  std::exception_ptr failure;  // the first exception of a worker or of on_result
-  auto worker = [&] {
-    omp_set_num_threads(omp_threads);  // this thread's own OpenMP setting
-    for (;;) {
-      std::size_t i;
-      {
-        std::lock_guard lock(m);
-        if (!stop && stopped()) stop = true;
-        if (stop || next == indices.size()) return;
-        i = indices[next++];
-        ++running;
-      }
-      std::optional<StoredPoint> p;
-      std::exception_ptr error;
-      try {
-        p = evaluate(i);  // evaluate_point turns std::exceptions into a failed point
-      } catch (...) {
-        error = std::current_exception();
-      }
-      std::lock_guard lock(m);
-      if (p) finished.push_back(std::move(*p));
-      if (error && !failure) failure = error;
-      if (error) stop = true;
-      --running;
-      ready.notify_one();
-      if (error) return;
-    }
-  };
-  std::vector<std::thread> workers;
-  for (std::size_t w = 0; w < at_once; ++w) workers.emplace_back(worker);
-  try {
-    std::unique_lock lock(m);
-    for (std::size_t handed = 0; handed < indices.size();) {
-      ready.wait_for(lock, std::chrono::milliseconds(200), [&] { return !finished.empty(); });
-      while (!finished.empty()) {
-        StoredPoint p = std::move(finished.front());
-        finished.pop_front();
-        lock.unlock();
-        on_result(std::move(p));
-        ++handed;
-        lock.lock();
-      }
-      if (!stop && stopped()) stop = true;
-      if (stop && running == 0) break;
-    }
-  } catch (...) {
-    std::lock_guard lock(m);
-    if (!failure) failure = std::current_exception();
-    stop = true;
-  }
-  for (std::thread& t : workers) t.join();
-  if (failure) std::rethrow_exception(failure);
-  return !stop;
-}
-
 }  // namespace
 
 SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const RunConfig& run,
@@ -824,13 +725,15 @@ SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const
   std::size_t finished_ranks = 0;
   double evaluated_wall_s = 0;
   std::size_t done = 0;
-  const std::size_t at_once = std::min(points_side_by_side(options, run), std::max<std::size_t>(mine.size(), 1));
+  const std::size_t at_once =
+      std::min(runs_side_by_side(options.side_by_side, run.threads), std::max<std::size_t>(mine.size(), 1));
+  const int omp_threads = threads_of_each_run(at_once, run.threads);
   if (!options.quiet && at_once > 1 && !mine.empty())
     std::fprintf(stderr, "%s: %zu points side by side, %d OpenMP thread(s) each\n", label.c_str(),
-                 at_once, threads_per_point(options, run));
+                 at_once, omp_threads);
   // Results are committed here, in this thread (the store's files are written by one thread),
   // in the order they finish; the store is indexed by point, so the order does not matter.
-  auto on_result = [&](StoredPoint p) {
+  auto on_result = [&](std::size_t, StoredPoint p) {
     ++summary.n_evaluated;
     ++done;
     evaluated_wall_s += p.wall_s;
@@ -846,11 +749,9 @@ SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const
     }
   };
   auto stopped = [&] { return options.stop_requested && *options.stop_requested; };
-  summary.interrupted = !evaluate_side_by_side(mine, at_once, threads_per_point(options, run), stopped,
-                                               [&](std::size_t i) {
-                                                 return evaluate_point(plan.points[i], run, evaluate);
-                                               },
-                                               on_result);
+  summary.interrupted = !run_side_by_side<StoredPoint>(
+      mine, at_once, omp_threads, stopped,
+      [&](std::size_t i) { return evaluate_point(plan.points[i], run, evaluate); }, on_result);
   if (rank != 0) {
     team->send_to_root(json{{"done", true}, {"interrupted", summary.interrupted}}.dump());
     summary.wall_s = seconds_since(t0);

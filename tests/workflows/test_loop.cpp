@@ -10,7 +10,6 @@
 #include <unistd.h>
 
 #include <cmath>
-#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -28,8 +27,13 @@ using namespace workflows;
 
 constexpr double kHiddenKn = 1.5e9, kHiddenMu = 26.0;
 
+// The platens start suddenly (loading_ramp_strain = 0, the default before 2026-12): on this
+// 150-sphere, 5 % twin the after/before ratio of the Hertz case moves with the start of loading
+// (0.43 with 0, below 0.5 with 2e-3, 0.64 with the default 5e-3, 0.57 and 0.97 with a stiffer
+// servo) because the exponent the diagnosis picks flips between 0.5 and 1 on differences of
+// the curves' noise level. Which exponent is robust at small N is open (README, the loop).
 const char* kLoopConfig = R"(set = ["sample.particles=150", "sample.seed=3",
-       "triaxial.max_axial_strain=0.05", "engine.threads=1"]
+       "triaxial.max_axial_strain=0.05", "engine.threads=1", "triaxial.loading_ramp_strain=0"]
 [design]
 kind = "lhs"
 points = 8
@@ -50,19 +54,6 @@ refine_points = 4
 shrink = 0.2
 )";
 
-std::vector<std::string> tmp_env_set() {
-  std::vector<std::string> out;
-  if (const char* e = std::getenv("DEMCAL_TEST_SET")) {
-    std::string t = e;
-    for (std::size_t a = 0, b; a < t.size(); a = b + 1) {
-      b = t.find(',', a);
-      if (b == std::string::npos) b = t.size();
-      out.push_back(t.substr(a, b - a));
-    }
-  }
-  return out;
-}
-
 fs::path fresh_dir(const std::string& name) {
   const fs::path dir =
       fs::temp_directory_path() / ("demcal_test_loop_" + std::to_string(::getpid())) / name;
@@ -79,7 +70,7 @@ double noise(std::size_t i, std::size_t salt) {
 
 // Writes the "measured" tests of the hidden model (with `effect` overrides) and their manifest.
 fs::path make_measured_set(const fs::path& dir, const std::vector<std::string>& effect) {
-  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "", tmp_env_set());
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
   RunConfig run = with_overrides(c.run, effect);
   run.material.kn_Pa = kHiddenKn;
   run.material.mu_deg = kHiddenMu;
@@ -119,11 +110,10 @@ nlohmann::json loop_on(const std::string& name, const std::vector<std::string>& 
   const fs::path dir = fresh_dir(name);
   fs::create_directories(dir / "measured");
   const fs::path manifest = make_measured_set(dir / "measured", effect);
-  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "", tmp_env_set());
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
   LoopHooks hooks;
   hooks.quiet = true;
   hooks.plots = false;
-  if (const char* sbs = std::getenv("DEMCAL_TEST_SIDE_BY_SIDE")) hooks.side_by_side = std::stoul(sbs);
   return run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), hooks);
 }
 

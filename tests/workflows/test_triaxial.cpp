@@ -93,8 +93,8 @@ TEST_F(Triaxial, ServoHoldsSigma3AndWallStressMatchesLoveWeber) {
   for (double s3 : curve.sigma3_kPa) mean_dev += std::abs(s3 / 100.0 - 1);
   mean_dev /= double(curve.size());
   // 400 spheres: each lateral wall touches ~50, so single rows fluctuate. (10 000 spheres with
-  // the default sudden start: 3.5 % at the start of shear, below 1 % after 0.2 % strain; see
-  // README, triaxial.loading_ramp_strain.) Here: mean within 1 %, every row within 3 %.
+  // the default loading ramp: 0.9 % at most; see README, triaxial.loading_ramp_strain.) Here:
+  // mean within 1 %, every row within 3 %.
   EXPECT_LT(mean_dev, 0.01) << "mean |sigma3/100 kPa - 1| = " << mean_dev;
   EXPECT_LT(tr.result.max_sigma3_deviation, 0.03) << tr.result.max_sigma3_deviation;
 
