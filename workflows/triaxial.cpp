@@ -81,6 +81,9 @@ std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int
 }
 
 dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report, bool quiet) {
+  // engine.threads holds for the preparation too (a sweep prepares its shared sample itself):
+  // two spinning OpenMP threads of a small sample on a busy core were 70x slower.
+  if (config.threads > 0) omp_set_num_threads(config.threads);
   const auto t0 = std::chrono::steady_clock::now();
   dem::CloudSpec cloud;
   cloud.particles = config.sample.particles;
