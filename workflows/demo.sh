@@ -25,7 +25,7 @@ PY
 
 # Then the calibration of issue 5: sweep -> fit -> invert -> DEM verification at 100 kPa -> DEM
 # predictions at 200 and 300 kPa (data/labenne/calibrate.toml: 1000 spheres to 10 %; about
-# 15 minutes on 2 cores). DEMO_CALIBRATE=0 skips it.
+# 3 minutes on 2 cores, runs side by side). DEMO_CALIBRATE=0 skips it.
 if [ "${DEMO_CALIBRATE:-1}" != 0 ]; then
   "$build/workflows/demcal" calibrate --config data/labenne/calibrate.toml --threads 1 \
     --out "${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}"
