@@ -221,6 +221,11 @@ std::size_t capacity_bytes(const WallContactList& l) {
          capacity_bytes(l.history);
 }
 
+// A listed pair carries force when its spheres overlap, or when a bond holds them in tension.
+bool carries_force(const PairGeometry& g, const ContactHistory& h) {
+  return g.overlap_m > 0 || h.bond != 0;
+}
+
 }  // namespace
 
 Simulation::Simulation(Particles particles, WallBox walls, const Material& material,
@@ -680,7 +685,7 @@ double elastic_energy_J(const Simulation& sim) {
   double e = 0;
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
+    if (!carries_force(g, pl.history[q])) continue;
     e += sim.law().elastic_energy_J(sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]),
                                     g.overlap_m, pl.history[q]);
   }
@@ -751,7 +756,7 @@ double unbalanced_force_ratio(const Simulation& sim) {
   for (std::size_t i = 0; i < p.size(); ++i) resultant += p.force[i].norm();
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
+    if (!carries_force(g, pl.history[q])) continue;
     const PairStiffness k = sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]);
     const double fn = sim.law().normal_force_N(k, g.overlap_m, pl.history[q]);
     contact += (fn * g.normal + pl.history[q].shear_force).norm();
@@ -767,7 +772,7 @@ Eigen::Matrix3d love_weber_stress_Pa(const Simulation& sim) {
   Eigen::Matrix3d s = Eigen::Matrix3d::Zero();
   for (std::size_t q = 0; q < pl.size(); ++q) {
     const PairGeometry g = pair_geometry(p, pl.a[q], pl.b[q]);
-    if (g.overlap_m <= 0 && pl.history[q].bond == 0) continue;  // bonds hold in tension
+    if (!carries_force(g, pl.history[q])) continue;
     const PairStiffness k = sim.law().pair(p.radius[pl.a[q]], p.radius[pl.b[q]]);
     const Vec3 f = sim.law().normal_force_N(k, g.overlap_m, pl.history[q]) * g.normal +
                    pl.history[q].shear_force;

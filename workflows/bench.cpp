@@ -124,8 +124,6 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   omp_set_num_threads(options.threads);
 
   // Shear set-up as in the triaxial test, then time `steps` steps of it.
-  RunConfig shear_config = config;
-  shear_config.triaxial.max_axial_strain = 1.0;  // never reached: the loop below stops first
   const double rate = strain_rate_per_s(config);
   const double h0 = sim.walls().length_m(2);
   for (int side = 0; side < 2; ++side) {
