@@ -77,7 +77,9 @@ struct LoopHooks {
   bool quiet = false;
   bool plots = true;
   const volatile std::sig_atomic_t* stop_requested = nullptr;
-  std::size_t side_by_side = 0;  // DEM points of the calibrations' sweeps run at once (0 = auto)
+  // DEM runs at once: the calibrations' sweep points and the loop's own predictions and
+  // diagnoses (runs_side_by_side; 0 = auto)
+  std::size_t side_by_side = 0;
 };
 
 // Runs the loop into DIR (DIR/loop.json, DIR/report/); returns loop.json's document.

@@ -134,8 +134,9 @@ TEST(Sweep, StoresEveryPointWithInputsOutputsCurveStatusAndProvenance) {
 }
 
 // Points side by side (worker threads): every point evaluated once, on a worker with the OpenMP
-// thread count asked for, and the same store as one at a time; a failing commit-free point and
-// an evaluator's escaping exception behave as in the serial sweep.
+// thread count asked for, and the same store as one at a time; a point whose evaluator throws a
+// std::exception is recorded as failed, and an exception of another kind stops the sweep with
+// the finished points on disk, as in the serial sweep.
 TEST(Sweep, PointsSideBySideGiveTheSameStoreAsOneAtATime) {
   const SweepPlan plan = plan_of(9);
   SweepOptions serial = quiet();
