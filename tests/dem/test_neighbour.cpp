@@ -37,6 +37,19 @@ PairSet listed(const PairList& l) {
   return s;
 }
 
+// A random cloud at solid fraction 0.3, squeezed to 0.8 of its size so that spheres overlap and
+// many pairs fall within the skin.
+Particles squeezed_cloud(std::int64_t particles, double radius_spread = CloudSpec{}.radius_spread) {
+  CloudSpec cloud;
+  cloud.particles = particles;
+  cloud.radius_spread = radius_spread;
+  cloud.solid_fraction = 0.3;
+  double side = 0;
+  Particles p = random_cloud(cloud, 2650.0, side);
+  for (Vec3& x : p.position) x *= 0.8;
+  return p;
+}
+
 // Structural invariants of a pair list: sorted by (a, b), a < b, CSR offsets and reverse index.
 void check_structure(const PairList& l, std::size_t n) {
   ASSERT_EQ(l.first.size(), n + 1);
@@ -58,14 +71,7 @@ void check_structure(const PairList& l, std::size_t n) {
 TEST(VerletList, EqualsBruteForce) {
   for (double spread : {0.0, 0.3, 0.6}) {
     SCOPED_TRACE("radius spread " + std::to_string(spread));
-    CloudSpec cloud;
-    cloud.particles = 300;
-    cloud.radius_spread = spread;
-    cloud.solid_fraction = 0.3;
-    double side = 0;
-    Particles p = random_cloud(cloud, 2650.0, side);
-    // Squeeze the cloud so that spheres overlap and many pairs fall within the skin.
-    for (Vec3& x : p.position) x *= 0.8;
+    const Particles p = squeezed_cloud(300, spread);
     for (double skin : {0.0, 0.05e-3, 0.3e-3}) {
       const PairList l = build_pair_list(p, skin, PairList{});
       check_structure(l, p.size());
@@ -80,12 +86,7 @@ TEST(VerletList, EqualsBruteForce) {
 // Two small clusters 250 m apart along each axis: 1e5 cells of the reach per axis, 1e15 in all if
 // nothing bounded the product. The grid coarsens its cells and still finds every pair.
 TEST(VerletList, ClustersFarApartEqualBruteForce) {
-  CloudSpec cloud;
-  cloud.particles = 100;
-  cloud.solid_fraction = 0.3;
-  double side = 0;
-  Particles p = random_cloud(cloud, 2650.0, side);
-  for (Vec3& x : p.position) x *= 0.8;  // overlapping spheres, as above
+  Particles p = squeezed_cloud(100);
   for (std::size_t i = 0; i < p.size(); i += 2) p.position[i] += Vec3::Constant(250.0);
   const double skin = 0.3e-3;
   const PairList l = build_pair_list(p, skin, PairList{});
@@ -94,18 +95,13 @@ TEST(VerletList, ClustersFarApartEqualBruteForce) {
   EXPECT_EQ(listed(l), expected) << "list has " << l.size() << " pairs, brute force "
                                  << expected.size();
   EXPECT_GT(expected.size(), 10u);
-  std::vector<std::size_t> order = spatial_order(p, 2 * cloud.mean_radius_m);
+  std::vector<std::size_t> order = spatial_order(p, 2 * CloudSpec{}.mean_radius_m);
   std::sort(order.begin(), order.end());
   for (std::size_t i = 0; i < order.size(); ++i) ASSERT_EQ(order[i], i) << "not a permutation";
 }
 
 TEST(VerletList, HistoryCarriedForPersistingPairsOnly) {
-  CloudSpec cloud;
-  cloud.particles = 200;
-  cloud.solid_fraction = 0.3;
-  double side = 0;
-  Particles p = random_cloud(cloud, 2650.0, side);
-  for (Vec3& x : p.position) x *= 0.8;
+  Particles p = squeezed_cloud(200);
   const double skin = 0.1e-3;
   PairList old = build_pair_list(p, skin, PairList{});
   std::map<std::pair<std::int32_t, std::int32_t>, Vec3> tag;
