@@ -17,6 +17,7 @@
 #include "surrogate/surrogate_file.hpp"
 #include "workflows/calibration_report.hpp"
 #include "workflows/triaxial_output.hpp"
+#include "workflows/version.hpp"
 
 namespace workflows {
 namespace {
@@ -1031,7 +1032,7 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
                        std::to_string(report.rounds.size() - 1) +
                        " refinement rounds; the best estimate is reported");
   doc["warnings"] = warnings;
-  doc["provenance"] = {{"demcal_version", DEMCAL_VERSION},
+  doc["provenance"] = {{"demcal_version", demcal_version()},
                        {"config", config.source},
                        {"run_config", to_json(config.run)}};
   doc["wall_s"] = seconds_since(t0);

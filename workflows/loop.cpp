@@ -17,6 +17,7 @@
 #include "workflows/sweep.hpp"
 #include "workflows/triaxial.hpp"
 #include "workflows/triaxial_output.hpp"
+#include "workflows/version.hpp"
 
 namespace workflows {
 namespace {
@@ -651,7 +652,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
   doc["predict_error_after"] = mean_nrmse_q(after, TestRole::kPredict);
   doc["dem_runs"] = dem_runs;
   doc["wall_s"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  doc["provenance"] = {{"demcal_version", DEMCAL_VERSION},
+  doc["provenance"] = {{"demcal_version", demcal_version()},
                        {"seed", cal.run.sample.seed},
                        {"config", to_json(cal.run)}};
   write_text_file((dir / "loop.json").string(), doc.dump(2) + "\n");

@@ -17,6 +17,7 @@
 #include "workflows/state_io.hpp"
 #include "workflows/triaxial.hpp"
 #include "workflows/triaxial_output.hpp"
+#include "workflows/version.hpp"
 
 namespace {
 
@@ -168,7 +169,7 @@ int main(int argc, char** argv) {
   CLI::App app{"demcal: DEM triaxial tests, calibration and prediction for sands (moment law of "
                "Plassiard, Belheine & Donze)"};
   app.require_subcommand(1);
-  app.set_version_flag("--version", DEMCAL_VERSION);
+  app.set_version_flag("--version", workflows::demcal_version());
 
   // ---- triaxial ----
   TriaxialCommand tri_cmd;

@@ -5,6 +5,8 @@
 #include <filesystem>
 #include <stdexcept>
 
+#include "workflows/version.hpp"
+
 namespace workflows {
 namespace {
 
@@ -239,7 +241,7 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
 }
 
 void write_provenance(H5File& f, const RunConfig& config) {
-  f.set_attribute("/", "demcal_version", DEMCAL_VERSION);
+  f.set_attribute("/", "demcal_version", demcal_version());
   f.set_attribute("/", "seed", std::to_string(config.sample.seed));
   f.set_attribute("/", "config_json", to_json(config).dump());
   f.set_attribute("/", "units", "SI in the state; kPa for stresses in the curve; strains as fractions");

@@ -7,6 +7,7 @@
 #include <stdexcept>
 
 #include "workflows/state_io.hpp"
+#include "workflows/version.hpp"
 
 namespace workflows {
 namespace {
@@ -77,7 +78,7 @@ nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std:
   j["preparation"] = {{"porosity", r.preparation.porosity},
                       {"preparation_mu_deg", r.preparation.preparation_mu_deg},
                       {"steps", r.preparation.steps}};
-  j["provenance"] = {{"demcal_version", DEMCAL_VERSION},
+  j["provenance"] = {{"demcal_version", demcal_version()},
                      {"seed", config.sample.seed},
                      {"config", to_json(config)}};
   return j;

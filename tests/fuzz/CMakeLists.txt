@@ -30,11 +30,12 @@ add_library(demcal_fuzz_readers STATIC ${dem_sources}
   ${config_source}
   ${CMAKE_SOURCE_DIR}/workflows/measured_data.cpp
   ${CMAKE_SOURCE_DIR}/workflows/hdf5_file.cpp
-  ${CMAKE_SOURCE_DIR}/workflows/state_io.cpp)
+  ${CMAKE_SOURCE_DIR}/workflows/state_io.cpp
+  ${DEMCAL_VERSION_SOURCE})
+add_dependencies(demcal_fuzz_readers demcal_version_stamp)
 target_include_directories(demcal_fuzz_readers PUBLIC ${CMAKE_SOURCE_DIR} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(demcal_fuzz_readers PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX
   ${HDF5_C_LIBRARIES} toml11::toml11 nlohmann_json::nlohmann_json)
-target_compile_definitions(demcal_fuzz_readers PUBLIC DEMCAL_VERSION="${DEMCAL_GIT_DESCRIBE}")
 # Sanitizers come from DEMCAL_SANITIZE (as `make fuzz` configures); without it, add them here.
 set(fuzz_sanitizers)
 if(NOT DEMCAL_SANITIZE)

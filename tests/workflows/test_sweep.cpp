@@ -16,6 +16,7 @@
 
 #include "workflows/hdf5_file.hpp"
 #include "workflows/sweep.hpp"
+#include "workflows/version.hpp"
 
 namespace {
 
@@ -112,7 +113,7 @@ TEST(Sweep, StoresEveryPointWithInputsOutputsCurveStatusAndProvenance) {
     EXPECT_DOUBLE_EQ(p.confinement_kPa, 100.0);
   }
   H5File f((dir / "sweep.h5").string(), H5File::Mode::read);
-  EXPECT_EQ(f.string_attribute("/", "demcal_version"), DEMCAL_VERSION);
+  EXPECT_EQ(f.string_attribute("/", "demcal_version"), workflows::demcal_version());
   EXPECT_TRUE(f.has_attribute("/", "config_json"));
   EXPECT_EQ(f.string_attribute("/", "parameter_names"), "kn_Pa,mu_deg,eta_r");
   std::size_t cols = 0;
