@@ -19,7 +19,8 @@ struct SampleSpec {
   double radius_spread = 0.3;            // radii uniform within +-30 % of the mean
   double initial_solid_fraction = 0.25;  // of the loose cloud before compaction
   double preparation_mu_deg = 0;         // friction during compaction (lower = denser)
-  double target_porosity = 0;            // > 0: lower the preparation friction until reached
+  double target_porosity = 0;            // > 0: the preparation friction is searched to reach it
+  double porosity_tolerance = 0.002;     // how near target_porosity the search must come
   double equilibrium_unbalanced = 0.01;  // unbalanced-force ratio that counts as equilibrium
   double preparation_damping = 0.7;      // Cundall damping while compacting (not in the test)
   double preparation_unbalanced = 0.05;  // unbalanced-force ratio that ends the compaction

@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <limits>
+#include <memory>
 #include <numbers>
 #include <numeric>
 #include <sstream>
@@ -14,6 +15,7 @@
 #include "viz/plot.hpp"
 #include "workflows/macro_properties.hpp"
 #include "workflows/side_by_side.hpp"
+#include "workflows/state_io.hpp"
 #include "workflows/sweep.hpp"
 #include "workflows/triaxial.hpp"
 #include "workflows/triaxial_output.hpp"
@@ -133,6 +135,14 @@ std::map<std::string, double> parameters_of(const json& calibration) {
   return p;
 }
 
+// Why the set's void ratios cannot be mapped onto DEM porosity, or "" when they can.
+std::string density_map_unavailable(const MeasuredSet& set) {
+  if (!set.e_min || !set.e_max) return "the manifest gives no e_min and e_max";
+  for (const auto& t : set.tests)
+    if (!t.initial_void_ratio) return t.file + " has no initial void ratio";
+  return "";
+}
+
 // The overlap ratio that carries the load in the calibrated model at the start of shear of the
 // calibrate tests (their mean).
 double calibration_overlap_ratio(const std::vector<TestEvaluation>& evs) {
@@ -222,8 +232,7 @@ CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<co
         Run r;
         try {
           if (s.parameters[v].empty()) throw std::runtime_error("no parameters");
-          const SimulatedTest sim =
-              simulate(s.parameters[v], t->confinement_kPa, cand.overrides(cand.values[v]));
+          const SimulatedTest sim = simulate(s.parameters[v], *t, cand.overrides(cand.values[v]));
           r.cost = evaluate_test(*t, sim, max_strain).cost();
           r.macro = sim.macro;
         } catch (const std::exception& ex) {
@@ -379,6 +388,21 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
        << num(100 * b["nrmse_ev"].get<double>(), "%.1f") << " % | "
        << num(100 * a["nrmse_ev"].get<double>(), "%.1f") << " % |\n";
   }
+  const json& density = doc["initial_density"];
+  md << "\n## Initial densities\n\n" << density["method"].get<std::string>() << ".\n\n"
+     << "| test | e0 | I_D | DEM porosity target | reached | preparation friction [deg] |\n"
+        "|---|---|---|---|---|---|\n";
+  for (std::size_t i = 0; i < density["samples"].size(); ++i) {
+    const json& s = density["samples"][i];
+    const json& b = doc["before"][i];
+    auto cell = [&](const json& j, const char* key, const char* spec) {
+      return j.contains(key) ? num(j[key].get<double>(), spec) : std::string("–");
+    };
+    md << "| " << fs::path(s["file"].get<std::string>()).filename().string() << " | "
+       << cell(b, "initial_void_ratio", "%.3f") << " | " << cell(s, "relative_density", "%.3f")
+       << " | " << cell(s, "target_porosity", "%.4f") << " | " << cell(s, "porosity", "%.4f")
+       << " | " << cell(s, "preparation_mu_deg", "%.2f") << " |\n";
+  }
   md << "\n## Diagnosis\n\n| effect | score | identifiable | evidence |\n|---|---|---|---|\n";
   for (const auto& r : doc["diagnosis"]["ranking"])
     md << "| " << r["effect"].get<std::string>() << " | " << num(r["score"].get<double>(), "%.3f")
@@ -477,12 +501,37 @@ TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::s
   return out;
 }
 
-TestSimulator dem_test_simulator(const RunConfig& run, const std::string& sample_path) {
-  return [run, sample_path](const std::map<std::string, double>& parameters, double confinement_kPa,
-                            const std::vector<std::string>& overrides) {
+double relative_density(double void_ratio, double e_min, double e_max) {
+  return (e_max - void_ratio) / (e_max - e_min);
+}
+
+double porosity_at_relative_density(double relative_density, double densest_porosity,
+                                    double loosest_porosity) {
+  const double share = std::clamp(relative_density, 0.0, 1.0);
+  return loosest_porosity - share * (loosest_porosity - densest_porosity);
+}
+
+std::vector<double> dem_porosity_targets(const MeasuredSet& set, double densest_porosity,
+                                         double loosest_porosity, std::string& why_not) {
+  why_not = density_map_unavailable(set);
+  if (why_not.empty() && !(loosest_porosity > densest_porosity))
+    why_not = "the DEM cloud's loosest packing (" + num(loosest_porosity) +
+              ") is not looser than its densest (" + num(densest_porosity) + ")";
+  if (!why_not.empty()) return {};
+  std::vector<double> out;
+  for (const auto& t : set.tests)
+    out.push_back(porosity_at_relative_density(
+        relative_density(*t.initial_void_ratio, *set.e_min, *set.e_max), densest_porosity,
+        loosest_porosity));
+  return out;
+}
+
+TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of) {
+  return [run, sample_of](const std::map<std::string, double>& parameters, const MeasuredTest& test,
+                          const std::vector<std::string>& overrides) {
     RunConfig c = with_overrides(run, overrides);
-    c.sample.load_from = sample_path;
-    c.triaxial.confinement_kPa = confinement_kPa;
+    c.sample.load_from = sample_of(test);
+    c.triaxial.confinement_kPa = test.confinement_kPa;
     for (const auto& [name, value] : parameters) set_local_parameter(c.material, name, value);
     SimulatedTest s;
     ShearHooks hooks;
@@ -519,6 +568,49 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
   ch.side_by_side = hooks.side_by_side;
   ch.stop_requested = hooks.stop_requested;
 
+  const std::size_t at_once = runs_side_by_side(hooks.side_by_side, cal.run.threads);
+  const RunsSideBySide runs{at_once, threads_of_each_run(at_once, cal.run.threads)};
+
+  // ---- 0: the measured initial densities on the DEM cloud (see loop.hpp) ----
+  RunConfig prep = cal.run;
+  prep.threads = runs.omp_threads;
+  prep.sample.load_from.clear();
+  std::string density_why_not = density_map_unavailable(set);
+  std::vector<double> porosity_targets;
+  json density = json::object();
+  if (density_why_not.empty()) {
+    say("preparing the cloud's densest and loosest packings (relative density scale)");
+    const std::vector<double> scale =
+        map_side_by_side<double>(2, runs.at_once, runs.omp_threads, [&](std::size_t i) {
+          RunConfig c = prep;
+          c.sample.target_porosity = 0;
+          c.sample.preparation_mu_deg = i == 0 ? 0.0 : kMaxPreparationMuDeg;
+          PreparationReport report;
+          prepare_sample(c, report, /*quiet=*/true);
+          return report.porosity;
+        });
+    porosity_targets = dem_porosity_targets(set, scale[0], scale[1], density_why_not);
+    density = {{"e_min", *set.e_min},
+               {"e_max", *set.e_max},
+               {"densest_porosity", scale[0]},
+               {"loosest_porosity", scale[1]},
+               {"loosest_preparation_mu_deg", kMaxPreparationMuDeg}};
+  }
+  density["used"] = !porosity_targets.empty();
+  density["method"] =
+      porosity_targets.empty()
+          ? "not used (" + density_why_not + "): every test runs on the calibration's sample"
+          : "I_D = (e_max - e0)/(e_max - e_min) of each test; its DEM sample is compacted to "
+            "n = n_loose - I_D (n_loose - n_dense) of the same cloud (preparation friction "
+            "searched); the calibration runs at the calibrate tests' mean target";
+  if (!porosity_targets.empty()) {
+    double sum = 0;
+    int n = 0;
+    for (std::size_t i = 0; i < set.tests.size(); ++i)
+      if (set.tests[i].role == TestRole::kCalibrate) sum += porosity_targets[i], ++n;
+    cal.run.sample.target_porosity = sum / n;
+  }
+
   auto calibrate_stage = [&](const CalibrationConfig& c, const std::string& sub) {
     say("calibrating (" + sub + ") on " + targets.source + " at " +
         num(*targets.confinement_kPa) + " kPa");
@@ -529,8 +621,6 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
     dem_runs += out.document.value("dem_runs", 0);
     return out.document;
   };
-  const std::size_t at_once = runs_side_by_side(hooks.side_by_side, cal.run.threads);
-  const RunsSideBySide runs{at_once, threads_of_each_run(at_once, cal.run.threads)};
   auto evaluate_all = [&](const TestSimulator& simulate, const std::map<std::string, double>& params,
                           const std::vector<std::string>& overrides) {
     say("predicting " + std::to_string(set.tests.size()) + " tests (" + std::to_string(runs.at_once) +
@@ -540,16 +630,72 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
                                             [&](std::size_t i) {
                                               const MeasuredTest& t = set.tests[i];
                                               return evaluate_test(
-                                                  t, simulate(params, t.confinement_kPa, overrides),
-                                                  max_strain);
+                                                  t, simulate(params, t, overrides), max_strain);
                                             });
   };
 
   // ---- 1-2: the paper's model, calibrated and predicting every test ----
   const json cal_before = calibrate_stage(cal, "calibrate-before");
   const auto params_before = parameters_of(cal_before);
+  // Each test's sample: the calibration's where the density is the calibration's, else the same
+  // cloud prepared at the test's target porosity (side by side; kept for a rerun).
+  const std::string calibration_sample = (dir / "calibrate-before" / "sample.h5").string();
+  std::vector<std::string> sample_paths(set.tests.size(), calibration_sample);
+  std::vector<std::size_t> to_prepare;
+  for (std::size_t i = 0; i < porosity_targets.size(); ++i)
+    if (std::abs(porosity_targets[i] - cal.run.sample.target_porosity) > 1e-12) {
+      sample_paths[i] = (dir / "samples" / ("test" + std::to_string(i) + ".h5")).string();
+      to_prepare.push_back(i);
+    }
+  auto prep_at = [&](std::size_t i) {
+    RunConfig c = prep;
+    c.sample.target_porosity = porosity_targets[i];
+    return c;
+  };
+  std::vector<std::size_t> missing;  // a rerun checks and keeps the samples already made
+  for (std::size_t i : to_prepare)
+    if (fs::exists(sample_paths[i])) ensure_shared_sample(prep_at(i), sample_paths[i], true);
+    else missing.push_back(i);
+  if (!missing.empty()) {
+    ensure_output_dir((dir / "samples").string());
+    say("preparing " + std::to_string(missing.size()) + " samples at the tests' densities");
+    // Prepared side by side, saved by this thread only (as every file of the loop).
+    using Prepared = std::shared_ptr<dem::Simulation>;
+    run_side_by_side<Prepared>(
+        missing, runs.at_once, runs.omp_threads, nullptr,
+        [&](std::size_t i) {
+          PreparationReport report;
+          return std::make_shared<dem::Simulation>(prepare_sample(prep_at(i), report, true));
+        },
+        [&](std::size_t i, Prepared sim) { save_sample(sample_paths[i], *sim, prep_at(i)); });
+  }
+  json samples = json::array();
+  for (std::size_t i = 0; i < set.tests.size(); ++i) {
+    const dem::Simulation sim = load_sample(sample_paths[i], prep);
+    json j = {{"file", set.tests[i].file},
+              {"sample", fs::relative(sample_paths[i], dir).string()},
+              {"porosity", dem::porosity(sim)},
+              {"preparation_mu_deg", sim.law().material().mu_deg}};
+    if (!porosity_targets.empty()) {
+      j["relative_density"] =
+          relative_density(*set.tests[i].initial_void_ratio, *set.e_min, *set.e_max);
+      j["target_porosity"] = porosity_targets[i];
+      // Small clouds' porosity jumps with the friction by more than the tolerance at times.
+      j["within_tolerance"] = std::abs(dem::porosity(sim) - porosity_targets[i]) <=
+                              prep.sample.porosity_tolerance;
+      say(fs::path(set.tests[i].file).filename().string() + ": I_D " +
+          num(j["relative_density"].get<double>(), "%.3f") + ", DEM porosity " +
+          num(dem::porosity(sim), "%.4f") + " (target " + num(porosity_targets[i], "%.4f") + ")");
+    }
+    samples.push_back(j);
+  }
+  density["samples"] = samples;
   const TestSimulator simulate_before =
-      dem_test_simulator(cal.run, (dir / "calibrate-before" / "sample.h5").string());
+      dem_test_simulator(cal.run, [&set, sample_paths](const MeasuredTest& t) {
+        const auto i = std::size_t(&t - set.tests.data());
+        if (i >= sample_paths.size()) throw std::logic_error("loop: a test not of the measured set");
+        return sample_paths[i];
+      });
   const std::vector<TestEvaluation> before = evaluate_all(simulate_before, params_before, {});
 
   // ---- 3: diagnosis on the diagnose tests ----
@@ -571,8 +717,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
   for (const auto& e : before)
     if (e.test->role == TestRole::kCalibrate) calibrate_eval = &e;
   const Recalibration recalibrate = [&](const std::vector<std::string>& overrides) {
-    const SimulatedTest with_effect =
-        simulate_before(params_before, *targets.confinement_kPa, overrides);
+    const SimulatedTest with_effect = simulate_before(params_before, *calibrate_eval->test, overrides);
     ++dem_runs;
     std::vector<surrogate::Target> shifted = targets.targets;
     for (auto& t : shifted)
@@ -638,6 +783,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
   doc["targets"] = json::array();
   for (const auto& t : targets.targets)
     doc["targets"].push_back({{"property", t.property}, {"value", t.value}, {"sd", t.standard_deviation}});
+  doc["initial_density"] = density;
   doc["before"] = evaluations_json(before, false);
   doc["after"] = evaluations_json(after, chosen != nullptr);
   doc["diagnosis"] = {{"ranking", ranking},

@@ -7,11 +7,16 @@
 // Choices (see README):
 // - Targets come from the measured curves' macro properties (E50, nu, phi_peak, psi,
 //   q_residual), through the same extraction as the DEM's, so both sides are measured alike.
-// - Every DEM test runs on one sample prepared at the calibration confinement and
-//   re-equilibrated at the test's confinement: the tests differ by confinement only, so the
-//   residual's structure with confinement is the model's and not sample-to-sample scatter. The
-//   measured initial void ratios are reported beside the errors (they are not mapped onto DEM
-//   porosity: a DEM sample's porosity is not a sand's void ratio).
+// - Every DEM sample is the same cloud (seed) compacted at the calibration confinement and
+//   re-equilibrated at the test's confinement, so tests differ by confinement and density only.
+// - Measured initial densities (when the manifest gives e_min and e_max and every test has an
+//   initial void ratio): a DEM porosity is not a sand's void ratio, so the map goes through the
+//   relative density. A test's I_D = (e_max - e0) / (e_max - e_min) places its DEM sample at the
+//   same share between the cloud's densest packing (compacted frictionless) and its loosest
+//   (compacted at kMaxPreparationMuDeg): n = n_loose - I_D (n_loose - n_dense); the preparation
+//   friction that gives n is searched (prepare_sample). The calibration runs on the calibrate
+//   tests' density. Without e_min/e_max every test runs on the calibration's sample (densest)
+//   and loop.json says why.
 // - A candidate is scored by its held-out error on the `diagnose` tests: its parameter is chosen
 //   on all diagnose tests but one and the error is measured on that one, in turn (leave one test
 //   out), as a fraction of the base model's error explained. An effect whose change of the
@@ -61,17 +66,30 @@ std::string default_loop_config_text();
 // there is no calibrate test or they are at several confinements.
 TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::string>& properties);
 
-// A DEM run of one test: `run` at `parameters` (name -> value), the confinement, extra config
-// overrides (an effect), on the sample at `sample_path`. Returns its curve and macro properties.
+// Relative density of a void ratio between the limiting ones (1 = densest); not clamped.
+double relative_density(double void_ratio, double e_min, double e_max);
+// The DEM porosity at that relative density between the cloud's densest and loosest porosity;
+// clamped to that range (a DEM cloud packs no denser than frictionless).
+double porosity_at_relative_density(double relative_density, double densest_porosity,
+                                    double loosest_porosity);
+// The DEM porosity each test of `set` is prepared at (same order as set.tests), or empty with
+// `why_not` set when the set does not allow the map (see the choices above).
+std::vector<double> dem_porosity_targets(const MeasuredSet& set, double densest_porosity,
+                                         double loosest_porosity, std::string& why_not);
+
+// A DEM run of one test: `run` at `parameters` (name -> value), the test's confinement, extra
+// config overrides (an effect), on the test's sample (`sample_of`). Returns its curve and macro
+// properties.
 struct SimulatedTest {
   Curve curve;
   std::map<std::string, double> macro;
   double loaded_overlap_ratio = 0;  // at the start of shear, see dem::loaded_overlap_ratio
 };
 using TestSimulator = std::function<SimulatedTest(const std::map<std::string, double>& parameters,
-                                                  double confinement_kPa,
+                                                  const MeasuredTest& test,
                                                   const std::vector<std::string>& overrides)>;
-TestSimulator dem_test_simulator(const RunConfig& run, const std::string& sample_path);
+using SampleOf = std::function<std::string(const MeasuredTest&)>;  // a prepared sample's path
+TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of);
 
 struct LoopHooks {
   bool quiet = false;

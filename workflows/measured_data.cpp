@@ -384,10 +384,21 @@ MeasuredSet read_manifest(const fs::path& manifest) {
   } catch (const std::exception& e) {
     throw std::runtime_error(manifest.string() + ": cannot parse the TOML manifest: " + e.what());
   }
-  check_keys(root, {"name", "test"}, {"name", "test"}, manifest, "");
+  check_keys(root, {"name", "e_min", "e_max", "test"}, {"name", "test"}, manifest, "");
   MeasuredSet set;
   set.name = get_string(root, "name", manifest, "");
   if (set.name.empty()) fail_manifest(manifest, "", "key 'name': expected a non-empty string");
+  if (root.contains("e_min") != root.contains("e_max"))
+    fail_manifest(manifest, "", "keys 'e_min' and 'e_max': give both limiting void ratios or neither");
+  if (root.contains("e_min")) {
+    const double lo = get_number(root, "e_min", manifest, ""), hi = get_number(root, "e_max", manifest, "");
+    if (!(lo > 0) || !(hi > lo) || !std::isfinite(hi)) {
+      std::ostringstream msg;
+      msg << "keys 'e_min' and 'e_max': expected 0 < e_min < e_max (finite), got " << lo << " and " << hi;
+      fail_manifest(manifest, "", msg.str());
+    }
+    set.e_min = lo, set.e_max = hi;
+  }
   const toml::value& tests = toml::find(root, "test");
   if (!tests.is_array() || tests.as_array().empty()) {
     fail_manifest(

@@ -54,6 +54,8 @@ MeasuredCurve read_measured_curve(const std::filesystem::path& file,
 // ---------------------------------------------------------------------------------------------
 // Manifest (TOML):
 //   name = "kfs-very-dense"
+//   e_min = 0.677               # optional, with e_max: the sand's limiting void ratios
+//   e_max = 1.054               #   (0 < e_min < e_max; they place initial_void_ratio)
 //   [[test]]
 //   file = "TMD22.dat"          # relative to the manifest's folder, or absolute
 //   format = "kfs"              # optional: "kfs" | "csv", inferred when absent
@@ -80,6 +82,7 @@ struct MeasuredTest {
 
 struct MeasuredSet {
   std::string name;
+  std::optional<double> e_min, e_max;  // the sand's limiting void ratios, both or neither
   std::vector<MeasuredTest> tests;
 };
 

@@ -5,6 +5,9 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
+#include <limits>
+#include <memory>
 #include <numbers>
 #include <sstream>
 
@@ -80,11 +83,10 @@ std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int
   throw std::runtime_error(s.str());
 }
 
-dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report, bool quiet) {
-  // engine.threads holds for the preparation too (a sweep prepares its shared sample itself):
-  // two spinning OpenMP threads of a small sample on a busy core were 70x slower.
-  if (config.threads > 0) omp_set_num_threads(config.threads);
-  const auto t0 = std::chrono::steady_clock::now();
+namespace {
+
+// The cloud of `config` compacted at the preparation friction `mu_deg`; `steps` gets the count.
+dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std::int64_t& steps) {
   dem::CloudSpec cloud;
   cloud.particles = config.sample.particles;
   cloud.mean_radius_m = config.sample.mean_radius_m;
@@ -97,7 +99,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   box.servo.gain = config.triaxial.servo_gain;
   box.servo.integral_gain = config.triaxial.servo_integral_gain;
   dem::Material prep = config.material;
-  prep.mu_deg = config.sample.preparation_mu_deg;
+  prep.mu_deg = mu_deg;
   // The platens get their friction for the test, as the walls get theirs (run_triaxial).
   prep.extensions.platen_friction.enabled = false;
   dem::EngineSettings engine = config.engine;
@@ -109,13 +111,15 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
   for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, confinement_Pa);
   set_servo_speed(sim, 20 * strain_rate_per_s(config));
-  Progress progress("compaction", quiet);
+  char label[64];
+  std::snprintf(label, sizeof label, "compaction (friction %.3g deg)", mu_deg);
+  Progress progress(label, quiet);
   const double solid = dem::solid_volume_m3(sim.particles());
   const double v0 = sim.walls().volume_m3();
   // Progress by volume towards a typical dense packing (solid fraction ~0.62).
   const double v_dense = solid / 0.62;
   const std::int64_t max_steps = 4'000'000;
-  std::int64_t steps = 0;
+  steps = 0;
   while (steps < max_steps) {
     sim.run(200);
     steps += 200;
@@ -126,20 +130,112 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
       break;
   }
   if (steps >= max_steps) equilibrate(sim, config, 0);  // throws, naming what was not reached
-
-  // Target porosity: lower the preparation friction stepwise until the sample is dense enough.
-  double mu = config.sample.preparation_mu_deg;
-  while (config.sample.target_porosity > 0 && dem::porosity(sim) > config.sample.target_porosity &&
-         mu > 0.01) {
-    mu = mu > 1 ? 0.7 * mu : 0;
-    sim.set_friction_deg(mu);
-    steps += equilibrate(sim, config, max_steps);
-  }
-  sim.set_damping(config.engine.damping);
   progress.finish("porosity " + std::to_string(dem::porosity(sim)));
+  return sim;
+}
+
+std::string porosity_text(double x) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.4f", x);
+  return buf;
+}
+
+}  // namespace
+
+FrictionForPorosity find_preparation_friction(double target, double tolerance, double mu_max_deg,
+                                              const std::function<double(double)>& porosity_at,
+                                              int max_evaluations) {
+  FrictionForPorosity best;
+  double best_miss = std::numeric_limits<double>::infinity();
+  auto miss_at = [&](double mu) {
+    const double n = porosity_at(mu);
+    ++best.evaluations;
+    if (std::abs(n - target) < best_miss) {
+      best_miss = std::abs(n - target);
+      best.mu_deg = mu;
+      best.porosity = n;
+    }
+    return n - target;
+  };
+  auto done = [&] {
+    best.reached = best_miss <= tolerance;
+    return best;
+  };
+  double a = 0, fa = miss_at(a);
+  best.densest_porosity = fa + target;
+  if (fa >= -tolerance || best.evaluations >= max_evaluations) return done();  // dense enough
+  double b = mu_max_deg, fb = miss_at(b);
+  best.loosest_porosity = fb + target;
+  if (fb <= tolerance) return done();  // reached, or the target is looser than mu_max gives
+  // Illinois: the end that stays put twice running has its miss halved, so the bracket closes
+  // from both sides even on a curved porosity(mu).
+  int kept = 0;  // +1: a kept twice in a row, -1: b
+  while (best.evaluations < max_evaluations && best_miss > tolerance) {
+    const double c = (a * fb - b * fa) / (fb - fa);
+    const double fc = miss_at(c);
+    if (fc > 0) {
+      b = c, fb = fc;
+      if (kept == +1) fa /= 2;
+      kept = +1;
+    } else {
+      a = c, fa = fc;
+      if (kept == -1) fb /= 2;
+      kept = -1;
+    }
+  }
+  return done();
+}
+
+dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report, bool quiet) {
+  // engine.threads holds for the preparation too (a sweep prepares its shared sample itself):
+  // two spinning OpenMP threads of a small sample on a busy core were 70x slower.
+  if (config.threads > 0) omp_set_num_threads(config.threads);
+  const auto t0 = std::chrono::steady_clock::now();
+  const double target = config.sample.target_porosity;
+  std::int64_t steps = 0;
+  std::unique_ptr<dem::Simulation> kept;
+  if (target <= 0) {
+    kept = std::make_unique<dem::Simulation>(compact(config, config.sample.preparation_mu_deg, quiet, steps));
+    report.preparation_mu_deg = config.sample.preparation_mu_deg;
+    report.compactions = 1;
+  } else {
+    // Every try compacts the same cloud afresh, so the porosity is a function of the friction
+    // alone (continuing a compaction at a lower friction would depend on the path).
+    double kept_miss = std::numeric_limits<double>::infinity();
+    const FrictionForPorosity found = find_preparation_friction(
+        target, config.sample.porosity_tolerance, kMaxPreparationMuDeg, [&](double mu) {
+          std::int64_t n_steps = 0;
+          auto sim = std::make_unique<dem::Simulation>(compact(config, mu, quiet, n_steps));
+          const double n = dem::porosity(*sim);
+          if (std::abs(n - target) < kept_miss) kept_miss = std::abs(n - target), kept = std::move(sim), steps = n_steps;
+          return n;
+        });
+    if (!found.reached) {
+      const bool too_dense = target < found.densest_porosity;
+      const bool too_loose = found.loosest_porosity > 0 && target > found.loosest_porosity;
+      if (too_dense || too_loose)
+        throw ConfigError("[sample] target_porosity = " + porosity_text(target) +
+                          " is outside what this cloud reaches: porosity " +
+                          porosity_text(found.densest_porosity) + " at preparation friction 0 deg" +
+                          (found.loosest_porosity > 0
+                               ? " to " + porosity_text(found.loosest_porosity) + " at " +
+                                     porosity_text(kMaxPreparationMuDeg) + " deg"
+                               : std::string()) +
+                          "; allowed within [sample] porosity_tolerance = " +
+                          porosity_text(config.sample.porosity_tolerance) + " of that range");
+      if (!quiet)
+        std::fprintf(stderr, "warning: [sample] target_porosity = %.4f not met within %.4f after "
+                     "%d compactions; keeping porosity %.4f (preparation friction %.3g deg)\n",
+                     target, config.sample.porosity_tolerance, found.evaluations, found.porosity,
+                     found.mu_deg);
+    }
+    report.preparation_mu_deg = found.mu_deg;
+    report.compactions = found.evaluations;
+  }
+  dem::Simulation sim = std::move(*kept);
+  sim.set_damping(config.engine.damping);
   report.porosity = dem::porosity(sim);
   report.coordination = dem::coordination_number(sim);
-  report.preparation_mu_deg = mu;
   report.steps = steps;
   report.wall_s = seconds_since(t0);
   return sim;

@@ -23,14 +23,38 @@ struct PreparationReport {
   double porosity = 0;
   double coordination = 0;
   double preparation_mu_deg = 0;  // the friction the sample was finally compacted with
-  std::int64_t steps = 0;
-  double wall_s = 0;
+  int compactions = 1;            // more than one when a target porosity was searched
+  std::int64_t steps = 0;         // of the compaction kept
+  double wall_s = 0;              // all compactions
 };
 
 // A cloud compacted to the confinement at the preparation friction (not yet at the test
-// friction). Throws if equilibrium is not reached.
+// friction). With [sample] target_porosity > 0 the preparation friction is searched instead
+// (find_preparation_friction, each try a fresh compaction of the same cloud) and
+// preparation_mu_deg is not used. Throws if equilibrium is not reached, or if the target lies
+// outside what the search range reaches (naming both ends).
 dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report,
                                bool quiet = false);
+
+// The preparation friction that gives a target porosity. `porosity_at(mu_deg)` grows with the
+// friction (a rougher compaction jams looser), up to noise. Regula falsi with the Illinois
+// correction on [0, mu_max_deg]: stops once within `tolerance`, after `max_evaluations`, or at
+// once when the target is outside [porosity_at(0), porosity_at(mu_max_deg)]. Returns the closest
+// friction evaluated.
+struct FrictionForPorosity {
+  double mu_deg = 0;
+  double porosity = 0;
+  int evaluations = 0;
+  bool reached = false;           // |porosity - target| <= tolerance
+  double densest_porosity = 0;    // at mu = 0
+  double loosest_porosity = 0;    // at mu_max_deg (0 when not evaluated)
+};
+FrictionForPorosity find_preparation_friction(double target_porosity, double tolerance,
+                                              double mu_max_deg,
+                                              const std::function<double(double mu_deg)>& porosity_at,
+                                              int max_evaluations = 10);
+// The search range of prepare_sample's preparation friction.
+inline constexpr double kMaxPreparationMuDeg = 40;
 
 // Runs the servo (all walls at the confinement, or lateral only) until the unbalanced-force
 // ratio is below `unbalanced` and every servo stress is within 1 % of its target.

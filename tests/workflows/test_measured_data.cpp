@@ -295,6 +295,23 @@ TEST_F(MeasuredDataFiles, ManifestErrorsNameTheKeyAndTheTestIndex) {
 
   e = error_for("syntax.toml", "name = \n");
   EXPECT_TRUE(contains(e, "syntax.toml: cannot parse the TOML manifest")) << e;
+
+  e = error_for("half.toml", "name = \"x\"\ne_min = 0.6\n" + good);
+  EXPECT_TRUE(contains(e, "half.toml: keys 'e_min' and 'e_max': give both")) << e;
+
+  e = error_for("order.toml", "name = \"x\"\ne_min = 0.9\ne_max = 0.6\n" + good);
+  EXPECT_TRUE(contains(e, "order.toml: keys 'e_min' and 'e_max': expected 0 < e_min < e_max")) << e;
+}
+
+TEST_F(MeasuredDataFiles, ManifestGivesTheSandsLimitingVoidRatios) {
+  write("ok.csv", "axial_strain,volumetric_strain,q_kPa\n0,0,1\n0.1,0.01,50\n");
+  const fs::path m = write("limits.toml", "name = \"x\"\ne_min = 0.677\ne_max = 1.054\n"
+                                          "[[test]]\nfile = \"ok.csv\"\nconfinement_kPa = 100\n"
+                                          "role = \"calibrate\"\ninitial_void_ratio = 0.735\n");
+  const MeasuredSet set = read_manifest(m);
+  ASSERT_TRUE(set.e_min && set.e_max);
+  EXPECT_EQ(*set.e_min, 0.677);
+  EXPECT_EQ(*set.e_max, 1.054);
 }
 
 TEST(CurveErrors, HandExampleWithAConstantOffsetAndADoubledSlope) {
@@ -353,6 +370,10 @@ TEST(CurveErrors, IdenticalCurvesGiveZeroAndBackwardStepsAreSkipped) {
 TEST(KarlsruheVeryDense, ManifestLoadsTheFiveTests) {
   const MeasuredSet set = read_manifest(kSource / "data/kfs-very-dense/manifest.toml");
   EXPECT_EQ(set.name, "kfs-very-dense");
+  // The database's limiting void ratios (its README), which place each test's e0.
+  ASSERT_TRUE(set.e_min && set.e_max);
+  EXPECT_EQ(*set.e_min, 0.677);
+  EXPECT_EQ(*set.e_max, 1.054);
   ASSERT_EQ(set.tests.size(), 5u);
   struct Expected {
     const char* file;

@@ -140,6 +140,62 @@ TEST_F(Triaxial, PreparedSampleRoundTripKeepsStateAndSprings) {
         << "particle " << i;
 }
 
+// A made-up porosity(friction), increasing and curved like the DEM's (steep near 0).
+double curved_porosity(double mu_deg) { return 0.418 + 0.09 * std::sqrt(mu_deg / 40); }
+
+TEST(PreparationFriction, SearchReachesATargetInsideTheRangeInFewTries) {
+  for (const double target : {0.425, 0.44, 0.48, 0.505}) {
+    const auto found = workflows::find_preparation_friction(target, 1e-3, 40, curved_porosity);
+    EXPECT_TRUE(found.reached) << target;
+    EXPECT_NEAR(found.porosity, target, 1e-3);
+    EXPECT_NEAR(curved_porosity(found.mu_deg), found.porosity, 1e-15);
+    EXPECT_LE(found.evaluations, 8) << target;
+    EXPECT_NEAR(found.densest_porosity, 0.418, 1e-15);
+    EXPECT_NEAR(found.loosest_porosity, 0.508, 1e-15);
+  }
+}
+
+TEST(PreparationFriction, TargetsOutsideTheRangeStopAtOnceWithTheNearestEnd) {
+  const auto dense = workflows::find_preparation_friction(0.40, 1e-3, 40, curved_porosity);
+  EXPECT_FALSE(dense.reached);
+  EXPECT_EQ(dense.evaluations, 1);  // frictionless is as dense as it gets
+  EXPECT_EQ(dense.mu_deg, 0);
+  const auto loose = workflows::find_preparation_friction(0.55, 1e-3, 40, curved_porosity);
+  EXPECT_FALSE(loose.reached);
+  EXPECT_EQ(loose.evaluations, 2);
+  EXPECT_EQ(loose.mu_deg, 40);
+  // Within the tolerance of an end counts as reached at that end.
+  EXPECT_TRUE(workflows::find_preparation_friction(0.4175, 1e-3, 40, curved_porosity).reached);
+}
+
+TEST(PreparationFriction, SampleIsPreparedAtTheTargetPorosityOrTheErrorNamesTheRange) {
+  RunConfig c = workflows::parse_config("", "test", {"sample.particles=200", "sample.seed=5",
+                                                     "engine.threads=1"});
+  workflows::PreparationReport densest;
+  workflows::prepare_sample(c, densest, /*quiet=*/true);
+  // A target a third of the way to a loose packing: the search lands within the tolerance,
+  // with a friction above zero, and the cloud is the same (same number of spheres).
+  c.sample.target_porosity = densest.porosity + 0.02;
+  c.sample.porosity_tolerance = 0.003;
+  workflows::PreparationReport report;
+  const dem::Simulation sim = workflows::prepare_sample(c, report, /*quiet=*/true);
+  EXPECT_NEAR(dem::porosity(sim), c.sample.target_porosity, 0.003);
+  EXPECT_NEAR(report.porosity, dem::porosity(sim), 1e-15);
+  EXPECT_GT(report.preparation_mu_deg, 0);
+  EXPECT_GE(report.compactions, 3);
+  EXPECT_EQ(sim.particles().size(), 200u);
+
+  c.sample.target_porosity = densest.porosity - 0.03;
+  try {
+    workflows::prepare_sample(c, report, /*quiet=*/true);
+    FAIL() << "a porosity denser than frictionless must be refused";
+  } catch (const workflows::ConfigError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("[sample] target_porosity"), std::string::npos) << what;
+    EXPECT_NE(what.find("at preparation friction 0 deg"), std::string::npos) << what;
+  }
+}
+
 TEST_F(Triaxial, CorruptOrForeignSampleFileIsAClearError) {
   const std::string bad = (dir_ / "not_hdf5.h5").string();
   std::FILE* f = std::fopen(bad.c_str(), "w");
