@@ -17,6 +17,7 @@
 #include "surrogate/surrogate_file.hpp"
 #include "workflows/calibration_report.hpp"
 #include "workflows/triaxial_output.hpp"
+#include "workflows/whole_number.hpp"
 
 namespace workflows {
 namespace {
@@ -87,18 +88,19 @@ double as_number(const Table& value, const std::string& where) {
 
 std::int64_t as_integer(const Table& value, const std::string& where, std::int64_t low,
                         std::int64_t high) {
-  std::int64_t n = 0;
+  auto out_of_range = [&](const std::string& text) {
+    return ConfigError(where + " = " + text + " is outside the allowed range [" +
+                       std::to_string(low) + ", " + std::to_string(high) + "]");
+  };
   if (value.is_integer()) {
-    n = value.as_integer();
-  } else if (value.is_floating() && value.as_floating() == std::floor(value.as_floating())) {
-    n = static_cast<std::int64_t>(value.as_floating());
-  } else {
-    throw ConfigError(where + " must be a whole number");
+    const std::int64_t n = value.as_integer();
+    if (n < low || n > high) throw out_of_range(std::to_string(n));
+    return n;
   }
-  if (n < low || n > high)
-    throw ConfigError(where + " = " + std::to_string(n) + " is outside the allowed range [" +
-                      std::to_string(low) + ", " + std::to_string(high) + "]");
-  return n;
+  const double x = value.is_floating() ? value.as_floating() : kNaN;
+  if (x != std::floor(x)) throw ConfigError(where + " must be a whole number");  // also NaN
+  if (const auto n = whole_number_in(x, low, high)) return *n;
+  throw out_of_range(format_number(x));
 }
 
 std::string as_string(const Table& value, const std::string& where) {

@@ -10,6 +10,8 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "workflows/calibration.hpp"
 #include "workflows/calibration_cli.hpp"
@@ -363,6 +365,29 @@ TEST(CalibrationConfig, BadInputIsAnErrorNamingTheKey) {
     EXPECT_NE(std::string(e2.what()).find("targets measured at 200 kPa"), std::string::npos)
         << e2.what();
   }
+}
+
+// A floating value beyond int64 is a range error, not an undefined cast; 2^63 is the first one
+// past the largest seed, and a fraction or NaN is not a whole number.
+TEST(CalibrationConfig, HugeFloatingIntegerIsARangeError) {
+  const std::string free = "[parameters.mu_deg]\nlow = 10\nhigh = 40\n";
+  const std::string seed_range = "[0, 9223372036854775807]";
+  for (const auto& [toml, expected] : std::vector<std::pair<std::string, std::string>>{
+           {"points = 1e19", "[design] points = 1e+19 is outside the allowed range [1, 10000]"},
+           {"points = -1e19", "[design] points = -1e+19 is outside the allowed range [1, 10000]"},
+           {"points = inf", "[design] points = inf is outside the allowed range [1, 10000]"},
+           {"points = 20000.0", "[design] points = 20000 is outside the allowed range [1, 10000]"},
+           {"seed = 9.223372036854775808e18",
+            "[design] seed = 9.22337e+18 is outside the allowed range " + seed_range},
+           {"points = nan", "[design] points must be a whole number"},
+           {"points = 10.5", "[design] points must be a whole number"}}) {
+    const std::string e = config_error(free + "[design]\n" + toml + "\n");
+    EXPECT_NE(e.find(expected), std::string::npos)
+        << toml << ": expected '" << expected << "', got '" << e << "'";
+  }
+  EXPECT_EQ(
+      parse_calibration_config(free + "[design]\npoints = 12.0\n", "cal.toml", "").design.points,
+      12u);
 }
 
 TEST(CalibrationConfig, TargetsFileOfLabenne) {
