@@ -1,8 +1,11 @@
 #include "workflows/hdf5_file.hpp"
 
 #include <limits>
+#include <sstream>
 #include <stdexcept>
 #include <string>
+
+#include "workflows/whole_number.hpp"
 
 namespace workflows {
 namespace {
@@ -211,6 +214,16 @@ double H5File::number_attribute(const std::string& object, const std::string& na
   if (H5Aread(attr.id, H5T_NATIVE_DOUBLE, &value) < 0)
     fail("cannot read attribute " + name + " of " + object);
   return value;
+}
+
+std::int64_t H5File::whole_number_attribute(const std::string& object, const std::string& name,
+                                            std::int64_t low, std::int64_t high) const {
+  const double x = number_attribute(object, name);
+  if (const auto n = whole_number_in(x, low, high)) return *n;
+  std::ostringstream s;
+  s << "attribute " << name << " of " << object << " = " << x << " is not a whole number in ["
+    << low << ", " << high << "] (corrupt file?)";
+  fail(s.str());
 }
 
 }  // namespace workflows

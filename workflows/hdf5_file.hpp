@@ -32,6 +32,10 @@ class H5File {
   void set_attribute(const std::string& object, const std::string& name, double value);
   std::string string_attribute(const std::string& object, const std::string& name) const;
   double number_attribute(const std::string& object, const std::string& name) const;
+  // A number attribute that must be a whole number in [low, high] (a count, an index): anything
+  // else (NaN, a fraction, out of range) is an error naming the file, attribute and range.
+  std::int64_t whole_number_attribute(const std::string& object, const std::string& name,
+                                      std::int64_t low, std::int64_t high) const;
   bool has_attribute(const std::string& object, const std::string& name) const;
 
  private:

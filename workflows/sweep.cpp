@@ -15,6 +15,7 @@
 #include "workflows/side_by_side.hpp"
 #include "workflows/state_io.hpp"
 #include "workflows/triaxial_output.hpp"
+#include "workflows/whole_number.hpp"
 
 namespace workflows {
 namespace {
@@ -26,6 +27,7 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr const char* kStoreKind = "demcal sweep";
 constexpr const char* kPointKind = "demcal sweep point";
 constexpr const char* kManifestFormat = "demcal.sweep";
+constexpr auto kStorePointsMax = static_cast<std::int64_t>(kMaxSweepPoints);
 
 double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -244,11 +246,11 @@ StoredPoint read_point(const H5File& f, const std::string& g, bool with_curve) {
   StoredPoint p;
   p.status = parse_status(f.string_attribute(g, "status"), where);
   p.reason = f.string_attribute(g, "reason");
-  p.index = static_cast<std::size_t>(f.number_attribute(g, "index"));
+  p.index = static_cast<std::size_t>(f.whole_number_attribute(g, "index", 0, kStorePointsMax - 1));
   p.seed = std::stoull(f.string_attribute(g, "seed"));
   p.wall_s = f.number_attribute(g, "wall_s");
   p.confinement_kPa = f.number_attribute(g, "confinement_kPa");
-  p.steps = static_cast<std::int64_t>(f.number_attribute(g, "steps"));
+  p.steps = f.whole_number_attribute(g, "steps", 0, kMaxExactCount);
   p.unit = f.read_doubles(g + "/unit");
   p.physical = f.read_doubles(g + "/physical");
   for (const std::string& name : split(f.string_attribute(g + "/outputs", "names"), ','))
@@ -815,7 +817,8 @@ SweepStore read_sweep_store(const std::string& dir_or_file, bool with_curves) {
                              ")");
   }
   store.space = parameter_space_from_json(store.identity.value("parameters", json::array()), store.path);
-  const auto n = static_cast<std::size_t>(f.number_attribute("/", "n_points"));
+  const auto n =
+      static_cast<std::size_t>(f.whole_number_attribute("/", "n_points", 0, kStorePointsMax));
   for (std::size_t i = 0; i < n; ++i) {
     StoredPoint p = read_point(f, point_group(i), with_curves);
     if (p.unit.size() != store.space.size() || p.physical.size() != store.space.size())

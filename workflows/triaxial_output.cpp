@@ -7,6 +7,7 @@
 #include <stdexcept>
 
 #include "workflows/state_io.hpp"
+#include "workflows/whole_number.hpp"
 
 namespace workflows {
 namespace {
@@ -143,7 +144,7 @@ Checkpoint read_checkpoint(const std::string& dir) {
   c.progress.initial_height_m = f.number_attribute(g, "initial_height_m");
   c.progress.initial_volume_m3 = f.number_attribute(g, "initial_volume_m3");
   c.progress.next_record_strain = f.number_attribute(g, "next_record_strain");
-  c.progress.steps_at_start = std::int64_t(f.number_attribute(g, "steps_at_start"));
+  c.progress.steps_at_start = f.whole_number_attribute(g, "steps_at_start", 0, kMaxExactCount);
   c.progress.max_sigma3_deviation = f.number_attribute(g, "max_sigma3_deviation");
   c.progress.porosity_before_shear = f.number_attribute(g, "porosity_before_shear");
   c.progress.coordination_before_shear = f.number_attribute(g, "coordination_before_shear");

@@ -7,6 +7,9 @@
 
 namespace workflows {
 
+// Counts stored as doubles (HDF5 attributes) read back exactly up to here: 2^53 - 1.
+inline constexpr std::int64_t kMaxExactCount = (std::int64_t{1} << 53) - 1;
+
 // x as an integer if it is a whole number in [low, high]; nullopt otherwise.
 inline std::optional<std::int64_t> whole_number_in(double x, std::int64_t low, std::int64_t high) {
   constexpr double kInt64End = 0x1p63;  // int64 holds [-2^63, 2^63)

@@ -5,9 +5,12 @@
 #include <hdf5.h>
 #include <unistd.h>
 
+#include <cstdint>
 #include <filesystem>
+#include <limits>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "workflows/hdf5_file.hpp"
@@ -88,6 +91,33 @@ TEST_F(Hdf5File, NumberAttributeMustBeOneNumber) {
   EXPECT_NE(string.find("attribute text of / is not a number"), std::string::npos) << string;
   EXPECT_EQ(f.number_attribute("/", "one_element"), 1.0);
   EXPECT_EQ(f.number_attribute("/", "integer"), 42.0);
+}
+
+// A count or an index read from a number attribute: the range is checked on the double, so NaN,
+// a fraction, a negative or an out-of-int64 value is an error naming the file, attribute and range.
+TEST_F(Hdf5File, WholeNumberAttributeMustLieInItsRange) {
+  for (const auto& [name, value] : std::vector<std::pair<const char*, double>>{
+           {"nan", std::numeric_limits<double>::quiet_NaN()},
+           {"inf", std::numeric_limits<double>::infinity()},
+           {"negative", -1.0},
+           {"fraction", 2.5},
+           {"huge", 1e19},
+           {"past_high", 11.0},
+           {"ten", 10.0}})
+    put(name, H5T_NATIVE_DOUBLE, &value);
+  const std::int64_t steps = 42;
+  put("integer", H5T_NATIVE_INT64, &steps);
+  const H5File f = reopen();
+
+  for (const char* name : {"nan", "inf", "negative", "fraction", "huge", "past_high"}) {
+    const std::string e = error_of([&] { f.whole_number_attribute("/", name, 0, 10); });
+    EXPECT_NE(e.find(path_.string() + ": attribute " + name + " of / = "), std::string::npos) << e;
+    EXPECT_NE(e.find(" is not a whole number in [0, 10]"), std::string::npos) << e;
+  }
+  const std::string huge = error_of([&] { f.whole_number_attribute("/", "huge", 0, 10); });
+  EXPECT_NE(huge.find("attribute huge of / = 1e+19 is not"), std::string::npos) << huge;
+  EXPECT_EQ(f.whole_number_attribute("/", "ten", 0, 10), 10);
+  EXPECT_EQ(f.whole_number_attribute("/", "integer", 0, 100), 42);
 }
 
 TEST_F(Hdf5File, StringAttributeMustBeOneString) {

@@ -434,6 +434,41 @@ TEST(Sweep, CorruptOrForeignFilesAreClearErrorsAndLoseNothing) {
   }
 }
 
+// A corrupt store's point count, index or step count (NaN, negative, beyond int64) is an error
+// naming the file, the attribute and its range, not an undefined cast to an integer.
+TEST(Sweep, CorruptCountsInTheStoreAreClearErrors) {
+  const fs::path dir = fresh_dir("corrupt_counts");
+  run_sweep(dir.string(), plan_of(3), run_config(), analytic, quiet());
+  const std::string store = (dir / "sweep.h5").string();
+  // Sets one attribute of the store and returns the error of reading it back.
+  auto error_with = [&](const std::string& object, const std::string& name, double value) {
+    H5File(store, H5File::Mode::read_write).set_attribute(object, name, value);
+    try {
+      read_sweep_store(dir.string());
+    } catch (const std::runtime_error& e) {
+      return std::string(e.what());
+    }
+    return std::string("(no error)");
+  };
+  for (const double bad : {std::nan(""), -1.0, 2.5, 1e19, 10001.0}) {
+    const std::string e = error_with("/", "n_points", bad);
+    EXPECT_NE(e.find(store + ": attribute n_points of / = "), std::string::npos) << e;
+    EXPECT_NE(e.find(" is not a whole number in [0, 10000]"), std::string::npos) << e;
+  }
+  EXPECT_EQ(error_with("/", "n_points", 3), "(no error)");
+  std::string e = error_with("/points/000001", "index", 1e19);
+  EXPECT_NE(e.find(store + ": attribute index of /points/000001 = 1e+19 is not a whole number in "
+                           "[0, 9999]"),
+            std::string::npos)
+      << e;
+  error_with("/points/000001", "index", 1);
+  e = error_with("/points/000002", "steps", -1);
+  EXPECT_NE(e.find(store + ": attribute steps of /points/000002 = -1 is not a whole number in "
+                           "[0, 9007199254740991]"),
+            std::string::npos)
+      << e;
+}
+
 TEST(Sweep, DesignLimitsAndBadBoundsAreClearErrors) {
   DesignSpec big;
   big.points = kMaxSweepPoints + 1;
