@@ -27,7 +27,8 @@ bench: build
 	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 2
 
 # Cost against size (README): each size in its own process, then a Markdown table on stdout.
-# Preparing 100 000 spheres takes long; BENCH_SIZES=1000,10000 for a quicker look.
+# Every size is prepared alike and quickly (README); 100 000 spheres still take several minutes,
+# BENCH_SIZES=1000,10000 for a quicker look.
 BENCH_SIZES   ?= 1000,10000,100000
 BENCH_STEPS   ?= 2000
 BENCH_THREADS ?= 1

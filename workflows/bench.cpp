@@ -99,6 +99,10 @@ std::string format(const char* spec, double value) {
 
 }  // namespace
 
+std::vector<std::string> scaling_preparation_overrides() {
+  return {"sample.preparation_mu_deg=5", "sample.preparation_damping=0.1"};
+}
+
 std::size_t peak_rss_bytes() {
   rusage usage{};
   getrusage(RUSAGE_SELF, &usage);
@@ -163,6 +167,12 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   j["peak_rss_bytes"] = peak_rss;
   j["peak_rss_bytes_per_particle"] = double(peak_rss) / double(particles);
   j["peak_rss_before_sample_bytes"] = rss_before_sample;
+  if (config.sample.load_from.empty())
+    j["preparation"] = {{"mu_deg", prep.preparation_mu_deg},
+                        {"damping", config.sample.preparation_damping},
+                        {"steps", prep.steps},
+                        {"wall_s", prep.wall_s},
+                        {"porosity", prep.porosity}};
   return j;
 }
 

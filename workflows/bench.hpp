@@ -5,7 +5,8 @@
 // process's peak resident set, both per particle.
 //
 // `demcal bench --sizes N1,N2,...`: the same at several sizes, each in a child process of its own
-// (the peak resident set is per process), and a Markdown table of cost against size.
+// (the peak resident set is per process), and a Markdown table of cost against size. Every size
+// is prepared alike by scaling_preparation_overrides().
 #include <cstddef>
 #include <cstdint>
 #include <nlohmann/json.hpp>
@@ -27,6 +28,13 @@ nlohmann::json run_bench(const RunConfig& config, const BenchOptions& options, b
 
 // Peak resident memory of this process so far [bytes] (getrusage's ru_maxrss).
 std::size_t peak_rss_bytes();
+
+// The preparation of `demcal bench --sizes`, as overrides put before the user's own (which win):
+// a little friction (5 deg) and light damping (0.1) jam the cloud in 5600 to 7800 steps from 1000
+// to 10 000 spheres, where the default frictionless compaction under damping 0.7 creeps on as
+// N^0.42 (77 000 steps at 10 000, over an hour at 100 000). Only the untimed preparation changes:
+// the timed shear runs at the config's friction and damping.
+std::vector<std::string> scaling_preparation_overrides();
 
 // Runs `command` plus "--particles N" for every size N, one child process after the other, and
 // returns the JSON line each prints. `command` is a demcal executable and the bench arguments

@@ -54,13 +54,16 @@ void check_bench_sizes(const CommonOptions& common, const std::vector<std::int64
   }
 }
 
-// This demcal's bench with the options every size shares; the size is added per child.
+// This demcal's bench with the options every size shares, the scaling table's preparation
+// first; the size is added per child.
 std::vector<std::string> bench_command(const CommonOptions& common,
                                        const workflows::BenchOptions& options) {
   std::vector<std::string> command = {fs::read_symlink("/proc/self/exe").string(), "bench",
                                       "--steps", std::to_string(options.steps),
                                       "--threads", std::to_string(options.threads)};
   if (!common.config_path.empty()) command.insert(command.end(), {"--config", common.config_path});
+  for (const std::string& o : workflows::scaling_preparation_overrides())
+    command.insert(command.end(), {"--set", o});
   for (const std::string& o : common.overrides) command.insert(command.end(), {"--set", o});
   return command;
 }
@@ -218,7 +221,8 @@ int main(int argc, char** argv) {
   std::vector<std::int64_t> bench_sizes;
   auto* o_sizes = bench->add_option("--sizes", bench_sizes,
                                     "increasing sizes, e.g. 1000,10000,100000: one child process "
-                                    "each, then a Markdown table of cost against size")
+                                    "each, all prepared alike (README), then a Markdown table of "
+                                    "cost against size")
                       ->delimiter(',')
                       ->excludes("--particles")
                       ->excludes("--save-sample");

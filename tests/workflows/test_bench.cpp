@@ -1,5 +1,5 @@
 // The pieces of `demcal bench --sizes` that need no DEM run: the growth exponent of the cost per
-// step, the Markdown table, and the peak resident memory.
+// step, the Markdown table, the preparation every size shares, and the peak resident memory.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -46,6 +46,20 @@ TEST(Bench, TableHasAHeaderAndOneRowPerSizeWithTheExponentFromTheRowAbove) {
   EXPECT_EQ(lines[2], "| 1000 | 2 | 1e+06 | 0.001 | 2500 | 9000 | 7 | - |");
   EXPECT_EQ(lines[3], "| 10000 | 2 | 1e+06 | 0.01 | 2500 | 9000 | 7 | 1.00 |");
   EXPECT_EQ(lines[4], "| 100000 | 2 | 5e+05 | 0.2 | 2500 | 9000 | 7 | 1.30 |");
+}
+
+// The scaling table's preparation overrides only the (untimed) preparation, not what is timed.
+TEST(Bench, ScalingPreparationChangesThePreparationOnly) {
+  const RunConfig defaults = parse_config("", "defaults");
+  const RunConfig c = with_overrides(defaults, scaling_preparation_overrides());
+  EXPECT_EQ(c.sample.preparation_mu_deg, 5.0);
+  EXPECT_EQ(c.sample.preparation_damping, 0.1);
+  EXPECT_EQ(c.material.mu_deg, defaults.material.mu_deg) << "the shear's friction";
+  EXPECT_EQ(c.engine.damping, defaults.engine.damping) << "the shear's damping";
+  RunConfig back = c;
+  back.sample.preparation_mu_deg = defaults.sample.preparation_mu_deg;
+  back.sample.preparation_damping = defaults.sample.preparation_damping;
+  EXPECT_EQ(to_json(back), to_json(defaults)) << "nothing else changes";
 }
 
 TEST(Bench, PeakResidentMemoryIsSaneAndNeverDecreases) {

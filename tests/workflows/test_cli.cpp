@@ -1,13 +1,14 @@
 // The demcal command line: exit codes and messages on bad input, and kill -9 / resume.
 #include <gtest/gtest.h>
-#include <unistd.h>
 #include <sys/wait.h>
+#include <unistd.h>
 
 #include <cctype>
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <thread>
 #include <vector>
@@ -83,8 +84,18 @@ std::vector<std::string> table_rows(const std::string& output) {
   return rows;
 }
 
+// The JSON records the children printed to stderr ("bench: {...}"), one per size.
+std::vector<nlohmann::json> child_records(const std::string& output) {
+  std::vector<nlohmann::json> records;
+  std::istringstream in(output);
+  for (std::string line; std::getline(in, line);)
+    if (line.rfind("bench: {", 0) == 0) records.push_back(nlohmann::json::parse(line.substr(7)));
+  return records;
+}
+
 TEST(Cli, BenchSizesPrintsOneTableRowPerSize) {
-  const Result r = run("bench --sizes 60,120 --steps 20 --threads 1", false);
+  const Result r =
+      run("bench --sizes 60,120 --steps 20 --threads 1 --set sample.preparation_damping=0.2");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("| N | threads | particle-steps/s | s/step |"), std::string::npos)
       << r.output;
@@ -94,6 +105,14 @@ TEST(Cli, BenchSizesPrintsOneTableRowPerSize) {
   EXPECT_EQ(rows[1].rfind("| 120 | 1 |", 0), 0u) << rows[1];
   EXPECT_EQ(rows[0].substr(rows[0].size() - 5), "| - |") << "no exponent without a row above";
   EXPECT_EQ(rows[1].find("| - |"), std::string::npos) << "the second row has its exponent";
+  // Every size is prepared the scaling table's way (5 deg friction); the user's --set wins.
+  const std::vector<nlohmann::json> records = child_records(r.output);
+  ASSERT_EQ(records.size(), 2u) << r.output;
+  for (const nlohmann::json& j : records) {
+    EXPECT_EQ(j.at("preparation").at("mu_deg").get<double>(), 5.0) << j.dump();
+    EXPECT_EQ(j.at("preparation").at("damping").get<double>(), 0.2) << j.dump();
+    EXPECT_GT(j.at("preparation").at("steps").get<std::int64_t>(), 0) << j.dump();
+  }
 }
 
 TEST(Cli, BenchSizesRefusesSizesItCannotTabulate) {
