@@ -100,7 +100,7 @@ std::string format(const char* spec, double value) {
 }  // namespace
 
 std::vector<std::string> scaling_preparation_overrides() {
-  return {"sample.preparation_mu_deg=5", "sample.preparation_damping=0.1"};
+  return {"sample.preparation_mu_deg=5", "sample.preparation_damping=0.3"};
 }
 
 std::size_t peak_rss_bytes() {

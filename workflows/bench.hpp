@@ -30,10 +30,12 @@ nlohmann::json run_bench(const RunConfig& config, const BenchOptions& options, b
 std::size_t peak_rss_bytes();
 
 // The preparation of `demcal bench --sizes`, as overrides put before the user's own (which win):
-// a little friction (5 deg) and light damping (0.1) jam the cloud in 5600 to 7800 steps from 1000
-// to 10 000 spheres, where the default frictionless compaction under damping 0.7 creeps on as
-// N^0.42 (77 000 steps at 10 000, over an hour at 100 000). Only the untimed preparation changes:
-// the timed shear runs at the config's friction and damping.
+// a little friction (5 deg) and lighter damping (0.3) jam the cloud (52 400 steps, 500 s at one
+// thread at 100 000 spheres), where the default frictionless compaction under damping 0.7 creeps
+// on as N^0.42 (77 000 steps at 10 000, over an hour at 100 000). Damping 0.1 is faster at 10 000
+// (7800 steps) but at 100 000 the walls, whose speed cap is a strain rate, move fast enough that
+// an overlap passed 0.1 r at step 706. Only the untimed preparation changes: the timed shear
+// runs at the config's friction and damping.
 std::vector<std::string> scaling_preparation_overrides();
 
 // Runs `command` plus "--particles N" for every size N, one child process after the other, and

@@ -53,7 +53,7 @@ TEST(Bench, ScalingPreparationChangesThePreparationOnly) {
   const RunConfig defaults = parse_config("", "defaults");
   const RunConfig c = with_overrides(defaults, scaling_preparation_overrides());
   EXPECT_EQ(c.sample.preparation_mu_deg, 5.0);
-  EXPECT_EQ(c.sample.preparation_damping, 0.1);
+  EXPECT_EQ(c.sample.preparation_damping, 0.3);
   EXPECT_EQ(c.material.mu_deg, defaults.material.mu_deg) << "the shear's friction";
   EXPECT_EQ(c.engine.damping, defaults.engine.damping) << "the shear's damping";
   RunConfig back = c;
