@@ -389,7 +389,7 @@ void Simulation::compute_contact_forces() {
   }
 }
 
-template <bool Extended> [[gnu::flatten]] void Simulation::compute_contact_forces_of() {
+template <bool Extended> DEMCAL_FLATTEN void Simulation::compute_contact_forces_of() {
   const Vec3* x = particles_.position.data();
   const Vec3* v = particles_.velocity.data();
   const Vec3* w = particles_.angular_velocity.data();

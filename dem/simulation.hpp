@@ -17,6 +17,15 @@
 #include "dem/particles.hpp"
 #include "dem/walls.hpp"
 
+// The contact loop is flattened (every call in it inlined): without it the law and the gathers
+// stay calls and the loop runs at half speed. Sanitizer builds (DEMCAL_NO_FLATTEN, set by
+// DEMCAL_SANITIZE) leave it out: GCC instrumenting the flattened loop ran for over 25 minutes.
+#if defined(DEMCAL_NO_FLATTEN)
+#define DEMCAL_FLATTEN
+#else
+#define DEMCAL_FLATTEN [[gnu::flatten]]
+#endif
+
 namespace dem {
 
 struct EngineSettings {
@@ -118,7 +127,7 @@ class Simulation {
   void compute_contact_forces();
   // Flattened (everything inlined into the SIMD loops); the attribute must be on the declaration
   // to reach the template's instantiations.
-  template <bool Extended> [[gnu::flatten]] void compute_contact_forces_of();
+  template <bool Extended> DEMCAL_FLATTEN void compute_contact_forces_of();
   void integrate_particles();
   void update_walls();
   void check_time_step() const;
