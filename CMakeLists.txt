@@ -18,7 +18,6 @@ if(DEMCAL_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
                       -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
-  add_compile_definitions(DEMCAL_NO_FLATTEN)  # see dem/simulation.hpp
 endif()
 
 find_package(Eigen3 REQUIRED NO_MODULE)

@@ -8,3 +8,8 @@ else()
 endif()
 target_include_directories(demcal_dem ${scope} ${CMAKE_SOURCE_DIR})
 target_link_libraries(demcal_dem ${scope} Eigen3::Eigen OpenMP::OpenMP_CXX)
+# Sanitizer builds leave out the contact loop's flatten attribute (see simulation.hpp); only the
+# engine's own sources see the definition, so nothing else rebuilds.
+if(DEMCAL_SANITIZE)
+  target_compile_definitions(demcal_dem PRIVATE DEMCAL_NO_FLATTEN)
+endif()

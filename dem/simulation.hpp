@@ -18,8 +18,8 @@
 #include "dem/walls.hpp"
 
 // The contact loop is flattened (every call in it inlined): without it the law and the gathers
-// stay calls and the loop runs at half speed. Sanitizer builds (DEMCAL_NO_FLATTEN, set by
-// DEMCAL_SANITIZE) leave it out: GCC instrumenting the flattened loop ran for over 25 minutes.
+// stay calls and the loop runs at half speed. Sanitizer builds (DEMCAL_NO_FLATTEN, set for the
+// engine's sources by DEMCAL_SANITIZE) leave it out: GCC instrumenting the flattened loop ran for over 25 minutes.
 #if defined(DEMCAL_NO_FLATTEN)
 #define DEMCAL_FLATTEN
 #else

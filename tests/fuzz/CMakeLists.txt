@@ -33,6 +33,7 @@ add_library(demcal_fuzz_readers STATIC ${dem_sources}
   ${CMAKE_SOURCE_DIR}/workflows/state_io.cpp
   ${DEMCAL_VERSION_SOURCE})
 add_dependencies(demcal_fuzz_readers demcal_version_stamp)
+target_compile_definitions(demcal_fuzz_readers PRIVATE DEMCAL_NO_FLATTEN)  # dem/simulation.hpp
 target_include_directories(demcal_fuzz_readers PUBLIC ${CMAKE_SOURCE_DIR} ${HDF5_INCLUDE_DIRS})
 target_link_libraries(demcal_fuzz_readers PUBLIC Eigen3::Eigen OpenMP::OpenMP_CXX
   ${HDF5_C_LIBRARIES} toml11::toml11 nlohmann_json::nlohmann_json)
