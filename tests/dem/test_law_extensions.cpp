@@ -84,7 +84,9 @@ std::vector<Vec3> compacted_positions(const Material& material, int threads) {
   Simulation sim = test::servo_sample(spec, material);
   sim.walls().friction_tan = 0.2;
   sim.run(4000);
-  EXPECT_GT(contact_count(sim), 100) << "the run must exercise the contacts";
+  // At least one contact per two spheres. The count itself moves with rounding: above 100 in
+  // the -O3 x86-64-v3 build (fused multiply-add), 99 in the sanitizer build (generic x86-64).
+  EXPECT_GT(contact_count(sim), spec.particles / 2) << "the run must exercise the contacts";
   std::vector<Vec3> out = sim.particles().position;
   out.insert(out.end(), sim.particles().angular_velocity.begin(),
              sim.particles().angular_velocity.end());

@@ -146,7 +146,8 @@ MeasuredSet set_of_void_ratios(const std::vector<double>& e0) {
   set.e_min = 0.677, set.e_max = 1.054;  // Karlsruhe fine sand
   for (double e : e0) {
     MeasuredTest t;
-    t.file = "e" + std::to_string(e);
+    t.file = "e";
+    t.file += std::to_string(e);  // (not "e" + ...: GCC 12 warns -Wrestrict on it falsely)
     t.initial_void_ratio = e;
     set.tests.push_back(t);
   }
