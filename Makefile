@@ -51,12 +51,17 @@ SANITIZER_ENV  := ASAN_OPTIONS=detect_leaks=1 \
 
 .PHONY: test-sanitize fuzz fuzz-build
 
-# ASan + UBSan with GCC, -O1 with assertions on; builds and runs the whole ctest suite.
+# ASan + UBSan with GCC, -O1 with assertions on; builds and runs the ctest suite but the
+# whole-workflow DEM tests, which run about 40x slower instrumented (hours for the loop twins),
+# and the MPI sweep, whose OpenMPI (MPI_Init, dlopen'd components) LeakSanitizer reports as
+# leaking; its suppressions are still to be written. SANITIZE_EXCLUDE= runs everything.
+SANITIZE_EXCLUDE ?= ^(Loop|Triaxial|CalibrationDem|Mpi)\.
 test-sanitize: deps
 	@cmake -S . -B $(SANITIZE_BUILD) -G Ninja -DCMAKE_C_COMPILER=gcc -DCMAKE_CXX_COMPILER=g++ \
 	  -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_FLAGS_DEBUG="-O1 -g" -DDEMCAL_SANITIZE=ON > /dev/null
 	@$(SANITIZER_ENV) cmake --build $(SANITIZE_BUILD) -j $(SLOW_JOBS)
-	@cd $(SANITIZE_BUILD) && $(SANITIZER_ENV) ctest --output-on-failure -j $(SLOW_JOBS) --timeout 1800
+	@cd $(SANITIZE_BUILD) && $(SANITIZER_ENV) ctest --output-on-failure -j $(SLOW_JOBS) --timeout 1800 \
+	  $(if $(SANITIZE_EXCLUDE),-E '$(SANITIZE_EXCLUDE)')
 
 # libFuzzer targets (clang 14) for the config loader, the measured-data readers and the HDF5
 # sample reader, with ASan + UBSan; only the libraries they need are compiled.
