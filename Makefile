@@ -47,15 +47,15 @@ FUZZ_SECONDS   ?= 60
 SLOW_JOBS      ?= $(shell n=$$(nproc); echo $$(( n < 2 ? n : 2 )))
 SANITIZER_ENV  := ASAN_OPTIONS=detect_leaks=1 \
                   UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-                  LSAN_OPTIONS=suppressions=$(CURDIR)/tests/fuzz/lsan.supp:print_suppressions=0
+                  LSAN_OPTIONS=suppressions=$(CURDIR)/tests/lsan.supp:print_suppressions=0
 
 .PHONY: test-sanitize fuzz fuzz-build
 
 # ASan + UBSan with GCC, -O1 with assertions on; builds and runs the ctest suite but the
-# whole-workflow DEM tests, which run about 40x slower instrumented (hours for the loop twins),
-# and the MPI sweep, whose OpenMPI (MPI_Init, dlopen'd components) LeakSanitizer reports as
-# leaking; its suppressions are still to be written. SANITIZE_EXCLUDE= runs everything.
-SANITIZE_EXCLUDE ?= ^(Loop|Triaxial|CalibrationDem|Mpi)\.
+# whole-workflow DEM tests, which run about 40x slower instrumented (hours for the loop twins).
+# OpenMPI's own leaks in the MPI test are suppressed (tests/lsan.supp). SANITIZE_EXCLUDE= runs
+# everything.
+SANITIZE_EXCLUDE ?= ^(Loop|Triaxial|CalibrationDem)\.
 test-sanitize: deps
 	@cmake -S . -B $(SANITIZE_BUILD) -G Ninja -DCMAKE_C_COMPILER=gcc -DCMAKE_CXX_COMPILER=g++ \
 	  -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_FLAGS_DEBUG="-O1 -g" -DDEMCAL_SANITIZE=ON > /dev/null

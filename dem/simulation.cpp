@@ -4,11 +4,13 @@
 #include <array>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <omp.h>
 #if defined(__AVX2__)
 #include <immintrin.h>
 #endif
 #include <sstream>
+#include <stdexcept>
 
 namespace dem {
 namespace {
@@ -228,6 +230,75 @@ bool carries_force(const PairGeometry& g, const ContactHistory& h) {
 
 }  // namespace
 
+SpherePassPlan plan_sphere_pass(const PairList& pairs, int threads) {
+  if (threads < 1) throw std::invalid_argument("plan_sphere_pass: threads must be >= 1");
+  SpherePassPlan plan;
+  plan.threads = threads;
+  const std::int64_t n = std::int64_t(pairs.first.size()) - 1, n_pairs = std::int64_t(pairs.size());
+  const std::vector<std::int32_t>& first = pairs.first;
+  auto slot_start = [&](std::int64_t i) { return std::int64_t(first[i]) + pairs.b_first[i]; };
+  // reach[i]: the highest sphere a pair with a < i reaches (-1: none). Pairs of a sphere are
+  // sorted by b, so its last pair reaches furthest.
+  std::vector<std::int64_t> reach(n + 1, -1);
+  for (std::int64_t i = 0; i < n; ++i)
+    reach[i + 1] = std::max(reach[i], first[i + 1] > first[i] ? std::int64_t(pairs.b[first[i + 1] - 1])
+                                                             : std::int64_t(-1));
+  // Threads split the pairs evenly; a thread's spheres are those whose pairs it evaluates.
+  plan.begin.resize(threads + 1);
+  for (int t = 0; t <= threads; ++t) {
+    const std::int64_t target = n_pairs * t / threads;
+    plan.begin[t] = t == threads ? n
+                                 : std::lower_bound(first.begin(), first.end() - 1, target) - first.begin();
+  }
+  plan.shared_end.resize(threads);
+  plan.ring_offset.resize(threads);
+  plan.ring_mask.resize(threads);
+  plan.shared_offset.resize(threads);
+  std::int64_t records = 0;
+  for (int t = 0; t < threads; ++t) {
+    const std::int64_t lo = plan.begin[t], hi = plan.begin[t + 1];
+    plan.shared_end[t] = std::clamp(reach[lo] + 1, lo, hi);
+    plan.shared_offset[t] = records - slot_start(lo);
+    records += slot_start(plan.shared_end[t]) - slot_start(lo);
+  }
+  for (int t = 0; t < threads; ++t) {
+    // The ring holds what a block writes before the pass has read it: the contributions of the
+    // unshared spheres from the block's first to the furthest a pair of the block reaches.
+    const std::int64_t hi = plan.begin[t + 1];
+    std::int64_t span = 1;
+    for (std::int64_t s0 = plan.begin[t]; s0 < hi; s0 += SpherePassPlan::kBlockSpheres) {
+      const std::int64_t s1 = std::min(hi, s0 + SpherePassPlan::kBlockSpheres);
+      const std::int64_t live_lo = std::max(s0, plan.shared_end[t]);
+      const std::int64_t live_hi = std::min(std::max(reach[s1], s1 - 1), hi - 1);
+      if (live_hi >= live_lo) span = std::max(span, slot_start(live_hi + 1) - slot_start(live_lo));
+    }
+    std::int64_t size = 1;
+    while (size < span) size *= 2;
+    plan.ring_offset[t] = records;
+    plan.ring_mask[t] = size - 1;
+    records += size;
+  }
+  plan.records = records;
+  if (records > std::numeric_limits<std::int32_t>::max())
+    throw std::length_error("sphere pass: " + std::to_string(records) +
+                            " contribution records do not fit 32-bit indices");
+  // Each pair's two records, by its spheres' thread and kind.
+  plan.pair_slots.resize(n_pairs);
+  auto record = [&](int t, std::int64_t i, std::int64_t s) {
+    return std::int32_t(i < plan.shared_end[t] ? plan.shared_offset[t] + s
+                                               : plan.ring_offset[t] + (s & plan.ring_mask[t]));
+  };
+  for (int t = 0; t < threads; ++t)
+    for (std::int64_t i = plan.begin[t]; i < plan.begin[t + 1]; ++i) {
+      const std::int64_t as_a = slot_start(i), as_b = as_a + (first[i + 1] - first[i]);
+      for (std::int32_t q = first[i]; q < first[i + 1]; ++q)
+        plan.pair_slots[q][0] = record(t, i, as_a + (q - first[i]));
+      for (std::int32_t k = pairs.b_first[i]; k < pairs.b_first[i + 1]; ++k)
+        plan.pair_slots[pairs.b_pairs[k]][1] = record(t, i, as_b + (k - pairs.b_first[i]));
+    }
+  return plan;
+}
+
 Simulation::Simulation(Particles particles, WallBox walls, const Material& material,
                        EngineSettings settings)
     : particles_(std::move(particles)),
@@ -298,16 +369,7 @@ void Simulation::rebuild_lists() {
   build_pair_list(particles_, skin_m_, pairs_, spare_pairs_);
   std::swap(pairs_, spare_pairs_);
   wall_list_ = build_wall_list(particles_, walls_, skin_m_, wall_list_);
-  contributions_.resize(2 * pairs_.size());
-  contribution_slots_.resize(pairs_.size());
-  for (std::size_t i = 0; i < particles_.size(); ++i) {
-    const std::int32_t begin = pairs_.first[i] + pairs_.b_first[i];
-    for (std::int32_t q = pairs_.first[i]; q < pairs_.first[i + 1]; ++q)
-      contribution_slots_[q][0] = begin + (q - pairs_.first[i]);
-    const std::int32_t b_begin = pairs_.first[i + 1] + pairs_.b_first[i];
-    for (std::int32_t k = pairs_.b_first[i]; k < pairs_.b_first[i + 1]; ++k)
-      contribution_slots_[pairs_.b_pairs[k]][1] = b_begin + (k - pairs_.b_first[i]);
-  }
+  plan_ = {};  // planned at the next step, for its thread count
   wall_contributions_.resize(wall_list_.size());
   wall_entry_kn_.resize(wall_list_.size());
   position_at_build_ = particles_.position;
@@ -328,7 +390,7 @@ EngineMemory Simulation::memory() const {
                       capacity_bytes(inv_mass_) + capacity_bytes(inv_inertia_);
   m.pair_lists_bytes = capacity_bytes(pairs_) + capacity_bytes(spare_pairs_);
   m.wall_list_bytes = capacity_bytes(wall_list_) + capacity_bytes(wall_entry_kn_);
-  m.contributions_bytes = capacity_bytes(contributions_) + capacity_bytes(contribution_slots_) +
+  m.contributions_bytes = capacity_bytes(contributions_) + capacity_bytes(plan_.pair_slots) +
                           capacity_bytes(wall_contributions_);
   m.cell_grid_bytes = cell_grid_bytes(particles_, skin_m_);
   return m;
@@ -361,15 +423,12 @@ void Simulation::step() {
   const auto t0 = clock::now();
   if (need_rebuild_) rebuild_lists();
   const auto t1 = clock::now();
-  compute_contact_forces();
+  advance_spheres();
   const auto t2 = clock::now();
-  integrate_particles();
-  const auto t3 = clock::now();
   update_walls();
   timings_.lists_s += std::chrono::duration<double>(t1 - t0).count();
-  timings_.forces_s += std::chrono::duration<double>(t2 - t1).count();
-  timings_.integrate_s += std::chrono::duration<double>(t3 - t2).count();
-  timings_.walls_s += std::chrono::duration<double>(clock::now() - t3).count();
+  timings_.contacts_and_motion_s += std::chrono::duration<double>(t2 - t1).count();
+  timings_.walls_s += std::chrono::duration<double>(clock::now() - t2).count();
   double max_wall_move = 0;
   for (int k = 0; k < 6; ++k)
     max_wall_move = std::max(max_wall_move,
@@ -380,16 +439,21 @@ void Simulation::step() {
   time_s_ += dt_;
 }
 
-void Simulation::compute_contact_forces() {
+void Simulation::advance_spheres() {
+  const int threads = omp_get_max_threads();
+  if (plan_.threads != threads) {
+    plan_ = plan_sphere_pass(pairs_, threads);
+    contributions_.resize(std::size_t(plan_.records));
+  }
   // One uniform branch per step: the base law's loop carries none of the extensions' work.
   if (law_.extensions().any()) {
-    compute_contact_forces_of<true>();
+    advance_spheres_of<true>();
   } else {
-    compute_contact_forces_of<false>();
+    advance_spheres_of<false>();
   }
 }
 
-template <bool Extended> DEMCAL_FLATTEN void Simulation::compute_contact_forces_of() {
+template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
   const Vec3* x = particles_.position.data();
   const Vec3* v = particles_.velocity.data();
   const Vec3* w = particles_.angular_velocity.data();
@@ -398,13 +462,12 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::compute_contact_forces_
   const std::int32_t* pb = pairs_.b.data();
   ContactHistory* hist = pairs_.history.data();
   ContactContribution* to = contributions_.data();
-  const std::array<std::int32_t, 2>* slot = contribution_slots_.data();
+  const std::array<std::int32_t, 2>* slot = plan_.pair_slots.data();
   const std::int32_t* wall_particle = wall_list_.particle.data();
   const std::int8_t* wall_index = wall_list_.wall.data();
   ContactHistory* wall_hist = wall_list_.history.data();
   ContactContribution* to_wall_particle = wall_contributions_.data();
   double* wall_kn = wall_entry_kn_.data();
-  const std::int64_t n_pairs = std::int64_t(pairs_.size());
   const std::int64_t n_wall_entries = std::int64_t(wall_list_.size());
   const double dt = dt_;
   const ContactLaw& law = law_;
@@ -425,80 +488,22 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::compute_contact_forces_
     const Wall& wall = box.walls[wall_index[e]];
     return wall.inward_sign() * (x[wall_particle[e]][wall.axis] - wall.position_m);
   };
-  double worst = -1e300;
+  Particles& p = particles_;
+  const PairList& pl = pairs_;
+  const WallContactList& wl = wall_list_;
+  const ContactContribution* from = contributions_.data();
+  const ContactContribution* from_wall = wall_contributions_.data();
+  const double lambda = settings_.damping;
+  const Pack::mask_type xyz = Pack([](auto l) { return double(l); }) < 3.0;  // lanes 0-2
+  const SpherePassPlan& plan = plan_;
+  double worst = -1e300, max_move2 = 0, max_speed2 = 0;
 
-#pragma omp parallel reduction(max : worst)
+#pragma omp parallel reduction(max : worst, max_move2, max_speed2)
   {
     Pack worst_lane(-1e300);
-    // Each thread takes a fixed slice of each list, kLanes consecutive entries at a time (the
-    // last batch padded with its last entry). Every listed pair is evaluated; those not in
-    // contact have their springs cleared and contribute nothing, but the energy left in the
-    // springs of a contact that opens, which is booked as dissipated.
-    const auto [begin, end] = thread_slice(n_pairs);
-    for (std::int64_t k = begin; k < end; k += kLanes) {
-      LaneIndex q, a, b, slot_a, slot_b;
-      for (int l = 0; l < kLanes; ++l) {
-        q[l] = std::int32_t(std::min<std::int64_t>(k + l, end - 1));
-        a[l] = pa[q[l]];
-        b[l] = pb[q[l]];
-        slot_a[l] = slot[q[l]][0];
-        slot_b[l] = slot[q[l]][1];
-      }
-      const PackVec3 d = gather(x, b) - gather(x, a);
-      const Pack r_a = gather(r, a), r_b = gather(r, b);
-      const Pack dist2 = squared_norm(d), reach = r_a + r_b;
-      ContactHistoryOf<Pack> h = gather<Extended>(hist, q);
-      const Pack::mask_type geometric = dist2 < reach * reach;
-      // A bonded pair stays in contact (in tension) until its bond breaks.
-      const Pack::mask_type touching = Extended ? geometric || h.bond > 0.0 : geometric;
-      const Pack dist = std::experimental::sqrt(dist2);
-      const PackVec3 n = (1.0 / dist) * d;
-      const Pack overlap = select(touching, reach - dist, Pack(0.0));
-      // Bound check without a division: overlap - bound * r_min > 0 flags an unstable step.
-      worst_lane = std::experimental::max(
-          worst_lane, overlap - max_ratio * std::experimental::min(r_a, r_b));
-      const Pack la = r_a - 0.5 * overlap, lb = r_b - 0.5 * overlap;
-      ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
-          n, overlap, gather(v, a), gather(w, a), la, gather(v, b), gather(w, b), lb);
-      kin.tangential_velocity = select(touching, kin.tangential_velocity, zero_vector<Pack>());
-      kin.rolling_velocity = select(touching, kin.rolling_velocity, zero_vector<Pack>());
-      if constexpr (Extended) kin.twist_velocity_rad_s = select(touching, kin.twist_velocity_rad_s, Pack(0.0));
-      const PairStiffnessOf<Pack> stiffness = law.pair(r_a, r_b);
-      Pack released;
-      if constexpr (Extended) {
-        released = select(squared_norm(h.normal) > 0.0, law.elastic_energy_J(stiffness, Pack(0.0), h),
-                          Pack(0.0));
-      } else {
-        released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
-                          Pack(0.0));
-      }
-      ContactResultOf<Pack> res;
-      if constexpr (Extended) res = law.evaluate(stiffness, kin, dt, h);
-      else res = law.evaluate_base(stiffness, kin, dt, h);
-      // Springs survive while the pair touches (or, bonded, holds together).
-      const Pack::mask_type kept = Extended ? geometric || h.bond > 0.0 : touching;
-      h.shear_force = select(kept, h.shear_force, zero_vector<Pack>());
-      h.rolling_moment = select(kept, h.rolling_moment, zero_vector<Pack>());
-      h.normal = select(kept, h.normal, zero_vector<Pack>());
-      if constexpr (Extended) {
-        h.twist_moment = select(kept, h.twist_moment, Pack(0.0));
-        h.stiffness_scale = select(kept, h.stiffness_scale, Pack(0.0));
-        h.bond = select(kept, h.bond, Pack(0.0));
-      }
-      const PackVec3 force_b = select(touching, res.force_on_b, zero_vector<Pack>());
-      // Torques: the shear force acts at the contact point; the rolling moment directly.
-      const PackVec3 arm_moment = cross(n, h.shear_force);
-      PackVec3 moment_b = h.rolling_moment;
-      if constexpr (Extended) moment_b += h.twist_moment * n;  // twisting: along the normal
-      const PackVec3 torque_a = -(la * arm_moment) - moment_b;
-      const PackVec3 torque_b = moment_b - lb * arm_moment;
-      const Pack half_dissipated = 0.5 * select(touching, res.dissipated_J, released);
-      scatter<Extended>(h, hist, q);
-      scatter(-force_b, torque_a, half_dissipated, to, slot_a);
-      scatter(force_b, torque_b, half_dissipated, to, slot_b);
-    }
-
-    // Sphere-wall contacts: the wall is body "b", with no lever arm and no spin.
+    // Sphere-wall contacts first, for all spheres: the wall is body "b", with no lever arm and no
+    // spin. Each thread takes a fixed slice, kLanes consecutive entries at a time (the last batch
+    // padded with its last entry).
     const auto [e_begin, e_end] = thread_slice(n_wall_entries);
     for (std::int64_t k = e_begin; k < e_end; k += kLanes) {
       LaneIndex e, i, wall;
@@ -549,81 +554,156 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::compute_contact_forces_
       const Pack kn = select(touching, kn_tangent, Pack(0.0));
       for (int l = 0; l < kLanes; ++l) wall_kn[e[l]] = kn[l];
     }
+#pragma omp barrier
+
+    // Pairs [k, end) of one block, kLanes at a time (the last batch padded with its last pair).
+    // Every listed pair is evaluated; those not in contact have their springs cleared and
+    // contribute nothing, but the energy left in the springs of a contact that opens, which is
+    // booked as dissipated.
+    auto evaluate_pairs = [&](std::int64_t k, const std::int64_t end) {
+      for (; k < end; k += kLanes) {
+        LaneIndex q, a, b, slot_a, slot_b;
+        for (int l = 0; l < kLanes; ++l) {
+          q[l] = std::int32_t(std::min<std::int64_t>(k + l, end - 1));
+          a[l] = pa[q[l]];
+          b[l] = pb[q[l]];
+          slot_a[l] = slot[q[l]][0];
+          slot_b[l] = slot[q[l]][1];
+        }
+        const PackVec3 d = gather(x, b) - gather(x, a);
+        const Pack r_a = gather(r, a), r_b = gather(r, b);
+        const Pack dist2 = squared_norm(d), reach = r_a + r_b;
+        ContactHistoryOf<Pack> h = gather<Extended>(hist, q);
+        const Pack::mask_type geometric = dist2 < reach * reach;
+        // A bonded pair stays in contact (in tension) until its bond breaks.
+        const Pack::mask_type touching = Extended ? geometric || h.bond > 0.0 : geometric;
+        const Pack dist = std::experimental::sqrt(dist2);
+        const PackVec3 n = (1.0 / dist) * d;
+        const Pack overlap = select(touching, reach - dist, Pack(0.0));
+        // Bound check without a division: overlap - bound * r_min > 0 flags an unstable step.
+        worst_lane = std::experimental::max(
+            worst_lane, overlap - max_ratio * std::experimental::min(r_a, r_b));
+        const Pack la = r_a - 0.5 * overlap, lb = r_b - 0.5 * overlap;
+        ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
+            n, overlap, gather(v, a), gather(w, a), la, gather(v, b), gather(w, b), lb);
+        kin.tangential_velocity = select(touching, kin.tangential_velocity, zero_vector<Pack>());
+        kin.rolling_velocity = select(touching, kin.rolling_velocity, zero_vector<Pack>());
+        if constexpr (Extended) kin.twist_velocity_rad_s = select(touching, kin.twist_velocity_rad_s, Pack(0.0));
+        const PairStiffnessOf<Pack> stiffness = law.pair(r_a, r_b);
+        Pack released;
+        if constexpr (Extended) {
+          released = select(squared_norm(h.normal) > 0.0, law.elastic_energy_J(stiffness, Pack(0.0), h),
+                            Pack(0.0));
+        } else {
+          released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
+                            Pack(0.0));
+        }
+        ContactResultOf<Pack> res;
+        if constexpr (Extended) res = law.evaluate(stiffness, kin, dt, h);
+        else res = law.evaluate_base(stiffness, kin, dt, h);
+        // Springs survive while the pair touches (or, bonded, holds together).
+        const Pack::mask_type kept = Extended ? geometric || h.bond > 0.0 : touching;
+        h.shear_force = select(kept, h.shear_force, zero_vector<Pack>());
+        h.rolling_moment = select(kept, h.rolling_moment, zero_vector<Pack>());
+        h.normal = select(kept, h.normal, zero_vector<Pack>());
+        if constexpr (Extended) {
+          h.twist_moment = select(kept, h.twist_moment, Pack(0.0));
+          h.stiffness_scale = select(kept, h.stiffness_scale, Pack(0.0));
+          h.bond = select(kept, h.bond, Pack(0.0));
+        }
+        const PackVec3 force_b = select(touching, res.force_on_b, zero_vector<Pack>());
+        // Torques: the shear force acts at the contact point; the rolling moment directly.
+        const PackVec3 arm_moment = cross(n, h.shear_force);
+        PackVec3 moment_b = h.rolling_moment;
+        if constexpr (Extended) moment_b += h.twist_moment * n;  // twisting: along the normal
+        const PackVec3 torque_a = -(la * arm_moment) - moment_b;
+        const PackVec3 torque_b = moment_b - lb * arm_moment;
+        const Pack half_dissipated = 0.5 * select(touching, res.dissipated_J, released);
+        scatter<Extended>(h, hist, q);
+        scatter(-force_b, torque_a, half_dissipated, to, slot_a);
+        scatter(force_b, torque_b, half_dissipated, to, slot_b);
+      }
+    };
+    // Sums sphere i's contributions (slot s kept at offset + (s & mask)) and advances it.
+    auto integrate = [&](const std::int64_t i, const std::int64_t offset, const std::int64_t mask) {
+      // The sphere's contributions, summed component by component in their fixed order. A record
+      // is two packs, (force, dissipated energy) and (torque, 0); so are the sums, and the
+      // integration below works on (x, y, z, -) packs.
+      Pack force(0.0), torque(0.0);
+      auto add = [&](const ContactContribution& c) {
+        force += Pack(c.value.data(), std::experimental::vector_aligned);
+        torque += Pack(c.value.data() + 4, std::experimental::vector_aligned);
+      };
+      const std::int64_t end = std::int64_t(pl.first[i + 1]) + pl.b_first[i + 1];
+      for (std::int64_t s = std::int64_t(pl.first[i]) + pl.b_first[i]; s < end; ++s)
+        add(from[offset + (s & mask)]);
+      for (std::int32_t e = wl.first[i]; e < wl.first[i + 1]; ++e) add(from_wall[e]);
+      double dissipated = force[3];
+      force = select(xyz, force, Pack(0.0));
+      store_vector(p.force[i], force);
+      store_vector(p.torque[i], torque);
+
+      // Cundall damping, per component, against the sign of the mid-step velocity.
+      const double inv_m = inv_mass_[i], inv_inertia = inv_inertia_[i];
+      Pack v = load_vector(p.velocity[i]), w = load_vector(p.angular_velocity[i]);
+      if (lambda > 0) {
+        const Pack vc = v + 0.5 * dt * force * inv_m;
+        const Pack wc = w + 0.5 * dt * torque * inv_inertia;
+        const Pack df = -lambda * force * select(force * vc > 0.0, Pack(1.0), Pack(-1.0));
+        const Pack dtq = -lambda * torque * select(torque * wc > 0.0, Pack(1.0), Pack(-1.0));
+        force += df;
+        torque += dtq;
+        const Pack damping_work = -(df * vc + dtq * wc) * dt;
+        dissipated = ((dissipated + damping_work[0]) + damping_work[1]) + damping_work[2];
+      }
+      v += (dt * inv_m) * force;
+      w += (dt * inv_inertia) * torque;
+      const Pack x = load_vector(p.position[i]) + dt * v;
+      store_vector(p.velocity[i], v);
+      store_vector(p.angular_velocity[i], w);
+      store_vector(p.position[i], x);
+      store_vector(p.rotation[i], load_vector(p.rotation[i]) + dt * w);
+      p.dissipated_J[i] += dissipated;
+      const Pack moved = x - load_vector(position_at_build_[i]);
+      const Pack moved2 = moved * moved, speed2_xyz = v * v + w * w;
+      const double move2 = (moved2[0] + moved2[1]) + moved2[2];
+      const double speed2 = (speed2_xyz[0] + speed2_xyz[1]) + speed2_xyz[2];
+      // NaN compares false, so std::max alone would drop it: map it to infinity.
+      max_move2 = std::isnan(move2) ? HUGE_VAL : std::max(max_move2, move2);
+      max_speed2 = std::isnan(speed2) ? HUGE_VAL : std::max(max_speed2, speed2);
+    };
+
+    // The plan's threads are this team's, one each (or taken in turn by a smaller team).
+    const int team = omp_get_num_threads();
+    for (int t = omp_get_thread_num(); t < plan.threads; t += team) {
+      const std::int64_t end = plan.begin[t + 1], unshared = plan.shared_end[t];
+      for (std::int64_t s0 = plan.begin[t]; s0 < end; s0 += SpherePassPlan::kBlockSpheres) {
+        const std::int64_t s1 = std::min(end, s0 + SpherePassPlan::kBlockSpheres);
+        evaluate_pairs(pl.first[s0], pl.first[s1]);
+        for (std::int64_t i = std::max(s0, unshared); i < s1; ++i)
+          integrate(i, plan.ring_offset[t], plan.ring_mask[t]);
+      }
+    }
+#pragma omp barrier
+    for (int t = omp_get_thread_num(); t < plan.threads; t += team)
+      for (std::int64_t i = plan.begin[t]; i < plan.shared_end[t]; ++i)
+        integrate(i, plan.shared_offset[t], ~std::int64_t(0));
     worst = std::experimental::hmax(worst_lane);
   }
+  // The step is complete (every sphere advanced) before an instability is reported; the overlap
+  // reported is that of the force evaluation, at the positions x - dt v the pass started from.
   if (worst > 0) {
     double ratio = 0;
     for (std::size_t q = 0; q < pairs_.size(); ++q) {
-      const PairGeometry g = pair_geometry(particles_, pa[q], pb[q]);
-      ratio = std::max(ratio, g.overlap_m / std::min(r[pa[q]], r[pb[q]]));
+      const Vec3 xa = x[pa[q]] - dt * v[pa[q]], xb = x[pb[q]] - dt * v[pb[q]];
+      const double overlap = r[pa[q]] + r[pb[q]] - (xb - xa).norm();
+      ratio = std::max(ratio, overlap / std::min(r[pa[q]], r[pb[q]]));
     }
     throw InstabilityError("step " + std::to_string(steps_) + ": an overlap reached " +
                            describe(ratio) + " of the smaller radius (bound engine.max_overlap_ratio = " +
                            describe(settings_.max_overlap_ratio) +
                            "): the time step is unstable or the stiffness too low for the load");
   }
-}
-
-void Simulation::integrate_particles() {
-  const std::int64_t n = static_cast<std::int64_t>(particles_.size());
-  Particles& p = particles_;
-  const PairList& pl = pairs_;
-  const WallContactList& wl = wall_list_;
-  const ContactContribution* from = contributions_.data();
-  const ContactContribution* from_wall = wall_contributions_.data();
-  const double dt = dt_;
-  const double lambda = settings_.damping;
-  double max_move2 = 0, max_speed2 = 0;
-  const Pack::mask_type xyz = Pack([](auto l) { return double(l); }) < 3.0;  // lanes 0-2
-
-#pragma omp parallel for schedule(static) reduction(max : max_move2, max_speed2)
-  for (std::int64_t i = 0; i < n; ++i) {
-    // The sphere's contributions, summed component by component in their fixed order. A record
-    // is two packs, (force, dissipated energy) and (torque, 0); so are the sums, and the
-    // integration below works on (x, y, z, -) packs.
-    Pack force(0.0), torque(0.0);
-    auto add = [&](const ContactContribution& c) {
-      force += Pack(c.value.data(), std::experimental::vector_aligned);
-      torque += Pack(c.value.data() + 4, std::experimental::vector_aligned);
-    };
-    const std::int32_t end = pl.first[i + 1] + pl.b_first[i + 1];
-    for (std::int32_t s = pl.first[i] + pl.b_first[i]; s < end; ++s) add(from[s]);
-    for (std::int32_t e = wl.first[i]; e < wl.first[i + 1]; ++e) add(from_wall[e]);
-    double dissipated = force[3];
-    force = select(xyz, force, Pack(0.0));
-    store_vector(p.force[i], force);
-    store_vector(p.torque[i], torque);
-
-    // Cundall damping, per component, against the sign of the mid-step velocity.
-    const double inv_m = inv_mass_[i], inv_inertia = inv_inertia_[i];
-    Pack v = load_vector(p.velocity[i]), w = load_vector(p.angular_velocity[i]);
-    if (lambda > 0) {
-      const Pack vc = v + 0.5 * dt * force * inv_m;
-      const Pack wc = w + 0.5 * dt * torque * inv_inertia;
-      const Pack df = -lambda * force * select(force * vc > 0.0, Pack(1.0), Pack(-1.0));
-      const Pack dtq = -lambda * torque * select(torque * wc > 0.0, Pack(1.0), Pack(-1.0));
-      force += df;
-      torque += dtq;
-      const Pack damping_work = -(df * vc + dtq * wc) * dt;
-      dissipated = ((dissipated + damping_work[0]) + damping_work[1]) + damping_work[2];
-    }
-    v += (dt * inv_m) * force;
-    w += (dt * inv_inertia) * torque;
-    const Pack x = load_vector(p.position[i]) + dt * v;
-    store_vector(p.velocity[i], v);
-    store_vector(p.angular_velocity[i], w);
-    store_vector(p.position[i], x);
-    store_vector(p.rotation[i], load_vector(p.rotation[i]) + dt * w);
-    p.dissipated_J[i] += dissipated;
-    const Pack moved = x - load_vector(position_at_build_[i]);
-    const Pack moved2 = moved * moved, speed2_xyz = v * v + w * w;
-    const double move2 = (moved2[0] + moved2[1]) + moved2[2];
-    const double speed2 = (speed2_xyz[0] + speed2_xyz[1]) + speed2_xyz[2];
-    // NaN compares false, so std::max alone would drop it: map it to infinity.
-    max_move2 = std::isnan(move2) ? HUGE_VAL : std::max(max_move2, move2);
-    max_speed2 = std::isnan(speed2) ? HUGE_VAL : std::max(max_speed2, speed2);
-  }
-
   if (!std::isfinite(max_speed2) || !std::isfinite(max_move2)) {
     throw InstabilityError("step " + std::to_string(steps_) +
                            ": a non-finite velocity or position appeared (time step " +

@@ -55,10 +55,40 @@ struct alignas(64) ContactContribution {
 // Where the time of step() goes [s], for benchmarks.
 struct StepTimings {
   double lists_s = 0;
-  double forces_s = 0;
-  double integrate_s = 0;
+  double contacts_and_motion_s = 0;  // contact forces and integration: one fused pass
   double walls_s = 0;
 };
+
+// How a step's pass over the spheres is shared among threads, and where each contact's
+// contributions are kept until its spheres are integrated.
+//
+// The pass goes through blocks of spheres in index order: it evaluates the pairs (a, b) with a in
+// the block, then integrates the block's spheres at once, while their contributions are still in
+// cache (every pair that reaches sphere i has a <= i, so i is complete by then, and no later pair
+// reads it). A thread owns the spheres [begin[t], begin[t+1]) and their pairs; the first of them,
+// up to shared_end[t], are also reached by earlier threads' pairs and are integrated after a
+// barrier. Their contributions stay in a region of their own; every other sphere's go to its
+// thread's ring, reused from block to block, large enough for the contributions that are written
+// and not yet read. The arithmetic and its order are those of a pass without blocks, so results
+// do not change with the block size or the thread count.
+//
+// Slots: sphere i's contributions are global slots [S_i, S_{i+1}), S_i = first[i] + b_first[i]
+// (its pairs as a, then as b); slot s of a sphere of thread t is kept at offset[t] + (s & mask[t])
+// of the ring, or at shared_offset[t] + s if the sphere is shared.
+struct SpherePassPlan {
+  static constexpr std::int64_t kBlockSpheres = 64;
+  int threads = 0;
+  std::vector<std::int64_t> begin;          // size threads + 1
+  std::vector<std::int64_t> shared_end;     // per thread, in [begin[t], begin[t+1]]
+  std::vector<std::int64_t> ring_offset;    // per thread
+  std::vector<std::int64_t> ring_mask;      // per thread: ring size - 1 (a power of two)
+  std::vector<std::int64_t> shared_offset;  // per thread
+  std::int64_t records = 0;                 // contribution records in all
+  std::vector<std::array<std::int32_t, 2>> pair_slots;  // per pair, the records of a and b
+};
+
+// The plan for `threads` threads over this pair list: pairs shared evenly by count.
+SpherePassPlan plan_sphere_pass(const PairList& pairs, int threads);
 
 // Bytes the engine's arrays hold (their capacity: what is allocated, not what is in use), for
 // benchmarks. Not counted: the list build's per-thread buffers (about 4 bytes per pair).
@@ -124,11 +154,11 @@ class Simulation {
 
  private:
   void rebuild_lists();
-  void compute_contact_forces();
+  // Contact forces and integration, in one pass (SpherePassPlan).
+  void advance_spheres();
   // Flattened (everything inlined into the SIMD loops); the attribute must be on the declaration
   // to reach the template's instantiations.
-  template <bool Extended> DEMCAL_FLATTEN void compute_contact_forces_of();
-  void integrate_particles();
+  template <bool Extended> DEMCAL_FLATTEN void advance_spheres_of();
   void update_walls();
   void check_time_step() const;
 
@@ -145,10 +175,8 @@ class Simulation {
   PairList pairs_;
   PairList spare_pairs_;  // the previous list, whose memory the next build reuses
   WallContactList wall_list_;
-  // Per sphere i, slots [first[i] + b_first[i], first[i+1] + b_first[i+1]) of the pair list;
-  // per pair, the slots of its two spheres.
-  std::vector<ContactContribution> contributions_;
-  std::vector<std::array<std::int32_t, 2>> contribution_slots_;
+  SpherePassPlan plan_;  // for the current lists and thread count
+  std::vector<ContactContribution> contributions_;  // plan_.records, rings and shared region
   std::vector<ContactContribution> wall_contributions_;  // per wall entry, to its sphere
   std::vector<double> wall_entry_kn_;  // per wall entry, k_n if in contact, else 0
   std::vector<Vec3> position_at_build_;

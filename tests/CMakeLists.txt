@@ -30,4 +30,11 @@ if(MPI_CXX_FOUND AND MPIEXEC_EXECUTABLE)
   # Containers run as root, and a small machine may have fewer cores than ranks.
   set_tests_properties(Mpi.SweepOverTwoRanksFillsOneStore PROPERTIES TIMEOUT 300
     ENVIRONMENT "OMP_WAIT_POLICY=passive;OMPI_ALLOW_RUN_AS_ROOT=1;OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1;OMPI_MCA_rmaps_base_oversubscribe=1")
+  if(DEMCAL_SANITIZE)
+    # OpenMPI keeps what MPI_Init allocated; its stacks reach OpenMPI's libraries, which the
+    # suppressions name, only with the slow unwinder (tests/lsan.supp).
+    set_property(TEST Mpi.SweepOverTwoRanksFillsOneStore APPEND PROPERTY ENVIRONMENT
+      "ASAN_OPTIONS=detect_leaks=1:fast_unwind_on_malloc=0"
+      "LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/lsan.supp:print_suppressions=0")
+  endif()
 endif()

@@ -158,8 +158,8 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   j["wall_s"] = wall_s;
   j["seconds_per_step"] = wall_s / double(options.steps);
   j["time_share"] = {{"lists", (t.lists_s - before.lists_s) / wall_s},
-                     {"contact_forces", (t.forces_s - before.forces_s) / wall_s},
-                     {"integration", (t.integrate_s - before.integrate_s) / wall_s},
+                     {"contacts_and_motion",
+                      (t.contacts_and_motion_s - before.contacts_and_motion_s) / wall_s},
                      {"walls_servo", (t.walls_s - before.walls_s) / wall_s}};
   j["particle_steps_per_s"] = double(particles) * double(options.steps) / wall_s;
   j["engine_memory_bytes"] = to_json(memory);

@@ -2,6 +2,8 @@
 // grows in proportion to the number of spheres, and stays within a sane range per sphere.
 #include <gtest/gtest.h>
 
+#include <omp.h>
+
 #include <cstddef>
 
 #include "dem/simulation.hpp"
@@ -23,9 +25,13 @@ Simulation listed_sample(std::int64_t particles) {
 std::size_t lower_bound_bytes(const Simulation& sim) {
   const std::size_t n = sim.particles().size(), pairs = sim.pairs().size();
   const std::size_t per_particle = 7 * sizeof(Vec3) + 6 * sizeof(double) + sizeof(std::int64_t);
+  // Per pair: a, b, b_pairs, its history, its two contribution records' indices; the
+  // contribution records themselves are fewer (rings, SpherePassPlan) and counted from the plan.
   const std::size_t per_pair = 3 * sizeof(std::int32_t) + sizeof(ContactHistory) +
-                               2 * sizeof(ContactContribution) + 2 * sizeof(std::int32_t);
-  return n * per_particle + pairs * per_pair;
+                               2 * sizeof(std::int32_t);
+  const SpherePassPlan plan = plan_sphere_pass(sim.pairs(), omp_get_max_threads());
+  return n * per_particle + pairs * per_pair +
+         std::size_t(plan.records) * sizeof(ContactContribution);
 }
 
 TEST(SimulationMemory, CoversTheArraysAndGrowsWithTheParticleCount) {

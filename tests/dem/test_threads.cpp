@@ -1,5 +1,5 @@
 // The engine's results do not depend on the thread count: a servo compaction of 300 spheres with
-// friction and rolling gives bit-identical states at 1 and 2 OpenMP threads.
+// friction and rolling gives bit-identical states at 1, 2 and 3 OpenMP threads.
 #include <gtest/gtest.h>
 
 #include <array>
@@ -45,9 +45,7 @@ CompactionState compact(int threads) {
   return s;
 }
 
-TEST(ThreadIdentity, ServoCompactionIsBitIdenticalAtOneAndTwoThreads) {
-  const CompactionState one = compact(1);
-  const CompactionState two = compact(2);
+void expect_identical(const CompactionState& one, const CompactionState& two) {
   // The run must exercise contacts, sliding and rolling for the comparison to mean anything.
   ASSERT_GT(one.contacts, 200) << "too few contacts after the compaction";
   ASSERT_GT(one.list_builds, 10) << "the neighbour lists should have been rebuilt";
@@ -62,7 +60,7 @@ TEST(ThreadIdentity, ServoCompactionIsBitIdenticalAtOneAndTwoThreads) {
     }
   }
   EXPECT_EQ(first_difference, one.position.size())
-      << "particle " << first_difference << " differs between 1 and 2 threads";
+      << "particle " << first_difference << " differs between the thread counts";
   for (int w = 0; w < 6; ++w) {
     EXPECT_EQ(one.wall_force_N[w], two.wall_force_N[w]) << "wall " << w << " force";
     EXPECT_EQ(one.wall_position_m[w], two.wall_position_m[w]) << "wall " << w << " position";
@@ -70,6 +68,15 @@ TEST(ThreadIdentity, ServoCompactionIsBitIdenticalAtOneAndTwoThreads) {
   EXPECT_EQ(one.contacts, two.contacts);
   EXPECT_EQ(one.list_builds, two.list_builds);
   EXPECT_EQ(one.wall_work_J, two.wall_work_J);
+}
+
+TEST(ThreadIdentity, ServoCompactionIsBitIdenticalAtOneAndTwoThreads) {
+  expect_identical(compact(1), compact(2));
+}
+
+// Three threads split the spheres unevenly and share some between all three (SpherePassPlan).
+TEST(ThreadIdentity, ServoCompactionIsBitIdenticalAtOneAndThreeThreads) {
+  expect_identical(compact(1), compact(3));
 }
 
 }  // namespace
