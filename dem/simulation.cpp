@@ -409,6 +409,60 @@ std::int64_t Simulation::bond_current_contacts() {
   return bonds;
 }
 
+void Simulation::sort_spatially() {
+  const std::size_t n = particles_.size();
+  double r_max = 0;
+  for (double r : particles_.radius) r_max = std::max(r_max, r);
+  const std::vector<std::size_t> order = spatial_order(particles_, 2 * r_max);
+  std::vector<std::int32_t> renumbered(n);
+  for (std::size_t k = 0; k < n; ++k) renumbered[order[k]] = std::int32_t(k);
+  particles_.permute(order);
+
+  // The springs under the new numbers, as restore() takes them: sorted by a, then b. A pair whose
+  // spheres swap roles (a > b now) turns its springs' sign: they are kept as acting on b, along
+  // the normal from a to b; the twist moment, a scalar about that normal, keeps its sign.
+  struct Entry {
+    std::int32_t a, b;
+    ContactHistory h;
+  };
+  std::vector<Entry> entries(pairs_.size());
+  for (std::size_t q = 0; q < pairs_.size(); ++q) {
+    Entry e{renumbered[pairs_.a[q]], renumbered[pairs_.b[q]], pairs_.history[q]};
+    if (e.a > e.b) {
+      std::swap(e.a, e.b);
+      e.h.shear_force = -e.h.shear_force;
+      e.h.rolling_moment = -e.h.rolling_moment;
+      e.h.normal = -e.h.normal;
+    }
+    entries[q] = e;
+  }
+  std::sort(entries.begin(), entries.end(),
+            [](const Entry& x, const Entry& y) { return x.a != y.a ? x.a < y.a : x.b < y.b; });
+  PairList pairs;
+  pairs.first.assign(n + 1, 0);
+  for (const Entry& e : entries) {
+    ++pairs.first[e.a + 1];
+    pairs.a.push_back(e.a);
+    pairs.b.push_back(e.b);
+    pairs.history.push_back(e.h);
+  }
+  for (std::size_t i = 0; i < n; ++i) pairs.first[i + 1] += pairs.first[i];
+
+  WallContactList walls;
+  walls.first.assign(n + 1, 0);
+  const bool listed = wall_list_.first.size() == n + 1;  // not before the first step
+  for (std::size_t k = 0; k < n && listed; ++k) {
+    const std::size_t old = order[k];
+    for (std::int32_t e = wall_list_.first[old]; e < wall_list_.first[old + 1]; ++e) {
+      walls.particle.push_back(std::int32_t(k));
+      walls.wall.push_back(wall_list_.wall[e]);
+      walls.history.push_back(wall_list_.history[e]);
+    }
+    walls.first[k + 1] = std::int32_t(walls.particle.size());
+  }
+  restore(pairs, walls, steps_, time_s_);
+}
+
 void Simulation::restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,
                          double time_s) {
   pairs_ = pairs;

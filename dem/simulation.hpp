@@ -147,6 +147,14 @@ class Simulation {
   std::int64_t list_builds() const { return builds_; }
   const StepTimings& timings() const { return timings_; }
   EngineMemory memory() const;
+  // Renumbers the spheres in cell order of their current positions (dem::spatial_order), with
+  // every spring kept: spheres near in space are then near in memory, which the contact pass
+  // needs once the packing has moved far from the order it was generated in (a compaction). Ids
+  // (Particles::id) go with the spheres. Results change at round-off only (sums in a new order).
+  void sort_spatially();
+  // Below this many spheres the engine's arrays sit in the caches in any order, and a sort would
+  // only change the trajectory at round-off; the workflows sort from here on (README, cost).
+  static constexpr std::size_t kSortFromParticles = 20'000;
   // Restores contact springs saved from an earlier state (pairs sorted by a, then b) and the
   // clock; pairs no longer within reach are dropped.
   void restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,

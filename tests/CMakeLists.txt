@@ -33,8 +33,10 @@ if(MPI_CXX_FOUND AND MPIEXEC_EXECUTABLE)
   if(DEMCAL_SANITIZE)
     # OpenMPI keeps what MPI_Init allocated; its stacks reach OpenMPI's libraries, which the
     # suppressions name, only with the slow unwinder (tests/lsan.supp).
+    # Instrumented, its four 250-sphere runs take minutes.
     set_property(TEST Mpi.SweepOverTwoRanksFillsOneStore APPEND PROPERTY ENVIRONMENT
       "ASAN_OPTIONS=detect_leaks=1:fast_unwind_on_malloc=0"
       "LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/lsan.supp:print_suppressions=0")
+    set_tests_properties(Mpi.SweepOverTwoRanksFillsOneStore PROPERTIES TIMEOUT 1800)
   endif()
 endif()

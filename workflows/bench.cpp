@@ -123,6 +123,10 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
                             ? prepare_sample(config, prep, quiet)
                             : load_sample(config.sample.load_from, config);
   if (!options.save_sample_to.empty()) save_sample(options.save_sample_to, sim, config);
+  // A large sample saved before preparations ended sorted (compact) is timed as a new one would
+  // be; for a newer one this changes nothing.
+  if (!config.sample.load_from.empty() && sim.particles().size() >= dem::Simulation::kSortFromParticles)
+    sim.sort_spatially();
   const std::int64_t particles = static_cast<std::int64_t>(sim.particles().size());
   sim.set_friction_deg(config.material.mu_deg);
   omp_set_num_threads(options.threads);

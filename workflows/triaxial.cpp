@@ -86,6 +86,8 @@ std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int
 namespace {
 
 // The cloud of `config` compacted at the preparation friction `mu_deg`; `steps` gets the count.
+constexpr std::int64_t kSortEverySteps = 10'000;
+
 dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std::int64_t& steps) {
   dem::CloudSpec cloud;
   cloud.particles = config.sample.particles;
@@ -119,10 +121,14 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
   // Progress by volume towards a typical dense packing (solid fraction ~0.62).
   const double v_dense = solid / 0.62;
   const std::int64_t max_steps = 4'000'000;
+  const bool sorted = sim.particles().size() >= dem::Simulation::kSortFromParticles;
   steps = 0;
   while (steps < max_steps) {
     sim.run(200);
     steps += 200;
+    // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
+    // done, so that its spheres stay near their neighbours in memory (README, cost).
+    if (sorted && steps % kSortEverySteps == 0) sim.sort_spatially();
     const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
     progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
     if (servo_error(sim) < kStressTolerance &&
@@ -130,6 +136,7 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
       break;
   }
   if (steps >= max_steps) equilibrate(sim, config, 0);  // throws, naming what was not reached
+  if (sorted) sim.sort_spatially();
   progress.finish("porosity " + std::to_string(dem::porosity(sim)));
   return sim;
 }
