@@ -76,7 +76,8 @@ struct StepTimings {
 // (its pairs as a, then as b); slot s of a sphere of thread t is kept at offset[t] + (s & mask[t])
 // of the ring, or at shared_offset[t] + s if the sphere is shared.
 struct SpherePassPlan {
-  static constexpr std::int64_t kBlockSpheres = 64;
+  // 256: at 100 000 spheres 9 % faster than 64, the same at 1000 (median of 5 runs each).
+  static constexpr std::int64_t kBlockSpheres = 256;
   int threads = 0;
   std::vector<std::int64_t> begin;          // size threads + 1
   std::vector<std::int64_t> shared_end;     // per thread, in [begin[t], begin[t+1]]
