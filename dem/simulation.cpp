@@ -228,6 +228,36 @@ bool carries_force(const PairGeometry& g, const ContactHistory& h) {
   return g.overlap_m > 0 || h.bond != 0;
 }
 
+// The law on a batch of contacts, as the pair and wall passes share it: `released` is the energy
+// left in the springs of each lane's last step (booked as dissipated where the contact opens).
+template <bool Extended>
+ContactResultOf<Pack> evaluate_batch(const ContactLaw& law, const PairStiffnessOf<Pack>& stiffness,
+                                     const ContactKinematicsOf<Pack>& kin, double dt,
+                                     ContactHistoryOf<Pack>& h, Pack& released) {
+  if constexpr (Extended) {
+    released = select(squared_norm(h.normal) > 0.0, law.elastic_energy_J(stiffness, Pack(0.0), h),
+                      Pack(0.0));
+    return law.evaluate(stiffness, kin, dt, h);
+  } else {
+    released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
+                      Pack(0.0));
+    return law.evaluate_base(stiffness, kin, dt, h);
+  }
+}
+
+// Clears the springs of the lanes not `kept` (a contact that opened starts anew).
+template <bool Extended>
+void keep_springs(const Pack::mask_type& kept, ContactHistoryOf<Pack>& h) {
+  h.shear_force = select(kept, h.shear_force, zero_vector<Pack>());
+  h.rolling_moment = select(kept, h.rolling_moment, zero_vector<Pack>());
+  h.normal = select(kept, h.normal, zero_vector<Pack>());
+  if constexpr (Extended) {
+    h.twist_moment = select(kept, h.twist_moment, Pack(0.0));
+    h.stiffness_scale = select(kept, h.stiffness_scale, Pack(0.0));
+    h.bond = select(kept, h.bond, Pack(0.0));
+  }
+}
+
 }  // namespace
 
 SpherePassPlan plan_sphere_pass(const PairList& pairs, int threads) {
@@ -440,6 +470,9 @@ void Simulation::sort_spatially() {
             [](const Entry& x, const Entry& y) { return x.a != y.a ? x.a < y.a : x.b < y.b; });
   PairList pairs;
   pairs.first.assign(n + 1, 0);
+  pairs.a.reserve(entries.size());
+  pairs.b.reserve(entries.size());
+  pairs.history.reserve(entries.size());
   for (const Entry& e : entries) {
     ++pairs.first[e.a + 1];
     pairs.a.push_back(e.a);
@@ -460,7 +493,10 @@ void Simulation::sort_spatially() {
     }
     walls.first[k + 1] = std::int32_t(walls.particle.size());
   }
-  restore(pairs, walls, steps_, time_s_);
+  entries = {};
+  pairs_ = std::move(pairs);  // as restore(), without its copy
+  wall_list_ = std::move(walls);
+  rebuild_lists();
 }
 
 void Simulation::restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,
@@ -580,24 +616,8 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
       const PairStiffnessOf<Pack> stiffness =
           law.wall(radius, Extended ? gather(wall_friction.data(), wall) : Pack(wall_tan));
       Pack released;
-      if constexpr (Extended) {
-        released = select(squared_norm(h.normal) > 0.0, law.elastic_energy_J(stiffness, Pack(0.0), h),
-                          Pack(0.0));
-      } else {
-        released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
-                          Pack(0.0));
-      }
-      ContactResultOf<Pack> res;
-      if constexpr (Extended) res = law.evaluate(stiffness, kin, dt, h);
-      else res = law.evaluate_base(stiffness, kin, dt, h);
-      h.shear_force = select(touching, h.shear_force, zero_vector<Pack>());
-      h.rolling_moment = select(touching, h.rolling_moment, zero_vector<Pack>());
-      h.normal = select(touching, h.normal, zero_vector<Pack>());
-      if constexpr (Extended) {
-        h.twist_moment = select(touching, h.twist_moment, Pack(0.0));
-        h.stiffness_scale = select(touching, h.stiffness_scale, Pack(0.0));
-        h.bond = Pack(0.0);  // walls are not cemented
-      }
+      const ContactResultOf<Pack> res = evaluate_batch<Extended>(law, stiffness, kin, dt, h, released);
+      keep_springs<Extended>(touching, h);  // walls are never cemented: their bond stays 0
       const PackVec3 force = select(touching, res.force_on_b, zero_vector<Pack>());
       const PackVec3 torque = -(la * cross(n, h.shear_force));
       scatter<Extended>(h, wall_hist, e);
@@ -645,26 +665,10 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
         if constexpr (Extended) kin.twist_velocity_rad_s = select(touching, kin.twist_velocity_rad_s, Pack(0.0));
         const PairStiffnessOf<Pack> stiffness = law.pair(r_a, r_b);
         Pack released;
-        if constexpr (Extended) {
-          released = select(squared_norm(h.normal) > 0.0, law.elastic_energy_J(stiffness, Pack(0.0), h),
-                            Pack(0.0));
-        } else {
-          released = select(squared_norm(h.normal) > 0.0, elastic_energy_J(stiffness, Pack(0.0), h),
-                            Pack(0.0));
-        }
-        ContactResultOf<Pack> res;
-        if constexpr (Extended) res = law.evaluate(stiffness, kin, dt, h);
-        else res = law.evaluate_base(stiffness, kin, dt, h);
+        const ContactResultOf<Pack> res =
+            evaluate_batch<Extended>(law, stiffness, kin, dt, h, released);
         // Springs survive while the pair touches (or, bonded, holds together).
-        const Pack::mask_type kept = Extended ? geometric || h.bond > 0.0 : touching;
-        h.shear_force = select(kept, h.shear_force, zero_vector<Pack>());
-        h.rolling_moment = select(kept, h.rolling_moment, zero_vector<Pack>());
-        h.normal = select(kept, h.normal, zero_vector<Pack>());
-        if constexpr (Extended) {
-          h.twist_moment = select(kept, h.twist_moment, Pack(0.0));
-          h.stiffness_scale = select(kept, h.stiffness_scale, Pack(0.0));
-          h.bond = select(kept, h.bond, Pack(0.0));
-        }
+        keep_springs<Extended>(Extended ? geometric || h.bond > 0.0 : touching, h);
         const PackVec3 force_b = select(touching, res.force_on_b, zero_vector<Pack>());
         // Torques: the shear force acts at the contact point; the rolling moment directly.
         const PackVec3 arm_moment = cross(n, h.shear_force);
