@@ -91,7 +91,10 @@ bool run_side_by_side(const std::vector<std::size_t>& jobs, std::size_t at_once,
   try {
     std::unique_lock lock(m);
     for (std::size_t handed = 0; handed < jobs.size();) {
-      ready.wait_for(lock, std::chrono::milliseconds(200), [&] { return !finished.empty(); });
+      // Wakes for a result, or for a stop once the running jobs are done (a failure hands
+      // nothing over); the time-out is for polling `stopped`.
+      ready.wait_for(lock, std::chrono::milliseconds(200),
+                     [&] { return !finished.empty() || (stop && running == 0); });
       while (!finished.empty()) {
         auto [i, r] = std::move(finished.front());
         finished.pop_front();

@@ -4,6 +4,7 @@
 #include <omp.h>
 
 #include <atomic>
+#include <chrono>
 #include <mutex>
 #include <set>
 #include <stdexcept>
@@ -46,15 +47,29 @@ TEST(SideBySide, OneAtATimeRunsInTheCallingThread) {
 }
 
 TEST(SideBySide, TheFirstExceptionReachesTheCallerAfterTheRunningJobs) {
-  std::atomic<int> finished{0};
+  // Job 3 fails while the other worker is inside a job. That job must be finished, not
+  // abandoned, when the exception reaches the caller; and no job may start once the failure is
+  // recorded. The failure is recorded a moment after the throw (the first throw of a process can
+  // take milliseconds), so jobs take time, more of it after the throw: instant jobs let the
+  // other worker run through all 46 left in that moment (CI saw 49 of 49 finished).
+  std::atomic<int> started{0}, finished{0};
+  std::atomic<bool> thrown{false};
   EXPECT_THROW(map_side_by_side<int>(50, 2, 1,
                                      [&](std::size_t i) {
-                                       if (i == 3) throw std::runtime_error("unstable");
+                                       ++started;
+                                       if (i == 3) {
+                                         thrown = true;
+                                         throw std::runtime_error("unstable");
+                                       }
+                                       std::this_thread::sleep_for(
+                                           std::chrono::milliseconds(thrown ? 50 : 1));
                                        ++finished;
                                        return int(i);
                                      }),
                std::runtime_error);
-  EXPECT_LT(finished, 49) << "no new job starts after the failure";
+  EXPECT_EQ(finished + 1, started) << "every job begun, but the failing one, is finished";
+  // 20 jobs begun would take the failing worker being held off for about 0.8 s.
+  EXPECT_LT(started, 20) << "no new job starts after the failure";
 }
 
 TEST(SideBySide, StopsBetweenJobsAndSaysSo) {
