@@ -22,9 +22,10 @@ test: build
 demo: build
 	@bash workflows/demo.sh $(BUILD)
 
+# Five timed segments each: the median and the range (one run on a VM varies by +-20 %).
 bench: build
-	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 1
-	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 2
+	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 1 --repeats 5
+	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 2 --repeats 5
 
 # Cost against size (README): each size in its own process, then a Markdown table on stdout.
 # Every size is prepared alike and quickly (README); 100 000 spheres still take several minutes,
@@ -32,9 +33,10 @@ bench: build
 BENCH_SIZES   ?= 1000,10000,100000
 BENCH_STEPS   ?= 2000
 BENCH_THREADS ?= 1
+BENCH_REPEATS ?= 3
 bench-scaling: build
 	@$(BUILD)/workflows/demcal bench --sizes $(BENCH_SIZES) --steps $(BENCH_STEPS) \
-	  --threads $(BENCH_THREADS)
+	  --threads $(BENCH_THREADS) --repeats $(BENCH_REPEATS)
 
 clean:
 	rm -rf $(BUILD)

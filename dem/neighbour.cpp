@@ -97,14 +97,8 @@ CellGrid make_grid(const Particles& p, double reach_m) {
   return g;
 }
 
-double max_radius(const Particles& p) {
-  double r = 0;
-  for (double x : p.radius) r = std::max(r, x);
-  return r;
-}
-
 // Cells wide enough that every pair within reach is in neighbouring cells.
-double pair_cell_m(const Particles& p, double skin_m) { return 2 * max_radius(p) + skin_m; }
+double pair_cell_m(const Particles& p, double skin_m) { return 2 * p.max_radius_m() + skin_m; }
 
 // Writes to `out` every j > i within r_i + r_j + skin of particle i, unsorted; returns how many.
 // Branch-free: every candidate of the 27 cells is written, and kept if it qualifies.

@@ -1,5 +1,6 @@
 #pragma once
 // Spheres in structure-of-arrays: one vector per quantity, index = particle.
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 #include <numbers>
@@ -23,6 +24,11 @@ struct Particles {
   std::vector<std::int64_t> id;        // stable identity across reordering
 
   std::size_t size() const { return radius.size(); }
+  double max_radius_m() const {
+    double r = 0;
+    for (double x : radius) r = std::max(r, x);
+    return r;
+  }
 
   void add(const Vec3& x, double radius_m, double density_kg_m3) {
     const double m = density_kg_m3 * 4.0 / 3.0 * std::numbers::pi * radius_m * radius_m * radius_m;

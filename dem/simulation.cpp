@@ -363,11 +363,8 @@ double Simulation::critical_time_step_s() const {
   // The stiffest spring acts on the lightest sphere: k_n of the two largest spheres, or the
   // shear/rolling springs through the sphere's rotational inertia (I = 2/5 m r^2, so a shear
   // spring acting at the surface is 2.5 times stiffer in rotation than in translation).
-  double r_max = 0, m_min = 1e300;
-  for (std::size_t i = 0; i < particles_.size(); ++i) {
-    r_max = std::max(r_max, particles_.radius[i]);
-    m_min = std::min(m_min, particles_.mass[i]);
-  }
+  const double r_max = particles_.max_radius_m();
+  const double m_min = *std::min_element(particles_.mass.begin(), particles_.mass.end());
   PairStiffness k = law_.pair(r_max, r_max);
   // With a stiffness growing with the overlap, the stiffest it gets before the overlap bound.
   const double scale = law_.max_stiffness_scale(settings_.max_overlap_ratio);
@@ -439,11 +436,15 @@ std::int64_t Simulation::bond_current_contacts() {
   return bonds;
 }
 
+bool Simulation::sort_spatially_if_large() {
+  if (particles_.size() < kSortFromParticles) return false;
+  sort_spatially();
+  return true;
+}
+
 void Simulation::sort_spatially() {
   const std::size_t n = particles_.size();
-  double r_max = 0;
-  for (double r : particles_.radius) r_max = std::max(r_max, r);
-  const std::vector<std::size_t> order = spatial_order(particles_, 2 * r_max);
+  const std::vector<std::size_t> order = spatial_order(particles_, 2 * particles_.max_radius_m());
   std::vector<std::int32_t> renumbered(n);
   for (std::size_t k = 0; k < n; ++k) renumbered[order[k]] = std::int32_t(k);
   particles_.permute(order);

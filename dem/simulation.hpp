@@ -153,8 +153,11 @@ class Simulation {
   // needs once the packing has moved far from the order it was generated in (a compaction). Ids
   // (Particles::id) go with the spheres. Results change at round-off only (sums in a new order).
   void sort_spatially();
+  // The same from kSortFromParticles spheres on, where it pays; smaller samples are left as they
+  // are. Returns whether it renumbered.
+  bool sort_spatially_if_large();
   // Below this many spheres the engine's arrays sit in the caches in any order, and a sort would
-  // only change the trajectory at round-off; the workflows sort from here on (README, cost).
+  // only change the trajectory at round-off (README, cost).
   static constexpr std::size_t kSortFromParticles = 20'000;
   // Restores contact springs saved from an earlier state (pairs sorted by a, then b) and the
   // clock; pairs no longer within reach are dropped.

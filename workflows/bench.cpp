@@ -6,12 +6,14 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <iostream>
+#include <numeric>
 #include <sstream>
 #include <stdexcept>
 
@@ -22,6 +24,13 @@ extern char** environ;
 
 namespace workflows {
 namespace {
+
+// The middle value (the mean of the two middle ones for an even count).
+double median_of(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  const std::size_t h = v.size() / 2;
+  return v.size() % 2 == 1 ? v[h] : 0.5 * (v[h - 1] + v[h]);
+}
 
 nlohmann::json to_json(const dem::EngineMemory& m) {
   return {{"particles", m.particles_bytes}, {"pair_lists", m.pair_lists_bytes},
@@ -113,6 +122,9 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   if (options.steps < 1)
     throw std::invalid_argument("bench --steps = " + std::to_string(options.steps) +
                                 " must be >= 1");
+  if (options.repeats < 1 || options.repeats > 1000)
+    throw std::invalid_argument("bench --repeats = " + std::to_string(options.repeats) +
+                                " must be in [1, 1000]");
   // Libraries and config only: what the process holds before any sphere exists.
   const std::size_t rss_before_sample = peak_rss_bytes();
   RunConfig config = base;
@@ -125,8 +137,7 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   if (!options.save_sample_to.empty()) save_sample(options.save_sample_to, sim, config);
   // A large sample saved before preparations ended sorted (compact) is timed as a new one would
   // be; for a newer one this changes nothing.
-  if (!config.sample.load_from.empty() && sim.particles().size() >= dem::Simulation::kSortFromParticles)
-    sim.sort_spatially();
+  if (!config.sample.load_from.empty()) sim.sort_spatially_if_large();
   const std::int64_t particles = static_cast<std::int64_t>(sim.particles().size());
   sim.set_friction_deg(config.material.mu_deg);
   omp_set_num_threads(options.threads);
@@ -143,10 +154,18 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   sim.run(50);  // warm-up: first list build, page faults
   const dem::StepTimings before = sim.timings();
   const std::int64_t builds0 = sim.list_builds();
-  const auto t0 = std::chrono::steady_clock::now();
-  sim.run(options.steps);
-  const double wall_s =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::vector<double> segment_s;
+  for (int k = 0; k < options.repeats; ++k) {
+    const auto t0 = std::chrono::steady_clock::now();
+    sim.run(options.steps);
+    segment_s.push_back(
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  const double wall_s = std::accumulate(segment_s.begin(), segment_s.end(), 0.0);
+  const double median_s = median_of(segment_s);
+  const double particle_steps = double(particles) * double(options.steps);
+  std::vector<double> rates;
+  for (double s : segment_s) rates.push_back(particle_steps / s);
   const dem::StepTimings& t = sim.timings();
   // After the timed steps: the lists have their shear-phase size.
   const dem::EngineMemory memory = sim.memory();
@@ -154,18 +173,22 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   nlohmann::json j;
   j["particles"] = particles;
   j["steps"] = options.steps;
+  j["repeats"] = options.repeats;
   j["threads"] = options.threads;
   j["porosity"] = dem::porosity(sim);
   j["contacts_per_particle"] = dem::coordination_number(sim);
   j["verlet_pairs_per_particle"] = double(sim.pairs().size()) / double(particles);
   j["list_builds"] = sim.list_builds() - builds0;
   j["wall_s"] = wall_s;
-  j["seconds_per_step"] = wall_s / double(options.steps);
+  j["seconds_per_step"] = median_s / double(options.steps);
   j["time_share"] = {{"lists", (t.lists_s - before.lists_s) / wall_s},
                      {"contacts_and_motion",
                       (t.contacts_and_motion_s - before.contacts_and_motion_s) / wall_s},
                      {"walls_servo", (t.walls_s - before.walls_s) / wall_s}};
-  j["particle_steps_per_s"] = double(particles) * double(options.steps) / wall_s;
+  j["particle_steps_per_s"] = particle_steps / median_s;  // of the median segment
+  j["particle_steps_per_s_of_each_repeat"] = rates;
+  j["particle_steps_per_s_range"] = {*std::min_element(rates.begin(), rates.end()),
+                                     *std::max_element(rates.begin(), rates.end())};
   j["engine_memory_bytes"] = to_json(memory);
   j["engine_bytes_per_particle"] = double(memory.total_bytes()) / double(particles);
   j["peak_rss_bytes"] = peak_rss;
@@ -196,6 +219,18 @@ double growth_exponent(double n1, double seconds_per_step1, double n2, double se
   return std::log(seconds_per_step2 / seconds_per_step1) / std::log(n2 / n1);
 }
 
+namespace {
+// The run's rate, with the range of its repeats when there were several.
+std::string rate_text(const nlohmann::json& run) {
+  std::string s = format("%.3g", run.at("particle_steps_per_s").get<double>());
+  if (run.value("repeats", 1) > 1) {
+    const nlohmann::json& range = run.at("particle_steps_per_s_range");
+    s += format(" (%.3g", range.at(0).get<double>()) + format(" to %.3g)", range.at(1).get<double>());
+  }
+  return s;
+}
+}  // namespace
+
 std::string scaling_table_markdown(const std::vector<nlohmann::json>& runs) {
   std::string s =
       "| N | threads | particle-steps/s | s/step | engine bytes/particle | peak RSS bytes/particle "
@@ -212,7 +247,7 @@ std::string scaling_table_markdown(const std::vector<nlohmann::json>& runs) {
     }
     s += "| " + std::to_string(r.at("particles").get<std::int64_t>()) + " | " +
          std::to_string(r.at("threads").get<int>()) + " | " +
-         format("%.3g", r.at("particle_steps_per_s").get<double>()) + " | " + format("%.3g", t) +
+         rate_text(r) + " | " + format("%.3g", t) +
          " | " + format("%.0f", r.at("engine_bytes_per_particle").get<double>()) + " | " +
          format("%.0f", r.at("peak_rss_bytes_per_particle").get<double>()) + " | " +
          std::to_string(r.at("list_builds").get<std::int64_t>()) + " | " + exponent + " |\n";

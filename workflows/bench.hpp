@@ -20,6 +20,10 @@ namespace workflows {
 struct BenchOptions {
   std::int64_t particles = 10000;
   std::int64_t steps = 2000;  // timed steps, >= 1
+  // Timed segments of `steps` steps each, one after the other on the same shear: the rate
+  // reported is the median segment's, with every segment's rate beside it (a VM's noise is
+  // +-20 % between single runs).
+  int repeats = 1;
   int threads = 1;
   std::string save_sample_to;  // if set, the prepared sample is saved here (for load_from)
 };

@@ -61,7 +61,8 @@ std::vector<std::string> bench_command(const CommonOptions& common,
                                        const workflows::BenchOptions& options) {
   std::vector<std::string> command = {fs::read_symlink("/proc/self/exe").string(), "bench",
                                       "--steps", std::to_string(options.steps),
-                                      "--threads", std::to_string(options.threads)};
+                                      "--threads", std::to_string(options.threads),
+                                      "--repeats", std::to_string(options.repeats)};
   if (!common.config_path.empty()) command.insert(command.end(), {"--config", common.config_path});
   for (const std::string& o : workflows::scaling_preparation_overrides())
     command.insert(command.end(), {"--set", o});
@@ -217,6 +218,8 @@ int main(int argc, char** argv) {
   bench->add_option("--particles", bench_options.particles, "number of spheres");
   bench->add_option("--steps", bench_options.steps, "timed steps");
   bench->add_option("--threads", bench_options.threads, "OpenMP threads");
+  bench->add_option("--repeats", bench_options.repeats,
+                    "timed segments of --steps steps, one after the other; the median is reported");
   bench->add_option("--save-sample", bench_options.save_sample_to,
                     "save the prepared packing here; reuse it with --set sample.load_from=FILE");
   std::vector<std::int64_t> bench_sizes;

@@ -121,14 +121,13 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
   // Progress by volume towards a typical dense packing (solid fraction ~0.62).
   const double v_dense = solid / 0.62;
   const std::int64_t max_steps = 4'000'000;
-  const bool sorted = sim.particles().size() >= dem::Simulation::kSortFromParticles;
   steps = 0;
   while (steps < max_steps) {
     sim.run(200);
     steps += 200;
     // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
     // done, so that its spheres stay near their neighbours in memory (README, cost).
-    if (sorted && steps % kSortEverySteps == 0) sim.sort_spatially();
+    if (steps % kSortEverySteps == 0) sim.sort_spatially_if_large();
     const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
     progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
     if (servo_error(sim) < kStressTolerance &&
@@ -136,7 +135,7 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
       break;
   }
   if (steps >= max_steps) equilibrate(sim, config, 0);  // throws, naming what was not reached
-  if (sorted) sim.sort_spatially();
+  sim.sort_spatially_if_large();
   progress.finish("porosity " + std::to_string(dem::porosity(sim)));
   return sim;
 }

@@ -103,6 +103,25 @@ TEST(SortSpatially, SortingASortedSampleChangesNothing) {
   EXPECT_EQ(elastic_energy_J(sim), energy);
 }
 
+TEST(SortSpatially, OnlyLargeSamplesAreRenumberedByTheWorkflowsRule) {
+  test::ThreadCount one(1);
+  Simulation small = shuffled_compaction();
+  const std::vector<std::int64_t> ids = small.particles().id;
+  EXPECT_FALSE(small.sort_spatially_if_large());
+  EXPECT_EQ(small.particles().id, ids) << "below the threshold nothing moves";
+
+  test::SampleSpec spec;
+  spec.particles = Simulation::kSortFromParticles;
+  Simulation large = test::servo_sample(spec, Material{});
+  std::vector<std::size_t> order(large.particles().size());
+  std::iota(order.begin(), order.end(), 0);
+  std::shuffle(order.begin(), order.end(), std::mt19937_64(7));
+  large.particles().permute(order);
+  const std::vector<std::int64_t> shuffled = large.particles().id;
+  EXPECT_TRUE(large.sort_spatially_if_large());
+  EXPECT_NE(large.particles().id, shuffled) << "from the threshold on the spheres are renumbered";
+}
+
 TEST(SortSpatially, BeforeTheFirstStepThereAreNoSpringsToCarry) {
   test::SampleSpec spec;
   spec.particles = 50;

@@ -48,6 +48,19 @@ TEST(Bench, TableHasAHeaderAndOneRowPerSizeWithTheExponentFromTheRowAbove) {
   EXPECT_EQ(lines[4], "| 100000 | 2 | 5e+05 | 0.2 | 2500 | 9000 | 7 | 1.30 |");
 }
 
+TEST(Bench, TableGivesTheRangeOfTheRepeatsBesideTheirMedian) {
+  nlohmann::json repeated = run_at(1000, 1e-3);
+  repeated["repeats"] = 3;
+  repeated["particle_steps_per_s_range"] = {9e5, 1.1e6};
+  nlohmann::json single = run_at(10000, 1e-2);
+  single["repeats"] = 1;
+  single["particle_steps_per_s_range"] = {1e6, 1e6};
+  const std::vector<std::string> lines = lines_of(scaling_table_markdown({repeated, single}));
+  ASSERT_EQ(lines.size(), 4u);
+  EXPECT_EQ(lines[2], "| 1000 | 2 | 1e+06 (9e+05 to 1.1e+06) | 0.001 | 2500 | 9000 | 7 | - |");
+  EXPECT_EQ(lines[3], "| 10000 | 2 | 1e+06 | 0.01 | 2500 | 9000 | 7 | 1.00 |");
+}
+
 // The scaling table's preparation overrides only the (untimed) preparation, not what is timed.
 TEST(Bench, ScalingPreparationChangesThePreparationOnly) {
   const RunConfig defaults = parse_config("", "defaults");

@@ -3,6 +3,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cctype>
 #include <chrono>
 #include <cstdlib>
@@ -113,6 +114,29 @@ TEST(Cli, BenchSizesPrintsOneTableRowPerSize) {
     EXPECT_EQ(j.at("preparation").at("damping").get<double>(), 0.2) << j.dump();
     EXPECT_GT(j.at("preparation").at("steps").get<std::int64_t>(), 0) << j.dump();
   }
+}
+
+TEST(Cli, BenchRepeatsReportTheMedianSegmentAndEverySegment) {
+  const Result r = run("bench --particles 60 --steps 20 --repeats 3 --threads 1", false);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::istringstream lines(r.output);
+  std::string last;
+  for (std::string line; std::getline(lines, line);)
+    if (!line.empty()) last = line;
+  const nlohmann::json j = nlohmann::json::parse(last);  // bench's record is its last line
+  EXPECT_EQ(j.at("repeats").get<int>(), 3) << j.dump();
+  std::vector<double> rates = j.at("particle_steps_per_s_of_each_repeat").get<std::vector<double>>();
+  ASSERT_EQ(rates.size(), 3u) << j.dump();
+  std::sort(rates.begin(), rates.end());
+  EXPECT_EQ(j.at("particle_steps_per_s").get<double>(), rates[1]) << "the median of three";
+  EXPECT_EQ(j.at("particle_steps_per_s_range"), nlohmann::json({rates[0], rates[2]}));
+  EXPECT_NEAR(j.at("seconds_per_step").get<double>() * rates[1], 60.0, 1e-6)
+      << "particles / (seconds per step) of the median segment";
+
+  const Result bad = run("bench --particles 60 --steps 20 --repeats 0");
+  EXPECT_EQ(bad.exit_code, 2);
+  EXPECT_NE(bad.output.find("--repeats"), std::string::npos) << bad.output;
+  EXPECT_NE(bad.output.find("[1, 1000]"), std::string::npos) << bad.output;
 }
 
 TEST(Cli, BenchSizesRefusesSizesItCannotTabulate) {
