@@ -1,6 +1,7 @@
 #include "surrogate/surrogate_file.hpp"
 
 #include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <stdexcept>
 
@@ -239,10 +240,26 @@ void save_surface(const ResponseSurface& surface, const std::filesystem::path& p
   if (auto error = surface.validate()) {
     throw std::runtime_error("cannot save '" + path.string() + "': " + *error);
   }
-  std::ofstream out(path);
-  if (!out) throw std::runtime_error("cannot open '" + path.string() + "' for writing");
-  out << to_json(surface).dump(2) << '\n';
-  if (!out) throw std::runtime_error("failed writing '" + path.string() + "'");
+  // Via a temporary name and a rename, checked after the close (a full disk shows there), so
+  // that a reader never finds half a surface and an old one survives a failed save.
+  std::filesystem::path tmp = path;
+  tmp += ".tmp";
+  std::error_code ec;
+  {
+    std::ofstream out(tmp);
+    if (!out) throw std::runtime_error("cannot open '" + tmp.string() + "' for writing");
+    out << to_json(surface).dump(2) << '\n';
+    out.close();
+    if (!out) {
+      std::filesystem::remove(tmp, ec);
+      throw std::runtime_error("failed writing '" + path.string() + "' (disk full?)");
+    }
+  }
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) {
+    std::filesystem::remove(tmp, ec);
+    throw std::runtime_error("cannot write '" + path.string() + "': " + ec.message());
+  }
 }
 
 ResponseSurface load_surface(const std::filesystem::path& path) {

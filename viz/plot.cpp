@@ -89,6 +89,18 @@ std::string read_tail(const fs::path& path, std::size_t max_chars) {
   return text;
 }
 
+// A whole PNG ends with its IEND chunk (length 0, type, CRC). gnuplot exits 0 after a write
+// that a full disk cut short, so its exit status alone does not tell.
+bool ends_like_a_png(const fs::path& path) {
+  static constexpr unsigned char kTrailer[12] = {0, 0, 0, 0, 'I', 'E', 'N', 'D', 0xAE, 0x42, 0x60, 0x82};
+  std::ifstream in(path, std::ios::binary);
+  in.seekg(-12, std::ios::end);
+  char tail[12] = {};
+  if (!in.read(tail, 12)) return false;
+  return std::equal(tail, tail + 12, kTrailer,
+                    [](char c, unsigned char t) { return static_cast<unsigned char>(c) == t; });
+}
+
 // Writes <stem>.gp (terminal header + body) and <stem>.dat next to the PNG and runs gnuplot in
 // that folder; the PNG is drawn to a temporary name and renamed on success.
 bool render(const std::string& png_path, int width, int height, const std::string& body,
@@ -156,6 +168,10 @@ bool render(const std::string& png_path, int width, int height, const std::strin
                                         : std::string("killed by a signal");
     return fail(error, "gnuplot failed (" + why + ") on " + (dir / script_name).string() + ": " +
                            read_tail(dir / log_name, 600));
+  }
+  if (!ends_like_a_png(tmp)) {
+    fs::remove(tmp, ec);
+    return fail(error, png.string() + ": gnuplot's PNG is cut short (disk full?); not kept");
   }
   fs::rename(tmp, png, ec);
   if (ec) return fail(error, png.string() + ": cannot write (" + ec.message() + ")");

@@ -10,8 +10,13 @@
 namespace workflows {
 namespace {
 
-struct Silence {  // HDF5 prints its own error stack by default; we report our own.
-  Silence() { H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr); }
+struct Silence {
+  Silence() {
+    // No clean-up at exit: after a failed close (a full disk) HDF5's own crashed in
+    // H5F__close_cb; every file is closed by its H5File before.
+    H5dont_atexit();
+    H5Eset_auto2(H5E_DEFAULT, nullptr, nullptr);  // HDF5's error stack: we report our own
+  }
 };
 const Silence silence;
 
@@ -52,8 +57,13 @@ void write_impl(hid_t file, const std::string& name, const std::vector<T>& data,
   Handle set{H5Dcreate2(file, name.c_str(), native_type<T>(), space.id, lcpl.id, H5P_DEFAULT,
                         H5P_DEFAULT),
              H5Dclose};
-  if (set.id < 0 || (!data.empty() && H5Dwrite(set.id, native_type<T>(), H5S_ALL, H5S_ALL,
-                                               H5P_DEFAULT, data.data()) < 0))
+  bool written = set.id >= 0 && (data.empty() || H5Dwrite(set.id, native_type<T>(), H5S_ALL,
+                                                          H5S_ALL, H5P_DEFAULT, data.data()) >= 0);
+  if (set.id >= 0) {  // the close writes the dataset's cached data out
+    written = H5Dclose(set.id) >= 0 && written;
+    set.id = -1;
+  }
+  if (!written)
     throw std::runtime_error(self.path() + ": cannot write dataset " + name +
                              " (disk full or file not writable?)");
 }
@@ -100,6 +110,14 @@ H5File::H5File(const std::string& path, Mode mode) : path_(path) {
 
 H5File::~H5File() {
   if (file_ >= 0) H5Fclose(file_);
+}
+
+void H5File::close() {
+  if (file_ < 0) return;
+  const bool flushed = H5Fflush(file_, H5F_SCOPE_LOCAL) >= 0;
+  const bool closed = H5Fclose(file_) >= 0;
+  file_ = -1;
+  if (!flushed || !closed) fail("cannot write the file out (disk full or not writable?)");
 }
 
 void H5File::fail(const std::string& what) const { throw std::runtime_error(path_ + ": " + what); }

@@ -18,6 +18,10 @@ class H5File {
   H5File& operator=(const H5File&) = delete;
 
   const std::string& path() const { return path_; }
+  // Writes out what HDF5 still holds in memory and closes the file; throws if that fails (a
+  // full disk shows here: small writes are cached until the close). The destructor closes
+  // without checking, for files read or abandoned.
+  void close();
   bool exists(const std::string& object) const;
   void create_group(const std::string& group);
   void remove(const std::string& object);

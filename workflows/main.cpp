@@ -70,7 +70,7 @@ std::vector<std::string> bench_command(const CommonOptions& common,
   return command;
 }
 
-void print_summary(const workflows::TriaxialResult& r, const std::string& out_dir) {
+void print_summary(const workflows::TriaxialResult& r, const std::string& out_dir, bool plotted) {
   const auto& m = r.macro;
   std::printf(
       "E50 %.1f MPa  E0 %.1f MPa  nu %.3f  phi_peak %.2f deg  psi %.2f deg  q_peak %.1f kPa  "
@@ -79,7 +79,8 @@ void print_summary(const workflows::TriaxialResult& r, const std::string& out_di
       m.E_MPa, m.E0_MPa, m.nu, m.phi_peak_deg, m.psi_deg, m.q_peak_kPa, m.q_residual_kPa,
       r.porosity_before_shear, 100 * r.max_sigma3_deviation, (long long)r.steps, r.wall_s,
       r.particle_steps_per_s);
-  std::printf("outputs: %s/{curve.csv, macro.json, run.h5, curves.png}\n", out_dir.c_str());
+  std::printf("outputs: %s/{curve.csv, macro.json, run.h5%s}\n", out_dir.c_str(),
+              plotted ? ", curves.png" : "");
 }
 
 struct TriaxialCommand {
@@ -91,7 +92,8 @@ struct TriaxialCommand {
   double vtk_every_strain = 0;
 };
 
-void write_plot(const workflows::TriaxialResult& r, const std::string& out_dir) {
+// Whether curves.png was written (a plot is optional: without it the run still succeeds).
+bool write_plot(const workflows::TriaxialResult& r, const std::string& out_dir) {
   viz::PlotMarks marks;
   marks.title = "triaxial, sigma3 = " + std::to_string(int(r.curve.sigma3_kPa.front() + 0.5)) + " kPa";
   marks.E50_MPa = r.macro.E_MPa;
@@ -100,8 +102,13 @@ void write_plot(const workflows::TriaxialResult& r, const std::string& out_dir) 
   marks.q_residual_kPa = r.macro.q_residual_kPa;
   marks.psi_deg = r.macro.psi_deg;
   std::string error;
-  if (!viz::write_curve_plot(out_dir + "/curves.png", r.curve, marks, &error))
-    std::fprintf(stderr, "demcal: %s\n", error.c_str());
+  const std::string png = out_dir + "/curves.png";
+  if (viz::write_curve_plot(png, r.curve, marks, &error)) return true;
+  std::error_code ec;  // a plot of an earlier run there would not match this one
+  const bool stale = fs::remove(png, ec);
+  std::fprintf(stderr, "demcal: %s%s\n", error.c_str(),
+               stale ? " (the earlier curves.png there is removed)" : "");
+  return false;
 }
 
 int run_triaxial_command(const TriaxialCommand& cmd) {
@@ -154,8 +161,7 @@ int run_triaxial_command(const TriaxialCommand& cmd) {
       if (cmd.save_sample) workflows::save_sample(out_dir + "/sample.h5", *run.sim, config);
     }
     workflows::write_triaxial_outputs(out_dir, config, run);
-    write_plot(run.result, out_dir);
-    print_summary(run.result, out_dir);
+    print_summary(run.result, out_dir, write_plot(run.result, out_dir));
   } catch (const workflows::Interrupted& e) {
     std::fprintf(stderr,
                  "demcal: %s; the state is saved in %s/run.h5.\n"

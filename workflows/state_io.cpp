@@ -253,15 +253,26 @@ void commit_file(const std::string& tmp_path, const std::string& path) {
   if (ec) throw std::runtime_error(path + ": cannot write (" + ec.message() + ")");
 }
 
-void save_sample(const std::string& path, const dem::Simulation& sim, const RunConfig& config) {
+void write_hdf5_atomically(const std::string& path, const std::function<void(H5File&)>& fill) {
   const std::string tmp = path + ".tmp";
-  {
+  try {
     H5File f(tmp, H5File::Mode::create);
+    fill(f);
+    f.close();
+    commit_file(tmp, path);
+  } catch (...) {
+    std::error_code ec;
+    std::filesystem::remove(tmp, ec);  // a full disk gets its space back; `path` is untouched
+    throw;
+  }
+}
+
+void save_sample(const std::string& path, const dem::Simulation& sim, const RunConfig& config) {
+  write_hdf5_atomically(path, [&](H5File& f) {
     write_provenance(f, config);
     f.set_attribute("/", "kind", "demcal prepared sample");
     write_state(f, "/state", sim);
-  }
-  commit_file(tmp, path);
+  });
 }
 
 dem::Simulation load_sample(const std::string& path, const RunConfig& config) {

@@ -1,6 +1,7 @@
 #pragma once
 // The engine state in HDF5: particles, contact springs, walls and clock; enough to restart a
 // run or to reuse a prepared sample.
+#include <functional>
 #include <string>
 
 #include "dem/simulation.hpp"
@@ -24,5 +25,9 @@ void write_provenance(H5File& file, const RunConfig& config);
 
 // Writes via `path.tmp` and renames, so that a reader never sees a half-written file.
 void commit_file(const std::string& tmp_path, const std::string& path);
+// An HDF5 file written that way: `fill` writes into `path.tmp`, which is closed (every write
+// checked) and renamed to `path`. On any failure the temporary file is removed and `path`, if it
+// existed, is left as it was.
+void write_hdf5_atomically(const std::string& path, const std::function<void(H5File&)>& fill);
 
 }  // namespace workflows

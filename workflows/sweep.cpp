@@ -357,27 +357,23 @@ std::optional<StoredPoint> committed_point(const fs::path& path, const SweepPlan
 
 void commit_point(const fs::path& path, const StoredPoint& p, const SweepPlan& plan,
                   const RunConfig& run) {
-  const std::string tmp = path.string() + ".tmp";
-  {
-    H5File f(tmp, H5File::Mode::create);
+  write_hdf5_atomically(path.string(), [&](H5File& f) {
     write_provenance(f, run);
     f.set_attribute("/", "kind", kPointKind);
     write_point(f, "/point", p, plan.hash);
-  }
-  commit_file(tmp, path.string());
+  });
 }
 
 void write_store(const fs::path& dir, const SweepPlan& plan, const RunConfig& run,
                  const std::vector<StoredPoint>& points, SweepSummary& summary) {
-  const std::string path = (dir / "sweep.h5").string(), tmp = path + ".tmp";
+  const std::string path = (dir / "sweep.h5").string();
   const std::vector<std::string> names = names_of(plan.space);
   std::vector<std::string> properties;
   for (const StoredPoint& p : points)
     for (const auto& [name, value] : p.outputs)
       if (std::find(properties.begin(), properties.end(), name) == properties.end())
         properties.push_back(name);
-  {
-    H5File f(tmp, H5File::Mode::create);
+  write_hdf5_atomically(path, [&](H5File& f) {
     write_provenance(f, run);
     f.set_attribute("/", "kind", kStoreKind);
     f.set_attribute("/", "format_version", double(kSweepFormatVersion));
@@ -413,8 +409,7 @@ void write_store(const fs::path& dir, const SweepPlan& plan, const RunConfig& ru
     f.set_attribute("/table", "columns", join(names, ","));
     f.set_attribute("/table", "status_codes", "1 ok, 0 failed, -1 missing");
     f.set_attribute("/", "complete", "yes");
-  }
-  commit_file(tmp, path);
+  });
   summary.store_path = path;
 }
 

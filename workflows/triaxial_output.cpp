@@ -1,6 +1,7 @@
 #include "workflows/triaxial_output.hpp"
 
 #include <filesystem>
+#include <functional>
 #include <fstream>
 #include <iomanip>
 #include <sstream>
@@ -85,15 +86,16 @@ nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std:
   return j;
 }
 
-void write_triaxial_outputs(const std::string& dir, const RunConfig& config, const TriaxialRun& run) {
+namespace {
+// curve.csv, macro.json and run.h5, each at staged(name).
+void write_staged_outputs(const std::function<std::string(const std::string&)>& staged,
+                          const RunConfig& config, const TriaxialRun& run) {
   const TriaxialResult& r = run.result;
-  write_curve_csv(dir + "/curve.csv", r.curve);
+  write_curve_csv(staged("curve.csv"), r.curve);
   const nlohmann::json macro = macro_json(r, config, run.sim->particles().size());
-  write_text_file(dir + "/macro.json", macro.dump(2) + "\n");
+  write_text_file(staged("macro.json"), macro.dump(2) + "\n");
 
-  const std::string path = dir + "/run.h5", tmp = path + ".tmp";
-  {
-    H5File f(tmp, H5File::Mode::create);
+  write_hdf5_atomically(staged("run.h5"), [&](H5File& f) {
     write_provenance(f, config);
     f.set_attribute("/", "kind", "demcal triaxial run");
     for (const auto& [name, column] : kCurveColumns) f.write("/curve/" + name, r.curve.*column);
@@ -104,15 +106,29 @@ void write_triaxial_outputs(const std::string& dir, const RunConfig& config, con
     f.set_attribute("/macro", "units", "E_MPa, E0_MPa in MPa; angles deg; q kPa; wall_s s");
     write_state(f, "/state", *run.sim);
     f.set_attribute("/", "complete", "yes");
+  });
+}
+}  // namespace
+
+void write_triaxial_outputs(const std::string& dir, const RunConfig& config, const TriaxialRun& run) {
+  // All three or none: each is written under a staging name and renamed once all are written,
+  // so that a failure (a full disk) leaves the folder's earlier results, or its checkpoint, as
+  // they were, never a mix of two runs.
+  const std::vector<std::string> names = {"curve.csv", "macro.json", "run.h5"};
+  auto staged = [&](const std::string& name) { return dir + "/" + name + ".new"; };
+  try {
+    write_staged_outputs(staged, config, run);
+  } catch (...) {
+    std::error_code ec;
+    for (const std::string& name : names) std::filesystem::remove(staged(name), ec);
+    throw;
   }
-  commit_file(tmp, path);
+  for (const std::string& name : names) commit_file(staged(name), dir + "/" + name);
 }
 
 void write_checkpoint(const std::string& dir, const RunConfig& config, const dem::Simulation& sim,
                       const ShearProgress& p) {
-  const std::string path = dir + "/run.h5", tmp = path + ".tmp";
-  {
-    H5File f(tmp, H5File::Mode::create);
+  write_hdf5_atomically(dir + "/run.h5", [&](H5File& f) {
     write_provenance(f, config);
     f.set_attribute("/", "kind", "demcal triaxial checkpoint");
     f.set_attribute("/", "complete", "no");
@@ -126,8 +142,7 @@ void write_checkpoint(const std::string& dir, const RunConfig& config, const dem
     f.set_attribute(g, "porosity_before_shear", p.porosity_before_shear);
     f.set_attribute(g, "coordination_before_shear", p.coordination_before_shear);
     write_state(f, "/checkpoint/state", sim);
-  }
-  commit_file(tmp, path);
+  });
 }
 
 Checkpoint read_checkpoint(const std::string& dir) {

@@ -1,9 +1,13 @@
 // JSON save/load: bit-identical predictions after a round trip; clear errors for bad files.
 #include <gtest/gtest.h>
+#include <sys/resource.h>
 #include <unistd.h>
+
+#include <csignal>
 
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 
 #include "surrogate/design.hpp"
 #include "surrogate/fit.hpp"
@@ -49,6 +53,47 @@ std::string load_error(const fs::path& path) {
     return error.what();
   }
   return "";
+}
+
+// Files this process writes are limited to `bytes` while it lives (SIGXFSZ ignored): a write
+// past it fails as on a full disk.
+struct FileSizeLimit {
+  explicit FileSizeLimit(rlim_t bytes) {
+    getrlimit(RLIMIT_FSIZE, &saved);
+    previous_handler = std::signal(SIGXFSZ, SIG_IGN);
+    rlimit limited = saved;
+    limited.rlim_cur = bytes;
+    setrlimit(RLIMIT_FSIZE, &limited);
+  }
+  ~FileSizeLimit() {
+    setrlimit(RLIMIT_FSIZE, &saved);
+    std::signal(SIGXFSZ, previous_handler);
+  }
+  rlimit saved{};
+  void (*previous_handler)(int) = nullptr;
+};
+
+TEST(SurrogateFile, AFullDiskIsAnErrorAndTheEarlierSurfaceStays) {
+  const ResponseSurface surface = fitted_surface();
+  const fs::path path = temp_file("demcal_surrogate_full.json");
+  save_surface(surface, path);
+  const auto bytes = fs::file_size(path);
+  ASSERT_GT(bytes, 2048u);
+  std::ifstream in(path);
+  const std::string before((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  try {
+    FileSizeLimit limit(1024);
+    save_surface(surface, path);
+    ADD_FAILURE() << "a write past the limit should throw";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(path.string()), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("disk full"), std::string::npos) << e.what();
+  }
+  std::ifstream again(path);
+  const std::string after((std::istreambuf_iterator<char>(again)), std::istreambuf_iterator<char>());
+  EXPECT_EQ(after, before) << "the earlier file is whole";
+  EXPECT_FALSE(fs::exists(path.string() + ".tmp")) << "no temporary file is left";
+  EXPECT_EQ(load_surface(path).coefficients, surface.coefficients);
 }
 
 TEST(SurrogateFile, RoundTripPredictsBitIdentically) {

@@ -25,16 +25,20 @@ struct Result {
   std::string output;
 };
 
-// Runs demcal with `args`; `output` is its stdout and, unless told otherwise, its stderr.
-Result run(const std::string& args, bool with_stderr = true) {
+// Runs a shell command; `output` is its stdout and, unless told otherwise, its stderr.
+Result run_command(const std::string& command, bool with_stderr = true) {
   const fs::path log = fs::temp_directory_path() / ("demcal_cli_test_" + std::to_string(::getpid()) + ".log");
-  const std::string cmd = std::string(DEMCAL_BINARY) + " " + args + " > " + log.string() +
-                          (with_stderr ? " 2>&1" : " 2>/dev/null");
+  const std::string cmd = command + " > " + log.string() + (with_stderr ? " 2>&1" : " 2>/dev/null");
   const int status = std::system(cmd.c_str());
   std::ifstream in(log);
   std::stringstream s;
   s << in.rdbuf();
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, s.str()};
+}
+
+// Runs demcal with `args`.
+Result run(const std::string& args, bool with_stderr = true) {
+  return run_command(std::string(DEMCAL_BINARY) + " " + args, with_stderr);
 }
 
 std::string read(const fs::path& p) {
@@ -151,6 +155,62 @@ TEST(Cli, BenchSizesRefusesSizesItCannotTabulate) {
   r = run("bench --sizes 100,200 --particles 300");
   EXPECT_NE(r.exit_code, 0);
   EXPECT_NE(r.output.find("excludes"), std::string::npos) << r.output;
+}
+
+// Runs demcal with every file it writes limited to `kib` KiB (RLIMIT_FSIZE, SIGXFSZ ignored):
+// a write past the limit fails as on a full disk (EFBIG instead of ENOSPC), without root.
+Result run_with_file_limit(const std::string& args, int kib) {
+  return run_command("bash -c \"trap '' XFSZ; ulimit -f " + std::to_string(kib) + "; exec " +
+                     std::string(DEMCAL_BINARY) + " " + args + "\"");
+}
+
+std::vector<std::string> names_in(const fs::path& dir) {
+  std::vector<std::string> names;
+  for (const auto& e : fs::directory_iterator(dir)) names.push_back(e.path().filename().string());
+  std::sort(names.begin(), names.end());
+  return names;
+}
+
+TEST(Cli, AFullDiskIsAClearErrorAndKeepsTheEarlierResults) {
+  const fs::path dir = fs::temp_directory_path() / ("demcal_cli_full_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  const std::string args = "triaxial --particles 100 --max-axial-strain 0.01 --threads 1 --out " +
+                           dir.string() + " --set sample.seed=";
+  ASSERT_EQ(run(args + "1").exit_code, 0);
+  const std::vector<std::string> files = {"curve.csv", "macro.json", "run.h5"};
+  std::vector<std::string> before;
+  for (const std::string& f : files) before.push_back(read(dir / f));
+  const std::vector<std::string> listing = names_in(dir);
+
+  // Another run into the same folder; its run.h5 (about 70 kB) passes the 40 KiB limit.
+  const Result full = run_with_file_limit(args + "2", 40);
+  EXPECT_EQ(full.exit_code, 2) << full.output;
+  EXPECT_NE(full.output.find("run.h5"), std::string::npos) << full.output;
+  EXPECT_NE(full.output.find("disk full"), std::string::npos) << full.output;
+  EXPECT_EQ(full.output.find("Segmentation"), std::string::npos) << full.output;
+  for (std::size_t k = 0; k < files.size(); ++k)
+    EXPECT_EQ(read(dir / files[k]), before[k]) << files[k] << " of the earlier run is kept whole";
+  EXPECT_EQ(names_in(dir), listing) << "no staged or temporary file is left behind";
+}
+
+TEST(Cli, APlotCutShortByAFullDiskIsNotKept) {
+  const fs::path dir = fs::temp_directory_path() / ("demcal_cli_png_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  const std::string args =
+      "triaxial --particles 100 --max-axial-strain 0.01 --threads 1 --out " + dir.string();
+  const Result plotted = run(args);
+  ASSERT_EQ(plotted.exit_code, 0) << plotted.output;
+  if (!fs::exists(dir / "curves.png")) GTEST_SKIP() << "no gnuplot here: " << plotted.output;
+  const auto png_bytes = fs::file_size(dir / "curves.png");
+  const auto h5_bytes = fs::file_size(dir / "run.h5");
+  ASSERT_GT(png_bytes, h5_bytes + 1024) << "the limit below must fall between the two files";
+  // A limit the results pass under and the PNG does not: the run succeeds without its plot.
+  const int kib = int((h5_bytes + png_bytes) / 2 / 1024);
+  const Result cut = run_with_file_limit(args, kib);
+  EXPECT_EQ(cut.exit_code, 0) << cut.output;
+  EXPECT_NE(cut.output.find("cut short"), std::string::npos) << cut.output;
+  EXPECT_FALSE(fs::exists(dir / "curves.png")) << "neither the cut PNG nor the earlier one";
+  EXPECT_NE(cut.output.find("run.h5}"), std::string::npos) << "the outputs line leaves it out";
 }
 
 bool has_checkpoint(const fs::path& h5) {
