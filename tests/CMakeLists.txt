@@ -7,6 +7,7 @@ function(demcal_test_suite name)
   endif()
   add_executable(test_${name} ${sources})
   target_link_libraries(test_${name} PRIVATE ${ARGN} GTest::gtest GTest::gtest_main)
+  target_include_directories(test_${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})  # shared helpers
   target_compile_definitions(test_${name} PRIVATE
     DEMCAL_SOURCE_DIR="${CMAKE_SOURCE_DIR}" DEMCAL_BINARY="${CMAKE_BINARY_DIR}/workflows/demcal")
   # Passive waits: OpenMP threads spinning on a shared 2-core machine slow tests tenfold.

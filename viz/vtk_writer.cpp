@@ -12,12 +12,14 @@
 #include <vtkSmartPointer.h>
 #include <vtkTypeInt64Array.h>
 #include <vtkUnsignedCharArray.h>
+#include <vtkErrorCode.h>
 #include <vtkXMLPolyDataReader.h>
 #include <vtkXMLPolyDataWriter.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -59,10 +61,18 @@ void write_polydata(vtkPolyData* poly, const std::string& path) {
   writer->EncodeAppendedDataOff();  // raw binary
   writer->SetCompressorTypeToZLib();
   writer->SetHeaderTypeToUInt64();
-  if (writer->Write() != 1) {
+  // Write() still returns 1 when the data did not all reach the disk (a full disk); the error
+  // code tells.
+  if (writer->Write() != 1 || writer->GetErrorCode() != vtkErrorCode::NoError) {
+    // Below VTK's own codes the error code is the system's errno (EFBIG, ENOSPC, ...).
+    const unsigned long code = writer->GetErrorCode();
+    const std::string why = code == vtkErrorCode::OutOfDiskSpaceError ? "out of disk space"
+                            : code < vtkErrorCode::FirstVTKErrorCode
+                                ? std::strerror(int(code)) + std::string(": disk full?")
+                                : "VTK error code " + std::to_string(code);
     std::error_code ec;
     fs::remove(tmp, ec);
-    throw std::runtime_error(tmp + ": VTK could not write it");
+    throw std::runtime_error(tmp + ": VTK could not write it (" + why + ")");
   }
   commit(tmp, path);
 }

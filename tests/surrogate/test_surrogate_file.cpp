@@ -1,14 +1,12 @@
 // JSON save/load: bit-identical predictions after a round trip; clear errors for bad files.
 #include <gtest/gtest.h>
-#include <sys/resource.h>
 #include <unistd.h>
-
-#include <csignal>
 
 #include <filesystem>
 #include <fstream>
 #include <iterator>
 
+#include "file_size_limit.hpp"
 #include "surrogate/design.hpp"
 #include "surrogate/fit.hpp"
 #include "surrogate/surrogate_file.hpp"
@@ -55,24 +53,6 @@ std::string load_error(const fs::path& path) {
   return "";
 }
 
-// Files this process writes are limited to `bytes` while it lives (SIGXFSZ ignored): a write
-// past it fails as on a full disk.
-struct FileSizeLimit {
-  explicit FileSizeLimit(rlim_t bytes) {
-    getrlimit(RLIMIT_FSIZE, &saved);
-    previous_handler = std::signal(SIGXFSZ, SIG_IGN);
-    rlimit limited = saved;
-    limited.rlim_cur = bytes;
-    setrlimit(RLIMIT_FSIZE, &limited);
-  }
-  ~FileSizeLimit() {
-    setrlimit(RLIMIT_FSIZE, &saved);
-    std::signal(SIGXFSZ, previous_handler);
-  }
-  rlimit saved{};
-  void (*previous_handler)(int) = nullptr;
-};
-
 TEST(SurrogateFile, AFullDiskIsAnErrorAndTheEarlierSurfaceStays) {
   const ResponseSurface surface = fitted_surface();
   const fs::path path = temp_file("demcal_surrogate_full.json");
@@ -82,7 +62,7 @@ TEST(SurrogateFile, AFullDiskIsAnErrorAndTheEarlierSurfaceStays) {
   std::ifstream in(path);
   const std::string before((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   try {
-    FileSizeLimit limit(1024);
+    test::FileSizeLimit limit(1024);
     save_surface(surface, path);
     ADD_FAILURE() << "a write past the limit should throw";
   } catch (const std::runtime_error& e) {

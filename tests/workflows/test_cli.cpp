@@ -193,6 +193,25 @@ TEST(Cli, AFullDiskIsAClearErrorAndKeepsTheEarlierResults) {
   EXPECT_EQ(names_in(dir), listing) << "no staged or temporary file is left behind";
 }
 
+TEST(Cli, AFullDiskDuringVtkDumpsStopsTheRunAndKeepsNoCutFile) {
+  const fs::path dir = fs::temp_directory_path() / ("demcal_cli_vtk_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  // The force chains of 100 spheres take about 18 kB, the reference state about 5 kB.
+  const Result full = run_with_file_limit(
+      "triaxial --particles 100 --max-axial-strain 0.01 --threads 1 --vtk-every-strain 0.002 "
+      "--out " + dir.string(), 8);
+  EXPECT_EQ(full.exit_code, 2) << full.output;
+  EXPECT_NE(full.output.find(".vtp"), std::string::npos) << full.output;
+  EXPECT_NE(full.output.find("disk full"), std::string::npos) << full.output;
+  // VTK's writer returns success after a short write; only its error code tells.
+  for (const auto& e : fs::directory_iterator(dir / "vtk")) {
+    const std::string text = read(e.path());
+    EXPECT_EQ(e.path().string().find(".tmp"), std::string::npos) << e.path();
+    EXPECT_NE(text.find("</VTKFile>", text.size() > 32 ? text.size() - 32 : 0), std::string::npos)
+        << e.path() << " is cut short";
+  }
+}
+
 TEST(Cli, APlotCutShortByAFullDiskIsNotKept) {
   const fs::path dir = fs::temp_directory_path() / ("demcal_cli_png_" + std::to_string(::getpid()));
   fs::remove_all(dir);

@@ -14,6 +14,7 @@
 #include <set>
 #include <string>
 
+#include "file_size_limit.hpp"
 #include "workflows/hdf5_file.hpp"
 #include "workflows/sweep.hpp"
 #include "workflows/version.hpp"
@@ -325,6 +326,38 @@ TEST(Sweep, InterruptionStopsBetweenPointsAndTheRerunCompletes) {
   const SweepSummary done = run_sweep(dir.string(), plan, run_config(), analytic, o);
   EXPECT_EQ(done.n_evaluated, 3u);
   EXPECT_EQ(done.n_ok, 5u);
+}
+
+TEST(Sweep, AFullDiskStopsTheSweepNamingTheFileAndLosesNoPoint) {
+  const fs::path dir = fresh_dir("full_disk");
+  const SweepPlan plan = plan_of(6);
+  volatile std::sig_atomic_t stop = 0;
+  SweepOptions o = quiet();
+  o.stop_requested = &stop;
+  int calls = 0;
+  run_sweep(dir.string(), plan, run_config(),
+            [&](const SweepPoint& p) {
+              if (++calls == 3) stop = 1;
+              return analytic(p);
+            },
+            o);
+  ASSERT_EQ(read_sweep_store(dir.string()).count(PointStatus::kOk), 3u);
+  {
+    test::FileSizeLimit limit(1024);  // a point file takes several kB
+    try {
+      run_sweep(dir.string(), plan, run_config(), analytic, quiet());
+      ADD_FAILURE() << "a full disk should stop the sweep";
+    } catch (const std::runtime_error& e) {
+      EXPECT_NE(std::string(e.what()).find(dir.string()), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find("disk full"), std::string::npos) << e.what();
+    }
+  }
+  EXPECT_EQ(read_sweep_store(dir.string()).count(PointStatus::kOk), 3u) << "the store as it was";
+  EXPECT_EQ(files_in(dir / "points", ".h5"), 3u) << "no point file cut short";
+  EXPECT_EQ(files_in(dir / "points", ".tmp"), 0u);
+  const SweepSummary done = run_sweep(dir.string(), plan, run_config(), analytic, quiet());
+  EXPECT_EQ(done.n_evaluated, 3u);
+  EXPECT_EQ(done.n_ok, 6u);
 }
 
 TEST(Sweep, StoreOfAnotherDesignIsRefusedNamingTheDifference) {
