@@ -36,8 +36,12 @@ void write_text_file(const std::string& path, const std::string& text) {
   {
     std::ofstream out(tmp, std::ios::binary);
     out << text;
-    out.flush();
-    if (!out) throw std::runtime_error(path + ": cannot write (disk full or not writable?)");
+    out.close();
+    if (!out) {
+      std::error_code ec;
+      std::filesystem::remove(tmp, ec);  // a full disk gets its space back; `path` is untouched
+      throw std::runtime_error(path + ": cannot write (disk full or not writable?)");
+    }
   }
   commit_file(tmp, path);
 }
