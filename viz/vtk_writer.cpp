@@ -19,7 +19,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -52,29 +51,36 @@ void commit(const std::string& tmp, const std::string& path) {
   if (ec) throw std::runtime_error(path + ": cannot write (" + ec.message() + ")");
 }
 
+// Writes `bytes` to `path` through `tmp`, checked after the close (a full disk shows there): on
+// failure `tmp` is removed and `path` is left as it was.
+void write_file_atomically(const std::string& tmp, const std::string& path, const std::string& bytes) {
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    out.write(bytes.data(), std::streamsize(bytes.size()));
+    out.close();
+    if (!out) {
+      std::error_code ec;
+      fs::remove(tmp, ec);
+      throw std::runtime_error(path + ": cannot write (disk full or not writable?)");
+    }
+  }
+  commit(tmp, path);
+}
+
 void write_polydata(vtkPolyData* poly, const std::string& path) {
-  const std::string tmp = path.substr(0, path.size() - 4) + ".tmp.vtp";
+  // VTK writes into memory and demcal writes the file: VTK's own file output reports success
+  // after a short write (a full disk), and leaks on that path.
   vtkNew<vtkXMLPolyDataWriter> writer;
-  writer->SetFileName(tmp.c_str());
+  writer->WriteToOutputStringOn();
   writer->SetInputData(poly);
   writer->SetDataModeToAppended();
   writer->EncodeAppendedDataOff();  // raw binary
   writer->SetCompressorTypeToZLib();
   writer->SetHeaderTypeToUInt64();
-  // Write() still returns 1 when the data did not all reach the disk (a full disk); the error
-  // code tells.
-  if (writer->Write() != 1 || writer->GetErrorCode() != vtkErrorCode::NoError) {
-    // Below VTK's own codes the error code is the system's errno (EFBIG, ENOSPC, ...).
-    const unsigned long code = writer->GetErrorCode();
-    const std::string why = code == vtkErrorCode::OutOfDiskSpaceError ? "out of disk space"
-                            : code < vtkErrorCode::FirstVTKErrorCode
-                                ? std::strerror(int(code)) + std::string(": disk full?")
-                                : "VTK error code " + std::to_string(code);
-    std::error_code ec;
-    fs::remove(tmp, ec);
-    throw std::runtime_error(tmp + ": VTK could not write it (" + why + ")");
-  }
-  commit(tmp, path);
+  if (writer->Write() != 1 || writer->GetErrorCode() != vtkErrorCode::NoError)
+    throw std::runtime_error(path + ": VTK could not write it (VTK error code " +
+                             std::to_string(writer->GetErrorCode()) + ")");
+  write_file_atomically(path.substr(0, path.size() - 4) + ".tmp.vtp", path, writer->GetOutputString());
 }
 
 vtkSmartPointer<vtkPolyData> read_polydata(const std::string& path) {
@@ -474,21 +480,16 @@ void VtkDumper::write_files(const dem::Simulation& sim, const std::string& suffi
 void VtkDumper::write_collections() const {
   for (const char* kind : kKinds) {
     const std::string path = (fs::path(folder_) / (std::string(kind) + ".pvd")).string();
-    const std::string tmp = path + ".tmp";
-    {
-      std::ofstream out(tmp, std::ios::trunc);
-      out << "<?xml version=\"1.0\"?>\n"
-             "<VTKFile type=\"Collection\" version=\"0.1\" byte_order=\"LittleEndian\">\n"
-             "  <Collection>\n";
-      for (const DumpEntry& e : entries_)
-        out << "    <DataSet timestep=\"" << strain_text(e.axial_strain)
-            << "\" group=\"\" part=\"0\" file=\""
-            << fs::path(step_path(kind, e.index)).filename().string() << "\"/>\n";
-      out << "  </Collection>\n</VTKFile>\n";
-      out.close();
-      if (!out) throw std::runtime_error(tmp + ": cannot write");
-    }
-    commit(tmp, path);
+    std::ostringstream out;
+    out << "<?xml version=\"1.0\"?>\n"
+           "<VTKFile type=\"Collection\" version=\"0.1\" byte_order=\"LittleEndian\">\n"
+           "  <Collection>\n";
+    for (const DumpEntry& e : entries_)
+      out << "    <DataSet timestep=\"" << strain_text(e.axial_strain)
+          << "\" group=\"\" part=\"0\" file=\""
+          << fs::path(step_path(kind, e.index)).filename().string() << "\"/>\n";
+    out << "  </Collection>\n</VTKFile>\n";
+    write_file_atomically(path + ".tmp", path, out.str());
   }
 }
 
