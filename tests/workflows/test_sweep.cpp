@@ -304,26 +304,29 @@ TEST(Sweep, ResumeAfterTheProcessAbortsMidSweep) {
   EXPECT_EQ(store.count(PointStatus::kOk), 7u);
 }
 
-TEST(Sweep, InterruptionStopsBetweenPointsAndTheRerunCompletes) {
-  const fs::path dir = fresh_dir("interrupt");
-  const SweepPlan plan = plan_of(5);
+// The sweep with a stop requested (Ctrl-C) during its `points`-th point.
+SweepSummary interrupted_during_point(const fs::path& dir, const SweepPlan& plan, int points) {
   volatile std::sig_atomic_t stop = 0;
   SweepOptions o = quiet();
   o.stop_requested = &stop;
   int calls = 0;
-  const SweepSummary s = run_sweep(
-      dir.string(), plan, run_config(),
-      [&](const SweepPoint& p) {
-        if (++calls == 2) stop = 1;  // Ctrl-C during the second point
-        return analytic(p);
-      },
-      o);
+  return run_sweep(dir.string(), plan, run_config(),
+                   [&](const SweepPoint& p) {
+                     if (++calls == points) stop = 1;
+                     return analytic(p);
+                   },
+                   o);
+}
+
+TEST(Sweep, InterruptionStopsBetweenPointsAndTheRerunCompletes) {
+  const fs::path dir = fresh_dir("interrupt");
+  const SweepPlan plan = plan_of(5);
+  const SweepSummary s = interrupted_during_point(dir, plan, 2);
   EXPECT_TRUE(s.interrupted);
   EXPECT_EQ(s.n_ok, 2u) << "the point under way is finished and kept";
   EXPECT_EQ(s.n_missing, 3u);
   EXPECT_EQ(read_sweep_store(dir.string()).count(PointStatus::kMissing), 3u);
-  stop = 0;
-  const SweepSummary done = run_sweep(dir.string(), plan, run_config(), analytic, o);
+  const SweepSummary done = run_sweep(dir.string(), plan, run_config(), analytic, quiet());
   EXPECT_EQ(done.n_evaluated, 3u);
   EXPECT_EQ(done.n_ok, 5u);
 }
@@ -331,16 +334,7 @@ TEST(Sweep, InterruptionStopsBetweenPointsAndTheRerunCompletes) {
 TEST(Sweep, AFullDiskStopsTheSweepNamingTheFileAndLosesNoPoint) {
   const fs::path dir = fresh_dir("full_disk");
   const SweepPlan plan = plan_of(6);
-  volatile std::sig_atomic_t stop = 0;
-  SweepOptions o = quiet();
-  o.stop_requested = &stop;
-  int calls = 0;
-  run_sweep(dir.string(), plan, run_config(),
-            [&](const SweepPoint& p) {
-              if (++calls == 3) stop = 1;
-              return analytic(p);
-            },
-            o);
+  interrupted_during_point(dir, plan, 3);
   ASSERT_EQ(read_sweep_store(dir.string()).count(PointStatus::kOk), 3u);
   {
     test::FileSizeLimit limit(1024);  // a point file takes several kB
