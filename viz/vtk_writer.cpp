@@ -1,5 +1,7 @@
 #include "viz/vtk_writer.hpp"
 
+#include "viz/files.hpp"
+
 #include <vtkCellArray.h>
 #include <vtkCellData.h>
 #include <vtkDoubleArray.h>
@@ -44,29 +46,6 @@ bool at_cap(double magnitude, double cap) {
   return cap > 0 && magnitude >= cap * (1 - kCapTolerance);
 }
 
-// Renames `tmp` onto `path` (atomic on POSIX within one file system).
-void commit(const std::string& tmp, const std::string& path) {
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) throw std::runtime_error(path + ": cannot write (" + ec.message() + ")");
-}
-
-// Writes `bytes` to `path` through `tmp`, checked after the close (a full disk shows there): on
-// failure `tmp` is removed and `path` is left as it was.
-void write_file_atomically(const std::string& tmp, const std::string& path, const std::string& bytes) {
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    out.write(bytes.data(), std::streamsize(bytes.size()));
-    out.close();
-    if (!out) {
-      std::error_code ec;
-      fs::remove(tmp, ec);
-      throw std::runtime_error(path + ": cannot write (disk full or not writable?)");
-    }
-  }
-  commit(tmp, path);
-}
-
 void write_polydata(vtkPolyData* poly, const std::string& path) {
   // VTK writes into memory and demcal writes the file: VTK's own file output reports success
   // after a short write (a full disk), and leaks on that path.
@@ -80,7 +59,7 @@ void write_polydata(vtkPolyData* poly, const std::string& path) {
   if (writer->Write() != 1 || writer->GetErrorCode() != vtkErrorCode::NoError)
     throw std::runtime_error(path + ": VTK could not write it (VTK error code " +
                              std::to_string(writer->GetErrorCode()) + ")");
-  write_file_atomically(path.substr(0, path.size() - 4) + ".tmp.vtp", path, writer->GetOutputString());
+  write_file_atomically(path, writer->GetOutputString());
 }
 
 vtkSmartPointer<vtkPolyData> read_polydata(const std::string& path) {
@@ -489,7 +468,7 @@ void VtkDumper::write_collections() const {
           << "\" group=\"\" part=\"0\" file=\""
           << fs::path(step_path(kind, e.index)).filename().string() << "\"/>\n";
     out << "  </Collection>\n</VTKFile>\n";
-    write_file_atomically(path + ".tmp", path, out.str());
+    write_file_atomically(path, out.str());
   }
 }
 

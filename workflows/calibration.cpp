@@ -15,6 +15,7 @@
 
 #include "surrogate/fit.hpp"
 #include "surrogate/surrogate_file.hpp"
+#include "viz/files.hpp"
 #include "workflows/calibration_report.hpp"
 #include "workflows/triaxial_output.hpp"
 #include "workflows/version.hpp"
@@ -562,7 +563,7 @@ SurrogateSet surrogates_from_json(const json& doc, const std::string& source) {
 }
 
 void save_surrogates(const SurrogateSet& set, const std::string& path) {
-  write_text_file(path, to_json(set).dump(2) + "\n");
+  viz::write_file_atomically(path, to_json(set).dump(2) + "\n");
 }
 
 SurrogateSet load_surrogates(const std::string& path) {
@@ -864,7 +865,7 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
         round.surrogate_at_estimate[s.property.name] = s.predict(round.estimate_physical);
       ensure_output_dir((dir / round_dir).string());
       save_surrogates(round.surrogates, (dir / round_dir / "surrogates.json").string());
-      write_text_file((dir / round_dir / "inversion.json").string(),
+      viz::write_file_atomically((dir / round_dir / "inversion.json").string(),
                       to_json(round.inversion).dump(2) + "\n");
 
       say("round " + std::to_string(r) + ": verification run at the estimate");
@@ -1042,7 +1043,7 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
   report.document = &doc;
   write_report((dir / "report").string(), report, hooks.plots);
   doc["wall_s"] = seconds_since(t0);
-  write_text_file((dir / "calibration.json").string(), doc.dump(2) + "\n");
+  viz::write_file_atomically((dir / "calibration.json").string(), doc.dump(2) + "\n");
 
   CalibrationOutcome out;
   out.verified = chosen.verified;

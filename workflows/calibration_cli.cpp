@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "viz/files.hpp"
 #include "workflows/calibration.hpp"
 #include "workflows/loop.hpp"
 #include "workflows/mpi_team.hpp"
@@ -298,7 +299,7 @@ void add_calibration_commands(CLI::App& app) {
           inv_args->out.empty()
               ? (fs::path(inv_args->surrogates).parent_path() / "inversion.json").string()
               : inv_args->out;
-      write_text_file(out, to_json(report).dump(2) + "\n");
+      viz::write_file_atomically(out, to_json(report).dump(2) + "\n");
       std::printf("%s-> %s\n", inversion_table(report).c_str(), out.c_str());
       return 0;
     });

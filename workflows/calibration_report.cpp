@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <sstream>
 
+#include "viz/files.hpp"
 #include "viz/plot.hpp"
 #include "workflows/triaxial_output.hpp"
 
@@ -245,7 +246,7 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
   for (const auto& name : plot.made) md << "- ![" << name << "](" << name << ")\n";
   if (!plots) md << "- plots were not requested\n";
   for (const auto& p : plot.problems) md << "- plot skipped: " << p << "\n";
-  write_text_file(dir + "/summary.md", md.str());
+  viz::write_file_atomically(dir + "/summary.md", md.str());
 }
 
 }  // namespace workflows

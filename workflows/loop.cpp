@@ -12,6 +12,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "viz/files.hpp"
 #include "viz/plot.hpp"
 #include "workflows/macro_properties.hpp"
 #include "workflows/side_by_side.hpp"
@@ -415,7 +416,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     for (const auto& f : plots.made) md << "- [" << f << "](" << f << ")\n";
   }
   for (const auto& pr : plots.problems) md << "\n(plot skipped: " << pr << ")\n";
-  write_text_file(report + "/summary.md", md.str());
+  viz::write_file_atomically(report + "/summary.md", md.str());
 }
 
 }  // namespace
@@ -801,7 +802,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
   doc["provenance"] = {{"demcal_version", demcal_version()},
                        {"seed", cal.run.sample.seed},
                        {"config", to_json(cal.run)}};
-  write_text_file((dir / "loop.json").string(), doc.dump(2) + "\n");
+  viz::write_file_atomically((dir / "loop.json").string(), doc.dump(2) + "\n");
   write_report(dir.string(), doc, before, after, max_strain, hooks.plots);
   return doc;
 }

@@ -5,6 +5,7 @@
 #include <filesystem>
 #include <stdexcept>
 
+#include "viz/files.hpp"
 #include "workflows/version.hpp"
 
 namespace workflows {
@@ -247,19 +248,13 @@ void write_provenance(H5File& f, const RunConfig& config) {
   f.set_attribute("/", "units", "SI in the state; kPa for stresses in the curve; strains as fractions");
 }
 
-void commit_file(const std::string& tmp_path, const std::string& path) {
-  std::error_code ec;
-  std::filesystem::rename(tmp_path, path, ec);
-  if (ec) throw std::runtime_error(path + ": cannot write (" + ec.message() + ")");
-}
-
 void write_hdf5_atomically(const std::string& path, const std::function<void(H5File&)>& fill) {
   const std::string tmp = path + ".tmp";
   try {
     H5File f(tmp, H5File::Mode::create);
     fill(f);
     f.close();
-    commit_file(tmp, path);
+    viz::commit_file(tmp, path);
   } catch (...) {
     std::error_code ec;
     std::filesystem::remove(tmp, ec);  // a full disk gets its space back; `path` is untouched

@@ -23,8 +23,6 @@ dem::Simulation load_sample(const std::string& path, const RunConfig& config);
 // Provenance common to every output file: version, seed, resolved configuration.
 void write_provenance(H5File& file, const RunConfig& config);
 
-// Writes via `path.tmp` and renames, so that a reader never sees a half-written file.
-void commit_file(const std::string& tmp_path, const std::string& path);
 // An HDF5 file written that way: `fill` writes into `path.tmp`, which is closed (every write
 // checked) and renamed to `path`. On any failure the temporary file is removed and `path`, if it
 // existed, is left as it was.

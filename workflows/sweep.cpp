@@ -11,6 +11,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "viz/files.hpp"
 #include "workflows/hdf5_file.hpp"
 #include "workflows/side_by_side.hpp"
 #include "workflows/state_io.hpp"
@@ -315,7 +316,7 @@ void claim_store(const fs::path& dir, const SweepPlan& plan, const SweepOptions&
                     {"version", kSweepFormatVersion},
                     {"hash", plan.hash},
                     {"identity", plan.identity}};
-  write_text_file(manifest.string(), doc.dump(1) + "\n");
+  viz::write_file_atomically(manifest.string(), doc.dump(1) + "\n");
 }
 
 struct ForeignPoint : std::runtime_error {

@@ -85,8 +85,10 @@ std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int
 
 namespace {
 
-// The cloud of `config` compacted at the preparation friction `mu_deg`; `steps` gets the count.
+// Compaction steps between renumberings of a large cloud (Simulation::sort_spatially_if_large).
 constexpr std::int64_t kSortEverySteps = 10'000;
+
+// The cloud of `config` compacted at the preparation friction `mu_deg`; `steps` gets the count.
 
 dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std::int64_t& steps) {
   dem::CloudSpec cloud;

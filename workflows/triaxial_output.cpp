@@ -7,6 +7,7 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "viz/files.hpp"
 #include "workflows/state_io.hpp"
 #include "workflows/version.hpp"
 #include "workflows/whole_number.hpp"
@@ -31,28 +32,13 @@ void ensure_output_dir(const std::string& dir) {
   std::filesystem::remove(probe, ec);
 }
 
-void write_text_file(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream out(tmp, std::ios::binary);
-    out << text;
-    out.close();
-    if (!out) {
-      std::error_code ec;
-      std::filesystem::remove(tmp, ec);  // a full disk gets its space back; `path` is untouched
-      throw std::runtime_error(path + ": cannot write (disk full or not writable?)");
-    }
-  }
-  commit_file(tmp, path);
-}
-
 void write_curve_csv(const std::string& path, const Curve& c) {
   std::ostringstream s;
   s << "axial_strain,volumetric_strain,q_kPa,sigma1_kPa,sigma3_kPa\n" << std::setprecision(10);
   for (std::size_t i = 0; i < c.size(); ++i)
     s << c.axial_strain[i] << ',' << c.volumetric_strain[i] << ',' << c.q_kPa[i] << ','
       << c.sigma1_kPa[i] << ',' << c.sigma3_kPa[i] << '\n';
-  write_text_file(path, s.str());
+  viz::write_file_atomically(path, s.str());
 }
 
 nlohmann::json to_json(const MacroProperties& m) {
@@ -97,7 +83,7 @@ void write_staged_outputs(const std::function<std::string(const std::string&)>& 
   const TriaxialResult& r = run.result;
   write_curve_csv(staged("curve.csv"), r.curve);
   const nlohmann::json macro = macro_json(r, config, run.sim->particles().size());
-  write_text_file(staged("macro.json"), macro.dump(2) + "\n");
+  viz::write_file_atomically(staged("macro.json"), macro.dump(2) + "\n");
 
   write_hdf5_atomically(staged("run.h5"), [&](H5File& f) {
     write_provenance(f, config);
@@ -127,7 +113,7 @@ void write_triaxial_outputs(const std::string& dir, const RunConfig& config, con
     for (const std::string& name : names) std::filesystem::remove(staged(name), ec);
     throw;
   }
-  for (const std::string& name : names) commit_file(staged(name), dir + "/" + name);
+  for (const std::string& name : names) viz::commit_file(staged(name), dir + "/" + name);
 }
 
 void write_checkpoint(const std::string& dir, const RunConfig& config, const dem::Simulation& sim,

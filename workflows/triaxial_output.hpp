@@ -24,7 +24,5 @@ struct Checkpoint {
   ShearProgress progress;
 };
 Checkpoint read_checkpoint(const std::string& dir);
-// Writes any text file atomically (temporary name, then rename).
-void write_text_file(const std::string& path, const std::string& text);
 
 }  // namespace workflows
