@@ -23,6 +23,9 @@ struct PairList {
   std::vector<std::int32_t> b_pairs;
 
   std::size_t size() const { return b.size(); }
+  // Sphere i's contributions are the slots [slot_begin(i), slot_begin(i + 1)): its pairs as a,
+  // then as b (SpherePassPlan keeps them).
+  std::int64_t slot_begin(std::int64_t i) const { return std::int64_t(first[i]) + b_first[i]; }
 };
 
 struct WallContactList {

@@ -266,7 +266,6 @@ SpherePassPlan plan_sphere_pass(const PairList& pairs, int threads) {
   plan.threads = threads;
   const std::int64_t n = std::int64_t(pairs.first.size()) - 1, n_pairs = std::int64_t(pairs.size());
   const std::vector<std::int32_t>& first = pairs.first;
-  auto slot_start = [&](std::int64_t i) { return std::int64_t(first[i]) + pairs.b_first[i]; };
   // reach[i]: the highest sphere a pair with a < i reaches (-1: none). Pairs of a sphere are
   // sorted by b, so its last pair reaches furthest.
   std::vector<std::int64_t> reach(n + 1, -1);
@@ -288,8 +287,8 @@ SpherePassPlan plan_sphere_pass(const PairList& pairs, int threads) {
   for (int t = 0; t < threads; ++t) {
     const std::int64_t lo = plan.begin[t], hi = plan.begin[t + 1];
     plan.shared_end[t] = std::clamp(reach[lo] + 1, lo, hi);
-    plan.shared_offset[t] = records - slot_start(lo);
-    records += slot_start(plan.shared_end[t]) - slot_start(lo);
+    plan.shared_offset[t] = records - pairs.slot_begin(lo);
+    records += pairs.slot_begin(plan.shared_end[t]) - pairs.slot_begin(lo);
   }
   for (int t = 0; t < threads; ++t) {
     // The ring holds what a block writes before the pass has read it: the contributions of the
@@ -300,7 +299,8 @@ SpherePassPlan plan_sphere_pass(const PairList& pairs, int threads) {
       const std::int64_t s1 = std::min(hi, s0 + SpherePassPlan::kBlockSpheres);
       const std::int64_t live_lo = std::max(s0, plan.shared_end[t]);
       const std::int64_t live_hi = std::min(std::max(reach[s1], s1 - 1), hi - 1);
-      if (live_hi >= live_lo) span = std::max(span, slot_start(live_hi + 1) - slot_start(live_lo));
+      if (live_hi >= live_lo)
+        span = std::max(span, pairs.slot_begin(live_hi + 1) - pairs.slot_begin(live_lo));
     }
     std::int64_t size = 1;
     while (size < span) size *= 2;
@@ -320,7 +320,7 @@ SpherePassPlan plan_sphere_pass(const PairList& pairs, int threads) {
   };
   for (int t = 0; t < threads; ++t)
     for (std::int64_t i = plan.begin[t]; i < plan.begin[t + 1]; ++i) {
-      const std::int64_t as_a = slot_start(i), as_b = as_a + (first[i + 1] - first[i]);
+      const std::int64_t as_a = pairs.slot_begin(i), as_b = as_a + (first[i + 1] - first[i]);
       for (std::int32_t q = first[i]; q < first[i + 1]; ++q)
         plan.pair_slots[q][0] = record(t, i, as_a + (q - first[i]));
       for (std::int32_t k = pairs.b_first[i]; k < pairs.b_first[i + 1]; ++k)
@@ -693,8 +693,8 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
         force += Pack(c.value.data(), std::experimental::vector_aligned);
         torque += Pack(c.value.data() + 4, std::experimental::vector_aligned);
       };
-      const std::int64_t end = std::int64_t(pl.first[i + 1]) + pl.b_first[i + 1];
-      for (std::int64_t s = std::int64_t(pl.first[i]) + pl.b_first[i]; s < end; ++s)
+      const std::int64_t end = pl.slot_begin(i + 1);
+      for (std::int64_t s = pl.slot_begin(i); s < end; ++s)
         add(from[offset + (s & mask)]);
       for (std::int32_t e = wl.first[i]; e < wl.first[i + 1]; ++e) add(from_wall[e]);
       double dissipated = force[3];

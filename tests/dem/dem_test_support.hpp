@@ -78,6 +78,14 @@ inline Simulation servo_sample(const SampleSpec& spec, const Material& material)
   return Simulation(std::move(p), box, material, settings);
 }
 
+// A loose cloud (solid fraction 0.3) of `particles` spheres, default material, walls under servo.
+inline Simulation loose_servo_sample(std::int64_t particles) {
+  SampleSpec spec;
+  spec.particles = particles;
+  spec.solid_fraction = 0.3;
+  return servo_sample(spec, Material{});
+}
+
 // Gives every sphere a random velocity (components uniform in +-v_max) and angular velocity.
 inline void randomise_velocities(Particles& p, double v_max_m_s, double w_max_rad_s,
                                  std::uint64_t seed) {

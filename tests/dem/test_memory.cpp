@@ -13,10 +13,7 @@ namespace dem {
 namespace {
 
 Simulation listed_sample(std::int64_t particles) {
-  test::SampleSpec spec;
-  spec.particles = particles;
-  spec.solid_fraction = 0.3;
-  Simulation sim = test::servo_sample(spec, Material{});
+  Simulation sim = test::loose_servo_sample(particles);
   sim.run(1);  // the first step builds the lists
   return sim;
 }

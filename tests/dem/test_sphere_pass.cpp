@@ -17,15 +17,8 @@ namespace {
 
 // A spatially ordered cloud (as every generated packing is) listed with a wide skin: many pairs.
 PairList wide_pair_list(std::int64_t particles) {
-  test::SampleSpec spec;
-  spec.particles = particles;
-  spec.solid_fraction = 0.3;
-  const Simulation sim = test::servo_sample(spec, Material{});
-  return build_pair_list(sim.particles(), 0.8 * spec.mean_radius_m, PairList{});
-}
-
-std::int64_t slot_start(const PairList& l, std::int64_t i) {
-  return std::int64_t(l.first[i]) + l.b_first[i];
+  const Simulation sim = test::loose_servo_sample(particles);
+  return build_pair_list(sim.particles(), 0.8 * test::SampleSpec{}.mean_radius_m, PairList{});
 }
 
 // Replays the pass's writes and reads in the order the plan prescribes, each plan thread in turn,
@@ -36,8 +29,8 @@ void replay(const PairList& l, const SpherePassPlan& plan) {
   std::vector<std::int64_t> owner(2 * l.size(), -1);
   for (std::int64_t i = 0; i < n; ++i) {
     for (std::int32_t q = l.first[i]; q < l.first[i + 1]; ++q)
-      owner[slot_start(l, i) + (q - l.first[i])] = 2 * std::int64_t(q);
-    const std::int64_t as_b = slot_start(l, i) + (l.first[i + 1] - l.first[i]);
+      owner[l.slot_begin(i) + (q - l.first[i])] = 2 * std::int64_t(q);
+    const std::int64_t as_b = l.slot_begin(i) + (l.first[i + 1] - l.first[i]);
     for (std::int32_t k = l.b_first[i]; k < l.b_first[i + 1]; ++k)
       owner[as_b + (k - l.b_first[i])] = 2 * std::int64_t(l.b_pairs[k]) + 1;
   }
@@ -46,7 +39,7 @@ void replay(const PairList& l, const SpherePassPlan& plan) {
   std::vector<std::int64_t> record(std::size_t(plan.records), -1);
   const std::int64_t first_ring = plan.ring_offset[0];
   auto check_sphere = [&](std::int64_t i, std::int64_t offset, std::int64_t mask) {
-    for (std::int64_t s = slot_start(l, i); s < slot_start(l, i + 1); ++s) {
+    for (std::int64_t s = l.slot_begin(i); s < l.slot_begin(i + 1); ++s) {
       const std::int64_t at = offset + (s & mask);
       ASSERT_GE(at, 0);
       ASSERT_LT(at, plan.records);

@@ -14,6 +14,7 @@
 #include <thread>
 #include <vector>
 
+#include "file_size_limit.hpp"
 #include "workflows/hdf5_file.hpp"
 
 namespace {
@@ -25,20 +26,16 @@ struct Result {
   std::string output;
 };
 
-// Runs a shell command; `output` is its stdout and, unless told otherwise, its stderr.
-Result run_command(const std::string& command, bool with_stderr = true) {
+// Runs demcal with `args`; `output` is its stdout and, unless told otherwise, its stderr.
+Result run(const std::string& args, bool with_stderr = true) {
   const fs::path log = fs::temp_directory_path() / ("demcal_cli_test_" + std::to_string(::getpid()) + ".log");
-  const std::string cmd = command + " > " + log.string() + (with_stderr ? " 2>&1" : " 2>/dev/null");
+  const std::string cmd = std::string(DEMCAL_BINARY) + " " + args + " > " + log.string() +
+                          (with_stderr ? " 2>&1" : " 2>/dev/null");
   const int status = std::system(cmd.c_str());
   std::ifstream in(log);
   std::stringstream s;
   s << in.rdbuf();
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, s.str()};
-}
-
-// Runs demcal with `args`.
-Result run(const std::string& args, bool with_stderr = true) {
-  return run_command(std::string(DEMCAL_BINARY) + " " + args, with_stderr);
 }
 
 std::string read(const fs::path& p) {
@@ -157,11 +154,11 @@ TEST(Cli, BenchSizesRefusesSizesItCannotTabulate) {
   EXPECT_NE(r.output.find("excludes"), std::string::npos) << r.output;
 }
 
-// Runs demcal with every file it writes limited to `kib` KiB (RLIMIT_FSIZE, SIGXFSZ ignored):
-// a write past the limit fails as on a full disk (EFBIG instead of ENOSPC), without root.
+// Runs demcal with every file it writes limited to `kib` KiB: a full disk (test::FileSizeLimit;
+// the child inherits the limit and the ignored SIGXFSZ).
 Result run_with_file_limit(const std::string& args, int kib) {
-  return run_command("bash -c \"trap '' XFSZ; ulimit -f " + std::to_string(kib) + "; exec " +
-                     std::string(DEMCAL_BINARY) + " " + args + "\"");
+  test::FileSizeLimit limit(rlim_t(kib) * 1024);
+  return run(args);
 }
 
 std::vector<std::string> names_in(const fs::path& dir) {
