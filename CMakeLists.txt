@@ -54,11 +54,11 @@ find_package(nlohmann_json REQUIRED)
 find_package(benchmark QUIET)
 find_package(MPI COMPONENTS CXX)  # optional: the sweep spreads over the ranks of mpirun
 
-# Version string for provenance: git describe at every build (workflows/write_version.cmake).
+# Version string for provenance: git describe at every build (workflows/io/write_version.cmake).
 set(DEMCAL_VERSION_SOURCE ${CMAKE_BINARY_DIR}/generated/demcal_version.cpp)
 set(demcal_version_command ${CMAKE_COMMAND} -DSRC=${CMAKE_SOURCE_DIR}
     -DOUT=${DEMCAL_VERSION_SOURCE} -DFALLBACK=${PROJECT_VERSION}
-    -P ${CMAKE_SOURCE_DIR}/workflows/write_version.cmake)
+    -P ${CMAKE_SOURCE_DIR}/workflows/io/write_version.cmake)
 execute_process(COMMAND ${demcal_version_command})  # so the source exists at configure time
 add_custom_target(demcal_version_stamp ALL COMMAND ${demcal_version_command}
                   BYPRODUCTS ${DEMCAL_VERSION_SOURCE} VERBATIM)

@@ -20,7 +20,7 @@ test: build
 	@cd $(BUILD) && ctest --output-on-failure -j $(JOBS) --timeout 900
 
 demo: build
-	@bash workflows/demo.sh $(BUILD)
+	@bash workflows/cli/demo.sh $(BUILD)
 
 # Five timed segments each: the median and the range (one run on a VM varies by +-20 %).
 bench: build

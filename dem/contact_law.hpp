@@ -1,6 +1,6 @@
 #pragma once
-// The local moment law of Plassiard, Belheine & Donzé (see
-// ../shared/reference/plassiard-belheine-donze-moment-law.txt):
+// The local moment law of J.-P. Plassiard, N. Belheine & F.-V. Donzé, "Calibration procedure for
+// spherical discrete elements using a local moment law" (Laboratoire 3S-R, Grenoble):
 //
 //   k_n = r K_A^n K_B^n / (K_A^n + K_B^n),  k_s = r K_A^s K_B^s / (K_A^s + K_B^s),  K^s = alpha K^n
 //   F_n = k_n u_n n            (u_n = overlap, no tension)

@@ -1,7 +1,8 @@
 include(GoogleTest)
-# One test executable per source folder; tests mirror the code's layout.
+# One test executable per top source folder, its subfolders included; tests mirror the code's
+# layout.
 function(demcal_test_suite name)
-  file(GLOB sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${name}/*.cpp)
+  file(GLOB_RECURSE sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${name}/*.cpp)
   if(NOT sources)
     return()
   endif()
@@ -26,7 +27,7 @@ endif()
 # MPI (optional): a sweep shared by 2 ranks fills one store.
 if(MPI_CXX_FOUND AND MPIEXEC_EXECUTABLE)
   add_test(NAME Mpi.SweepOverTwoRanksFillsOneStore
-           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/workflows/mpi_sweep.sh $<TARGET_FILE:demcal>
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/workflows/calibration/mpi_sweep.sh $<TARGET_FILE:demcal>
                    ${MPIEXEC_EXECUTABLE} ${MPIEXEC_NUMPROC_FLAG} 2 ${MPIEXEC_PREFLAGS})
   # Containers run as root, and a small machine may have fewer cores than ranks.
   set_tests_properties(Mpi.SweepOverTwoRanksFillsOneStore PROPERTIES TIMEOUT 300

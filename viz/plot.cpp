@@ -215,7 +215,7 @@ std::optional<std::string> find_gnuplot() {
   return std::nullopt;
 }
 
-bool write_curve_plot(const std::string& png_path, const workflows::Curve& curve,
+bool write_curve_plot(const std::string& png_path, const dem::Curve& curve,
                       const PlotMarks& marks, std::string* error) {
   const std::size_t n = curve.size();
   if (n < 2 || curve.q_kPa.size() != n)

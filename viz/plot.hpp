@@ -10,7 +10,7 @@
 #include <string>
 #include <vector>
 
-#include "workflows/curve.hpp"  // header-only: viz does not link workflows
+#include "dem/curve.hpp"
 
 namespace viz {
 
@@ -30,7 +30,7 @@ struct PlotMarks {
 
 // Two panels: q against axial strain (with the E50 line, the peak, the residual) and volumetric
 // strain against axial strain (with the dilatancy slope). Strains are plotted in %.
-bool write_curve_plot(const std::string& png_path, const workflows::Curve& curve,
+bool write_curve_plot(const std::string& png_path, const dem::Curve& curve,
                       const PlotMarks& marks, std::string* error = nullptr);
 
 enum class SeriesStyle { lines, points, linespoints };

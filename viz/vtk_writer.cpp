@@ -520,7 +520,7 @@ Observer observer(std::shared_ptr<VtkDumper> dumper, ObserverOptions options) {
   };
   auto state = std::make_shared<State>();
   constexpr double kSlack = 1e-12;  // the triaxial loop records rows up to this early
-  return [dumper, options, state](const dem::Simulation& sim, const workflows::Curve& curve,
+  return [dumper, options, state](const dem::Simulation& sim, const dem::Curve& curve,
                                   bool final) {
     if (curve.size() == 0) return;
     State& s = *state;

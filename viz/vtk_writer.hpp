@@ -22,8 +22,8 @@
 #include <utility>
 #include <vector>
 
+#include "dem/curve.hpp"
 #include "dem/simulation.hpp"
-#include "workflows/curve.hpp"  // header-only: viz does not link workflows
 
 namespace viz {
 
@@ -117,8 +117,8 @@ struct ObserverOptions {
   bool peak = true;
 };
 
-// The ShearObserver of workflows/triaxial.hpp (same signature; viz does not link workflows).
-using Observer = std::function<void(const dem::Simulation&, const workflows::Curve&, bool)>;
+// The ShearObserver of workflows/lab/triaxial.hpp (same signature; viz does not link workflows).
+using Observer = std::function<void(const dem::Simulation&, const dem::Curve&, bool)>;
 
 // Dumps the run as ObserverOptions says; the strain and q are the last row of the curve.
 Observer observer(std::shared_ptr<VtkDumper> dumper, ObserverOptions options = {});

@@ -8,9 +8,9 @@ if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
 endif()
 
 # clang < 16 cannot capture structured bindings in a lambda (C++20, P1091R3), which
-# workflows/config.cpp's to_json does. Until that line changes, the fuzz build compiles a copy
+# workflows/io/config.cpp's to_json does. Until that line changes, the fuzz build compiles a copy
 # with the bindings captured by init-capture (same meaning); once it changes, the original.
-set(config_source ${CMAKE_SOURCE_DIR}/workflows/config.cpp)
+set(config_source ${CMAKE_SOURCE_DIR}/workflows/io/config.cpp)
 set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${config_source})
 file(READ ${config_source} config_text)
 set(binding_lambda "std::visit([&](auto* target) { j[section][name] = *target; }")
@@ -22,15 +22,15 @@ if(binding_at GREATER_EQUAL 0 AND CMAKE_CXX_COMPILER_VERSION VERSION_LESS 16)
   set(config_source ${CMAKE_CURRENT_BINARY_DIR}/config_clang14.cpp)
   file(WRITE ${config_source}.new "${config_text}")
   configure_file(${config_source}.new ${config_source} COPYONLY)  # rewritten only when changed
-  message(STATUS "fuzz: compiling workflows/config.cpp with a clang-14 workaround (to_json lambda)")
+  message(STATUS "fuzz: compiling workflows/io/config.cpp with a clang-14 workaround (to_json lambda)")
 endif()
 
 file(GLOB dem_sources CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/dem/*.cpp)
 add_library(demcal_fuzz_readers STATIC ${dem_sources}
   ${config_source}
-  ${CMAKE_SOURCE_DIR}/workflows/measured_data.cpp
-  ${CMAKE_SOURCE_DIR}/workflows/hdf5_file.cpp
-  ${CMAKE_SOURCE_DIR}/workflows/state_io.cpp
+  ${CMAKE_SOURCE_DIR}/workflows/io/measured_data.cpp
+  ${CMAKE_SOURCE_DIR}/workflows/io/hdf5_file.cpp
+  ${CMAKE_SOURCE_DIR}/workflows/io/state_io.cpp
   ${DEMCAL_VERSION_SOURCE})
 add_dependencies(demcal_fuzz_readers demcal_version_stamp)
 target_compile_definitions(demcal_fuzz_readers PRIVATE DEMCAL_NO_FLATTEN)  # dem/simulation.hpp

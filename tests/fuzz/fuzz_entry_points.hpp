@@ -1,6 +1,6 @@
 #pragma once
 // The entry points shared by the libFuzzer targets (tests/fuzz/fuzz_*.cpp) and the regression
-// test (tests/workflows/test_fuzz_regressions.cpp): each feeds raw bytes to one reader, through a
+// test (tests/workflows/io/test_fuzz_regressions.cpp): each feeds raw bytes to one reader, through a
 // temporary file when the reader takes a path. A std::exception with a message is the readers'
 // documented answer to bad input; a crash, a leak, undefined behaviour or a non-std exception is
 // a bug.
@@ -15,9 +15,9 @@
 #include <string_view>
 #include <vector>
 
-#include "workflows/config.hpp"
-#include "workflows/measured_data.hpp"
-#include "workflows/state_io.hpp"
+#include "workflows/io/config.hpp"
+#include "workflows/io/measured_data.hpp"
+#include "workflows/io/state_io.hpp"
 
 namespace demcal_fuzz {
 
@@ -80,12 +80,12 @@ inline void config_input(std::string_view data) {
 }
 
 // A parsed curve against itself and a straight line: exercises the resampling on odd values.
-inline void compare_read_curve(const workflows::Curve& curve) {
+inline void compare_read_curve(const dem::Curve& curve) {
   try {
     workflows::compare_curves(curve, curve);
   } catch (const std::invalid_argument&) {
   }
-  const workflows::Curve line{{0.0, 0.5}, {0.0, 0.1}, {0.0, 100.0}, {}, {}};
+  const dem::Curve line{{0.0, 0.5}, {0.0, 0.1}, {0.0, 100.0}, {}, {}};
   workflows::compare_curves(line, curve);
 }
 

@@ -17,7 +17,7 @@ namespace fs = std::filesystem;
 // Feeds the observer the rows of a curve one by one, as the triaxial loop does.
 void replay(const Observer& obs, const dem::Simulation& sim, const std::vector<double>& eps,
             const std::vector<double>& q, std::size_t first_row = 0) {
-  workflows::Curve c;
+  dem::Curve c;
   for (std::size_t k = 0; k < eps.size(); ++k) {
     c.axial_strain.push_back(eps[k]);
     c.q_kPa.push_back(q[k]);

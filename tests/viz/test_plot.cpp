@@ -23,8 +23,8 @@ bool is_png(const std::string& path) {
 }
 
 // Dense-sand-like curve: q hardens to a peak near 3 % and softens; eps_v contracts then dilates.
-workflows::Curve sand_curve() {
-  workflows::Curve c;
+dem::Curve sand_curve() {
+  dem::Curve c;
   for (int k = 0; k <= 150; ++k) {
     const double e = 0.001 * k;
     c.axial_strain.push_back(e);
@@ -77,7 +77,7 @@ TEST(Plot, CurvePlotIsAPngWithItsScriptAndData) {
 TEST(Plot, CurvePlotWithoutMarksOrVolumetricStrain) {
   if (!find_gnuplot()) GTEST_SKIP() << "gnuplot not installed";
   test::ScratchDir dir("plot_bare");
-  workflows::Curve c = sand_curve();
+  dem::Curve c = sand_curve();
   c.volumetric_strain.clear();
   std::string error;
   ASSERT_TRUE(write_curve_plot(dir.str("bare.png"), c, PlotMarks{}, &error)) << error;
@@ -134,7 +134,7 @@ TEST(Plot, BadInputIsReported) {
   EXPECT_NE(error.find("series \"s\" has 2 x and 1 y values"), std::string::npos) << error;
   EXPECT_FALSE(write_xy_plot(dir.str("b.png"), {"t", "x", "y", {}}, &error));
   EXPECT_NE(error.find("no series"), std::string::npos) << error;
-  workflows::Curve one_row;
+  dem::Curve one_row;
   one_row.axial_strain = {0};
   one_row.q_kPa = {0};
   EXPECT_FALSE(write_curve_plot(dir.str("c.png"), one_row, {}, &error));

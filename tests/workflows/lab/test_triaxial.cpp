@@ -1,0 +1,212 @@
+// The numerical triaxial test at small N: known macro responses, quasi-static rate, stress
+// measures, servo, thread-count identity and the prepared-sample round trip.
+#include <gtest/gtest.h>
+#include <unistd.h>
+#include <omp.h>
+
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <string>
+
+#include "workflows/io/state_io.hpp"
+#include "workflows/lab/triaxial.hpp"
+
+namespace {
+
+using workflows::RunConfig;
+
+// One dense frictionless sample shared by the tests (re-equilibrated at each test's parameters).
+class Triaxial : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = std::filesystem::temp_directory_path() / ("demcal_test_triaxial_" + std::to_string(::getpid()));
+    std::filesystem::create_directories(dir_);
+    RunConfig c = base();
+    c.material.beta_r = 0;
+    c.material.eta_r = 0;
+    workflows::PreparationReport report;
+    dem::Simulation sim = workflows::prepare_sample(c, report, /*quiet=*/true);
+    workflows::save_sample(sample_path(), sim, c);
+  }
+  static std::string sample_path() { return (dir_ / "sample.h5").string(); }
+
+  static RunConfig base() {
+    RunConfig c = workflows::parse_config("", "test", {});
+    c.sample.particles = 400;
+    c.sample.seed = 7;
+    c.triaxial.max_axial_strain = 0.06;
+    c.triaxial.record_every_strain = 2e-4;
+    return c;
+  }
+  static RunConfig on_sample(double mu_deg, double beta_r, double eta_r) {
+    RunConfig c = base();
+    c.sample.load_from = sample_path();
+    c.material.mu_deg = mu_deg;
+    c.material.beta_r = beta_r;
+    c.material.eta_r = eta_r;
+    return c;
+  }
+  static workflows::TriaxialResult run(const RunConfig& c) {
+    return workflows::run_triaxial(c, {}, /*quiet=*/true).result;
+  }
+  static std::filesystem::path dir_;
+};
+std::filesystem::path Triaxial::dir_;
+
+TEST_F(Triaxial, FrictionlessSpheresHaveTheLowKnownFrictionAngle) {
+  const auto r = run(on_sample(0, 0, 0));
+  // Frictionless sphere packings keep a small macroscopic friction and no dilatancy: sin(phi)
+  // ~ 0.1 in large periodic samples (Peyneau & Roux 2008). With six rigid walls it is higher:
+  // 0.17 (9.6 deg) at 2000 spheres, 0.15-0.17 at 400. The large-strain value (q_residual over
+  // the last quarter) is checked: the peak of such a flat, noisy curve is a single fluctuation
+  // (9.5-13 deg at 400 spheres, depending on the start of loading). mu = 10 deg gives ~20 deg.
+  const double sin_phi = r.macro.q_residual_kPa / (r.macro.q_residual_kPa + 2 * 100.0);
+  EXPECT_GT(sin_phi, 0.06) << "q_residual " << r.macro.q_residual_kPa << " kPa";
+  EXPECT_LT(sin_phi, 0.2) << "q_residual " << r.macro.q_residual_kPa << " kPa";
+}
+
+TEST_F(Triaxial, FrictionAngleGrowsWithMuAndWithRollingStiffness) {
+  const double phi_mu10 = run(on_sample(10, 0, 0)).macro.phi_peak_deg;
+  const double phi_mu30 = run(on_sample(30, 0, 0)).macro.phi_peak_deg;
+  const double phi_mu30_roll = run(on_sample(30, 0.5, 1.0)).macro.phi_peak_deg;
+  EXPECT_LT(phi_mu10 + 2, phi_mu30) << "phi(mu=10) " << phi_mu10 << " vs phi(mu=30) " << phi_mu30;
+  EXPECT_LT(phi_mu30 + 1, phi_mu30_roll)
+      << "phi(beta_r=0) " << phi_mu30 << " vs phi(beta_r=0.5) " << phi_mu30_roll;
+}
+
+TEST_F(Triaxial, QuasiStaticHalvingTheRateBarelyChangesThePeak) {
+  RunConfig fast = on_sample(30, 0.12, 1.0);
+  fast.triaxial.max_axial_strain = 0.04;
+  RunConfig slow = fast;
+  slow.triaxial.inertial_number = 0.5 * fast.triaxial.inertial_number;
+  const double q_fast = run(fast).macro.q_peak_kPa, q_slow = run(slow).macro.q_peak_kPa;
+  EXPECT_NEAR(q_fast / q_slow, 1.0, 0.05) << "q_peak " << q_fast << " (I) vs " << q_slow << " (I/2)";
+}
+
+TEST_F(Triaxial, ServoHoldsSigma3AndWallStressMatchesLoveWeber) {
+  RunConfig c = on_sample(30, 0.12, 1.0);
+  c.triaxial.max_axial_strain = 0.03;
+  auto tr = workflows::run_triaxial(c, {}, true);
+  const auto& curve = tr.result.curve;
+  double mean_dev = 0;
+  for (double s3 : curve.sigma3_kPa) mean_dev += std::abs(s3 / 100.0 - 1);
+  mean_dev /= double(curve.size());
+  // 400 spheres: each lateral wall touches ~50, so single rows fluctuate. (10 000 spheres with
+  // the default loading ramp: 0.9 % at most; see README, triaxial.loading_ramp_strain.) Here:
+  // mean within 1 %, every row within 3 %.
+  EXPECT_LT(mean_dev, 0.01) << "mean |sigma3/100 kPa - 1| = " << mean_dev;
+  EXPECT_LT(tr.result.max_sigma3_deviation, 0.03) << tr.result.max_sigma3_deviation;
+
+  const dem::Simulation& sim = *tr.sim;
+  const Eigen::Matrix3d s = dem::love_weber_stress_Pa(sim);
+  for (int axis = 0; axis < 3; ++axis) {
+    const double wall = sim.walls().stress_Pa(axis);
+    EXPECT_NEAR(s(axis, axis) / wall, 1.0, 0.03)
+        << "axis " << axis << ": Love-Weber " << s(axis, axis) << " Pa vs walls " << wall << " Pa";
+  }
+}
+
+TEST_F(Triaxial, OneAndTwoThreadsGiveTheSameCurve) {
+  RunConfig c = on_sample(30, 0.12, 1.0);
+  c.triaxial.max_axial_strain = 0.01;
+  c.threads = 1;
+  const auto one = run(c);
+  c.threads = 2;
+  const auto two = run(c);
+  omp_set_num_threads(2);
+  ASSERT_EQ(one.curve.size(), two.curve.size());
+  for (std::size_t i = 0; i < one.curve.size(); ++i) {
+    ASSERT_EQ(one.curve.q_kPa[i], two.curve.q_kPa[i]) << "row " << i;
+    ASSERT_EQ(one.curve.volumetric_strain[i], two.curve.volumetric_strain[i]) << "row " << i;
+  }
+}
+
+TEST_F(Triaxial, PreparedSampleRoundTripKeepsStateAndSprings) {
+  RunConfig c = on_sample(30, 0.12, 1.0);
+  dem::Simulation a = workflows::load_sample(sample_path(), c);
+  a.run(300);  // build springs
+  const std::string path = (dir_ / "roundtrip.h5").string();
+  workflows::save_sample(path, a, c);
+  dem::Simulation b = workflows::load_sample(path, c);
+  ASSERT_EQ(a.particles().size(), b.particles().size());
+  for (std::size_t i = 0; i < a.particles().size(); ++i)
+    ASSERT_EQ(a.particles().position[i], b.particles().position[i]) << "particle " << i;
+  // Continuing both for the same steps gives the same state: the springs were restored.
+  a.run(200);
+  b.run(200);
+  for (std::size_t i = 0; i < a.particles().size(); ++i)
+    ASSERT_NEAR((a.particles().position[i] - b.particles().position[i]).norm(), 0.0, 1e-15)
+        << "particle " << i;
+}
+
+// A made-up porosity(friction), increasing and curved like the DEM's (steep near 0).
+double curved_porosity(double mu_deg) { return 0.418 + 0.09 * std::sqrt(mu_deg / 40); }
+
+TEST(PreparationFriction, SearchReachesATargetInsideTheRangeInFewTries) {
+  for (const double target : {0.425, 0.44, 0.48, 0.505}) {
+    const auto found = workflows::find_preparation_friction(target, 1e-3, 40, curved_porosity);
+    EXPECT_TRUE(found.reached) << target;
+    EXPECT_NEAR(found.porosity, target, 1e-3);
+    EXPECT_NEAR(curved_porosity(found.mu_deg), found.porosity, 1e-15);
+    EXPECT_LE(found.evaluations, 8) << target;
+    EXPECT_NEAR(found.densest_porosity, 0.418, 1e-15);
+    EXPECT_NEAR(found.loosest_porosity, 0.508, 1e-15);
+  }
+}
+
+TEST(PreparationFriction, TargetsOutsideTheRangeStopAtOnceWithTheNearestEnd) {
+  const auto dense = workflows::find_preparation_friction(0.40, 1e-3, 40, curved_porosity);
+  EXPECT_FALSE(dense.reached);
+  EXPECT_EQ(dense.evaluations, 1);  // frictionless is as dense as it gets
+  EXPECT_EQ(dense.mu_deg, 0);
+  const auto loose = workflows::find_preparation_friction(0.55, 1e-3, 40, curved_porosity);
+  EXPECT_FALSE(loose.reached);
+  EXPECT_EQ(loose.evaluations, 2);
+  EXPECT_EQ(loose.mu_deg, 40);
+  // Within the tolerance of an end counts as reached at that end.
+  EXPECT_TRUE(workflows::find_preparation_friction(0.4175, 1e-3, 40, curved_porosity).reached);
+}
+
+TEST(PreparationFriction, SampleIsPreparedAtTheTargetPorosityOrTheErrorNamesTheRange) {
+  RunConfig c = workflows::parse_config("", "test", {"sample.particles=200", "sample.seed=5",
+                                                     "engine.threads=1"});
+  workflows::PreparationReport densest;
+  workflows::prepare_sample(c, densest, /*quiet=*/true);
+  // A target a third of the way to a loose packing: the search lands within the tolerance,
+  // with a friction above zero, and the cloud is the same (same number of spheres).
+  c.sample.target_porosity = densest.porosity + 0.02;
+  c.sample.porosity_tolerance = 0.003;
+  workflows::PreparationReport report;
+  const dem::Simulation sim = workflows::prepare_sample(c, report, /*quiet=*/true);
+  EXPECT_NEAR(dem::porosity(sim), c.sample.target_porosity, 0.003);
+  EXPECT_NEAR(report.porosity, dem::porosity(sim), 1e-15);
+  EXPECT_GT(report.preparation_mu_deg, 0);
+  EXPECT_GE(report.compactions, 3);
+  EXPECT_EQ(sim.particles().size(), 200u);
+
+  c.sample.target_porosity = densest.porosity - 0.03;
+  try {
+    workflows::prepare_sample(c, report, /*quiet=*/true);
+    FAIL() << "a porosity denser than frictionless must be refused";
+  } catch (const workflows::ConfigError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("[sample] target_porosity"), std::string::npos) << what;
+    EXPECT_NE(what.find("at preparation friction 0 deg"), std::string::npos) << what;
+  }
+}
+
+TEST_F(Triaxial, CorruptOrForeignSampleFileIsAClearError) {
+  const std::string bad = (dir_ / "not_hdf5.h5").string();
+  std::FILE* f = std::fopen(bad.c_str(), "w");
+  std::fputs("this is not HDF5", f);
+  std::fclose(f);
+  try {
+    workflows::load_sample(bad, base());
+    FAIL() << "expected an error";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find(bad), std::string::npos) << e.what();
+  }
+}
+
+}  // namespace

@@ -1,0 +1,1186 @@
+#include "workflows/calibration/calibration.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <limits>
+#include <map>
+#include <set>
+#include <sstream>
+#include <stdexcept>
+#include <toml.hpp>
+
+#include "surrogate/fit.hpp"
+#include "surrogate/surrogate_file.hpp"
+#include "viz/files.hpp"
+#include "workflows/calibration/calibration_report.hpp"
+#include "workflows/io/version.hpp"
+#include "workflows/io/whole_number.hpp"
+#include "workflows/lab/triaxial_output.hpp"
+
+namespace workflows {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+using Table = toml::basic_value<toml::discard_comments, std::map, std::vector>;
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+constexpr const char* kSurrogatesFormat = "demcal.surrogates";
+constexpr int kSurrogatesVersion = 1;
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+std::string format_number(double x) {
+  std::ostringstream s;
+  s << x;
+  return s.str();
+}
+
+std::string join(const std::vector<std::string>& parts, const std::string& separator) {
+  std::string out;
+  for (const auto& p : parts) out += (out.empty() ? "" : separator) + p;
+  return out;
+}
+
+json number_or_null(double x) { return std::isfinite(x) ? json(x) : json(nullptr); }
+
+// ---- TOML helpers --------------------------------------------------------------------------
+
+Table parse_toml(const std::string& text, const std::string& name) {
+  std::istringstream in(text);
+  try {
+    return toml::parse<toml::discard_comments, std::map, std::vector>(in, name);
+  } catch (const std::exception& e) {
+    throw ConfigError(name + ": malformed TOML: " + e.what());
+  }
+}
+
+std::string read_file(const std::string& path, const std::string& what) {
+  std::ifstream in(path);
+  if (!in) throw ConfigError(path + ": cannot read the " + what);
+  std::stringstream text;
+  text << in.rdbuf();
+  return text.str();
+}
+
+// Rejects keys of `table` outside `known`, naming the first one and the known ones.
+void reject_unknown(const Table& table, const std::string& where,
+                    const std::vector<std::string>& known) {
+  for (const auto& [key, value] : table.as_table())
+    if (std::find(known.begin(), known.end(), key) == known.end())
+      throw ConfigError(where + ": unknown key '" + key + "' (known: " + join(known, ", ") + ")");
+}
+
+const Table& as_table(const Table& value, const std::string& where) {
+  if (!value.is_table()) throw ConfigError(where + " must be a table");
+  return value;
+}
+
+double as_number(const Table& value, const std::string& where) {
+  if (value.is_integer()) return static_cast<double>(value.as_integer());
+  if (value.is_floating() && std::isfinite(value.as_floating())) return value.as_floating();
+  throw ConfigError(where + " must be a finite number");
+}
+
+std::int64_t as_integer(const Table& value, const std::string& where, std::int64_t low,
+                        std::int64_t high) {
+  auto out_of_range = [&](const std::string& text) {
+    return ConfigError(where + " = " + text + " is outside the allowed range [" +
+                       std::to_string(low) + ", " + std::to_string(high) + "]");
+  };
+  if (value.is_integer()) {
+    const std::int64_t n = value.as_integer();
+    if (n < low || n > high) throw out_of_range(std::to_string(n));
+    return n;
+  }
+  const double x = value.is_floating() ? value.as_floating() : kNaN;
+  if (x != std::floor(x)) throw ConfigError(where + " must be a whole number");  // also NaN
+  if (const auto n = whole_number_in(x, low, high)) return *n;
+  throw out_of_range(format_number(x));
+}
+
+std::string as_string(const Table& value, const std::string& where) {
+  if (!value.is_string()) throw ConfigError(where + " must be a string");
+  return value.as_string().str;
+}
+
+const Table* find(const Table& table, const std::string& key) {
+  const auto& t = table.as_table();
+  auto it = t.find(key);
+  return it == t.end() ? nullptr : &it->second;
+}
+
+std::string resolve(const std::string& base_dir, const std::string& path) {
+  if (path.empty() || fs::path(path).is_absolute() || base_dir.empty()) return path;
+  return (fs::path(base_dir) / path).lexically_normal().string();
+}
+
+std::vector<surrogate::Target> targets_from_table(const Table& table, const std::string& where) {
+  std::vector<surrogate::Target> targets;
+  for (const auto& [property, spec] : as_table(table, where).as_table()) {
+    const std::string here = where.substr(0, where.size() - 1) + "." + property + "]";
+    as_table(spec, here);
+    reject_unknown(spec, here, {"value", "standard_deviation"});
+    const Table* value = find(spec, "value");
+    const Table* sd = find(spec, "standard_deviation");
+    if (!value || !sd) throw ConfigError(here + ": needs both value and standard_deviation");
+    surrogate::Target t;
+    t.property = property;
+    t.value = as_number(*value, here + " value");
+    t.standard_deviation = as_number(*sd, here + " standard_deviation");
+    if (!(t.standard_deviation > 0))
+      throw ConfigError(here + " standard_deviation = " + format_number(t.standard_deviation) +
+                        " must be > 0");
+    targets.push_back(t);
+  }
+  if (targets.empty()) throw ConfigError(where + ": no targets");
+  return targets;
+}
+
+// The range the run config allows for a material key, checked by the run config's own parser.
+void check_material_value(const std::string& name, double value, const std::string& where) {
+  std::ostringstream o;
+  o.precision(17);
+  o << "material." << name << "=" << value;
+  try {
+    parse_config("", "range check", {o.str()});
+  } catch (const ConfigError& e) {
+    std::string why = e.what();
+    const auto at = why.find(" is outside");
+    throw ConfigError(where + " = " + format_number(value) +
+                      (at == std::string::npos ? ": " + why : why.substr(at)));
+  }
+}
+
+bool is_log_property(const std::string& name) {
+  return name == "E_MPa" || name == "E0_MPa" || name == "q_peak_kPa" || name == "q_residual_kPa";
+}
+
+}  // namespace
+
+// ---- targets -------------------------------------------------------------------------------
+
+TargetSet parse_targets(const std::string& toml_text, const std::string& name) {
+  const Table root = parse_toml(toml_text, name);
+  reject_unknown(root, name, {"confinement_kPa", "targets", "reported"});
+  TargetSet set;
+  set.source = name;
+  if (const Table* c = find(root, "confinement_kPa")) {
+    set.confinement_kPa = as_number(*c, name + ": confinement_kPa");
+    if (!(*set.confinement_kPa > 0)) throw ConfigError(name + ": confinement_kPa must be > 0");
+  }
+  const Table* targets = find(root, "targets");
+  if (!targets) throw ConfigError(name + ": no [targets] table");
+  set.targets = targets_from_table(*targets, name + ": [targets]");
+  return set;
+}
+
+TargetSet load_targets(const std::string& path) {
+  return parse_targets(read_file(path, "targets file"), path);
+}
+
+// ---- the calibrate config ------------------------------------------------------------------
+
+namespace {
+
+// The run config the calibration varies: `run = "..."` plus `set = [...]`, then the caller's own
+// overrides (which win).
+RunConfig parse_base_run(const Table& root, const std::string& name, const std::string& base_dir,
+                         const std::vector<std::string>& run_overrides) {
+  std::string run_path;
+  if (const Table* r = find(root, "run")) run_path = resolve(base_dir, as_string(*r, name + ": run"));
+  std::vector<std::string> overrides;
+  if (const Table* s = find(root, "set")) {
+    if (!s->is_array()) throw ConfigError(name + ": set must be an array of \"section.key=value\"");
+    for (const Table& o : s->as_array()) overrides.push_back(as_string(o, name + ": set entry"));
+  }
+  overrides.insert(overrides.end(), run_overrides.begin(), run_overrides.end());
+  RunConfig run = load_config(run_path, overrides);
+  if (!run.sample.load_from.empty())
+    throw ConfigError(name + ": the run config's [sample] load_from is set; a calibration "
+                             "prepares and shares its own sample");
+  return run;
+}
+
+DesignSpec parse_design(const Table& d, const std::string& name) {
+  const std::string where = name + ": [design]";
+  as_table(d, where);
+  reject_unknown(d, where, {"kind", "points", "seed", "levels"});
+  DesignSpec design;
+  if (const Table* v = find(d, "kind")) {
+    try {
+      design.kind = parse_design_kind(as_string(*v, where + " kind"));
+    } catch (const std::invalid_argument& e) {
+      throw ConfigError(where + " kind: " + e.what());
+    }
+  }
+  if (const Table* v = find(d, "points"))
+    design.points = static_cast<std::size_t>(
+        as_integer(*v, where + " points", 1, static_cast<std::int64_t>(kMaxSweepPoints)));
+  if (const Table* v = find(d, "seed"))
+    design.seed = static_cast<std::uint64_t>(
+        as_integer(*v, where + " seed", 0, std::numeric_limits<std::int64_t>::max()));
+  if (const Table* v = find(d, "levels"))
+    design.levels = static_cast<int>(as_integer(*v, where + " levels", 2, 1000));
+  return design;
+}
+
+double material_value(const dem::Material& material, const std::string& p) {
+  return p == "kn_Pa"    ? material.kn_Pa
+         : p == "alpha"  ? material.alpha
+         : p == "mu_deg" ? material.mu_deg
+         : p == "beta_r" ? material.beta_r
+                         : material.eta_r;
+}
+
+// One [parameters.NAME] table (or its absence: fixed at the run config's value `base`).
+surrogate::Dimension parse_dimension(const std::string& p, const Table* spec, double base,
+                                     const std::string& where) {
+  surrogate::Dimension dim;
+  dim.name = p;
+  std::optional<double> low, high, fixed;
+  if (spec) {
+    as_table(*spec, where);
+    reject_unknown(*spec, where, {"low", "high", "scale", "fixed"});
+    if (const Table* v = find(*spec, "low")) low = as_number(*v, where + " low");
+    if (const Table* v = find(*spec, "high")) high = as_number(*v, where + " high");
+    if (const Table* v = find(*spec, "fixed")) fixed = as_number(*v, where + " fixed");
+    if (const Table* v = find(*spec, "scale")) {
+      try {
+        dim.scale = surrogate::parse_scale(as_string(*v, where + " scale"));
+      } catch (const std::invalid_argument& e) {
+        throw ConfigError(where + " scale: " + e.what());
+      }
+    }
+  } else {
+    fixed = base;
+  }
+  if (low.has_value() != high.has_value())
+    throw ConfigError(where + ": give both low and high (or only fixed)");
+  if (!low && !fixed) throw ConfigError(where + ": needs low and high, or fixed");
+  if (fixed) check_material_value(p, *fixed, where + " fixed");
+  if (low) {
+    check_material_value(p, *low, where + " low");
+    check_material_value(p, *high, where + " high");
+    if (!(*low < *high))
+      throw ConfigError(where + ": low = " + format_number(*low) + " must be below high = " +
+                        format_number(*high));
+    if (dim.scale == surrogate::Scale::kLog && !(*low > 0))
+      throw ConfigError(where + ": a log scale needs low > 0 (got " + format_number(*low) + ")");
+    if (fixed && !(*fixed >= *low && *fixed <= *high))
+      throw ConfigError(where + ": fixed = " + format_number(*fixed) + " lies outside [" +
+                        format_number(*low) + ", " + format_number(*high) + "]");
+    dim.low = *low;
+    dim.high = *high;
+  } else {
+    // Bounds of a fixed dimension only label the surrogate files.
+    dim.low = *fixed > 0 ? 0.5 * *fixed : *fixed - 1;
+    dim.high = *fixed > 0 ? 2 * *fixed : *fixed + 1;
+    if (dim.scale == surrogate::Scale::kLog && !(*fixed > 0))
+      throw ConfigError(where + ": a log scale needs fixed > 0");
+  }
+  dim.fixed_value = fixed;
+  return dim;
+}
+
+// The space, always in kLocalParameters order.
+surrogate::ParameterSpace parse_space(const Table& root, const std::string& name,
+                                      const dem::Material& material) {
+  const Table* params = find(root, "parameters");
+  if (params) {
+    as_table(*params, name + ": [parameters]");
+    reject_unknown(*params, name + ": [parameters]", kLocalParameters);
+  }
+  surrogate::ParameterSpace space;
+  for (const std::string& p : kLocalParameters)
+    space.dimensions.push_back(parse_dimension(p, params ? find(*params, p) : nullptr,
+                                               material_value(material, p),
+                                               name + ": [parameters." + p + "]"));
+  if (auto problem = space.validate()) throw ConfigError(name + ": " + *problem);
+  if (space.free_count() == 0)
+    throw ConfigError(name + ": [parameters]: every parameter is fixed; nothing to calibrate");
+  return space;
+}
+
+FitSettings parse_fit(const Table& f, const std::string& name) {
+  const std::string where = name + ": [fit]";
+  as_table(f, where);
+  reject_unknown(f, where, {"degree", "loss", "properties"});
+  FitSettings fit;
+  if (const Table* v = find(f, "degree"))
+    fit.degree = static_cast<int>(as_integer(*v, where + " degree", 1, 2));
+  if (const Table* v = find(f, "loss")) {
+    try {
+      fit.loss = surrogate::parse_robust_loss(as_string(*v, where + " loss"));
+    } catch (const std::invalid_argument& e) {
+      throw ConfigError(where + " loss: " + e.what());
+    }
+  }
+  if (const Table* v = find(f, "properties")) {
+    if (!v->is_array() || v->as_array().empty())
+      throw ConfigError(where + " properties must be a non-empty array of names");
+    fit.properties.clear();
+    for (const Table& p : v->as_array()) {
+      const std::string prop = as_string(p, where + " properties entry");
+      if (std::find(kPointProperties.begin(), kPointProperties.end(), prop) ==
+          kPointProperties.end())
+        throw ConfigError(where + " properties: unknown property '" + prop +
+                          "' (known: " + join(kPointProperties, ", ") + ")");
+      fit.properties.push_back(prop);
+    }
+  }
+  return fit;
+}
+
+// [targets]: a file or inline tables, measured at the run's confinement if it says where.
+TargetSet parse_target_section(const Table& t, const std::string& name,
+                               const std::string& base_dir, double confinement_kPa) {
+  const std::string where = name + ": [targets]";
+  as_table(t, where);
+  TargetSet targets;
+  if (const Table* file = find(t, "file")) {
+    if (t.as_table().size() != 1)
+      throw ConfigError(where + ": give either file = \"...\" or inline [targets.PROPERTY] "
+                                "tables, not both");
+    targets = load_targets(resolve(base_dir, as_string(*file, where + " file")));
+  } else {
+    targets.source = name;
+    targets.targets = targets_from_table(t, where);
+  }
+  if (targets.confinement_kPa &&
+      std::abs(*targets.confinement_kPa - confinement_kPa) > 1e-9 * confinement_kPa)
+    throw ConfigError(targets.source + ": targets measured at " +
+                      format_number(*targets.confinement_kPa) +
+                      " kPa, but the calibration runs at [triaxial] confinement_kPa = " +
+                      format_number(confinement_kPa) + " kPa");
+  return targets;
+}
+
+std::size_t parse_inversion_starts(const Table& i, const std::string& name, std::size_t starts) {
+  const std::string where = name + ": [inversion]";
+  as_table(i, where);
+  reject_unknown(i, where, {"starts"});
+  if (const Table* v = find(i, "starts"))
+    starts = static_cast<std::size_t>(as_integer(*v, where + " starts", 1, 4096));
+  return starts;
+}
+
+VerificationSettings parse_verification(const Table& v, const std::string& name) {
+  const std::string where = name + ": [verification]";
+  as_table(v, where);
+  reject_unknown(v, where, {"tolerance_sd", "max_rounds", "refine_points", "shrink"});
+  VerificationSettings s;
+  if (const Table* x = find(v, "tolerance_sd")) {
+    s.tolerance_sd = as_number(*x, where + " tolerance_sd");
+    if (!(s.tolerance_sd > 0)) throw ConfigError(where + " tolerance_sd must be > 0");
+  }
+  if (const Table* x = find(v, "max_rounds"))
+    s.max_rounds = static_cast<int>(as_integer(*x, where + " max_rounds", 0, 20));
+  if (const Table* x = find(v, "refine_points"))
+    s.refine_points = static_cast<std::size_t>(as_integer(*x, where + " refine_points", 0, 1000));
+  if (const Table* x = find(v, "shrink")) {
+    s.shrink = as_number(*x, where + " shrink");
+    if (!(s.shrink > 0 && s.shrink <= 0.5))
+      throw ConfigError(where + " shrink = " + format_number(s.shrink) +
+                        " is outside the allowed range (0, 0.5]");
+  }
+  return s;
+}
+
+std::vector<double> parse_predict_confinements(const Table& p, const std::string& name) {
+  const std::string where = name + ": [predict]";
+  as_table(p, where);
+  reject_unknown(p, where, {"confinements_kPa"});
+  std::vector<double> confinements_kPa;
+  if (const Table* v = find(p, "confinements_kPa")) {
+    if (!v->is_array()) throw ConfigError(where + " confinements_kPa must be an array");
+    for (const Table& x : v->as_array()) {
+      const double kPa = as_number(x, where + " confinements_kPa entry");
+      if (!(kPa > 0 && kPa <= 1e6))
+        throw ConfigError(where + " confinements_kPa: " + format_number(kPa) +
+                          " is outside the allowed range (0, 1e6]");
+      confinements_kPa.push_back(kPa);
+    }
+  }
+  return confinements_kPa;
+}
+
+}  // namespace
+
+CalibrationConfig parse_calibration_config(const std::string& toml_text, const std::string& name,
+                                           const std::string& base_dir,
+                                           const std::vector<std::string>& run_overrides) {
+  const Table root = parse_toml(toml_text, name);
+  if (find(root, "material") || find(root, "sample") || find(root, "triaxial"))
+    throw ConfigError(name + ": this looks like a run config ([material], [sample], ...); a "
+                             "calibrate config names it with run = \"...\" and has [design], "
+                             "[parameters.NAME], [targets], ... (see data/labenne/calibrate.toml)");
+  reject_unknown(root, name, {"run", "set", "design", "parameters", "fit", "targets", "inversion",
+                              "verification", "predict"});
+  CalibrationConfig c;
+  c.source = name;
+  c.run = parse_base_run(root, name, base_dir, run_overrides);
+  if (const Table* d = find(root, "design")) c.design = parse_design(*d, name);
+  c.space = parse_space(root, name, c.run.material);
+  if (const Table* f = find(root, "fit")) c.fit = parse_fit(*f, name);
+  if (const Table* t = find(root, "targets"))
+    c.targets = parse_target_section(*t, name, base_dir, c.run.triaxial.confinement_kPa);
+  if (const Table* i = find(root, "inversion"))
+    c.inversion_starts = parse_inversion_starts(*i, name, c.inversion_starts);
+  if (const Table* v = find(root, "verification")) c.verification = parse_verification(*v, name);
+  if (const Table* p = find(root, "predict"))
+    c.predict_confinements_kPa = parse_predict_confinements(*p, name);
+  return c;
+}
+
+CalibrationConfig load_calibration_config(const std::string& path,
+                                          const std::vector<std::string>& run_overrides) {
+  return parse_calibration_config(read_file(path, "calibrate config"), path,
+                                  fs::path(path).parent_path().string(), run_overrides);
+}
+
+std::vector<double> base_point(const CalibrationConfig& config) {
+  std::vector<double> base;
+  const dem::Material& m = config.run.material;
+  for (const auto& d : config.space.dimensions) {
+    double v = d.name == "kn_Pa"    ? m.kn_Pa
+               : d.name == "alpha"  ? m.alpha
+               : d.name == "mu_deg" ? m.mu_deg
+               : d.name == "beta_r" ? m.beta_r
+                                    : m.eta_r;
+    base.push_back(d.fixed_value ? *d.fixed_value : v);
+  }
+  return base;
+}
+
+// ---- fit -----------------------------------------------------------------------------------
+
+SurrogateSet fit_surrogates(const surrogate::ParameterSpace& space,
+                            const std::vector<StoredPoint>& points, const FitSettings& settings) {
+  SurrogateSet set;
+  set.space = space;
+  const std::size_t n_free = space.free_count();
+  for (const StoredPoint& p : points)
+    if (p.status == PointStatus::kOk) set.confinement_kPa = p.confinement_kPa;
+  for (const std::string& property : settings.properties) {
+    surrogate::TrainingSet data;
+    for (const StoredPoint& p : points) {
+      if (p.status != PointStatus::kOk) continue;
+      auto it = p.outputs.find(property);
+      if (it == p.outputs.end() || !std::isfinite(it->second)) continue;
+      data.inputs_physical.push_back(p.physical);
+      data.outputs.push_back(it->second);
+    }
+    const std::size_t n = data.outputs.size();
+    if (n == 0) {
+      set.warnings.push_back("property '" + property + "': no point has it; not fitted");
+      continue;
+    }
+    surrogate::FitOptions options;
+    options.loss = settings.loss;
+    options.degree = settings.degree;
+    options.transform = is_log_property(property) ? surrogate::OutputTransform::kLog
+                                                  : surrogate::OutputTransform::kIdentity;
+    if (options.transform == surrogate::OutputTransform::kLog &&
+        *std::min_element(data.outputs.begin(), data.outputs.end()) <= 0) {
+      options.transform = surrogate::OutputTransform::kIdentity;
+      set.warnings.push_back("property '" + property +
+                             "': some values are <= 0, fitted without the log transform");
+    }
+    // Two residual degrees of freedom at least, so that leave-one-out means something.
+    auto fits = [&](int degree) {
+      return n >= surrogate::PolynomialBasis{n_free, degree}.n_terms() + 2;
+    };
+    if (options.degree == 2 && !fits(2)) {
+      if (!fits(1)) {
+        set.warnings.push_back("property '" + property + "': " + std::to_string(n) +
+                               " points cannot carry even a linear surface in " +
+                               std::to_string(n_free) + " parameters; not fitted");
+        continue;
+      }
+      options.degree = 1;
+      set.warnings.push_back("property '" + property + "': " + std::to_string(n) +
+                             " points are too few for a quadratic surface (" +
+                             std::to_string(surrogate::PolynomialBasis{n_free, 2}.n_terms() + 2) +
+                             " needed); fitted linear");
+    } else if (!fits(options.degree)) {
+      set.warnings.push_back("property '" + property + "': " + std::to_string(n) +
+                             " points are too few for a surface; not fitted");
+      continue;
+    }
+    try {
+      set.surfaces.push_back(
+          surrogate::fit({property, property_unit(property)}, space, data, options));
+    } catch (const std::invalid_argument& e) {
+      set.warnings.push_back("property '" + property + "': not fitted (" + e.what() + ")");
+    }
+  }
+  if (set.surfaces.empty())
+    throw std::invalid_argument("no property could be fitted" +
+                                (set.warnings.empty() ? std::string()
+                                                      : ": " + join(set.warnings, "; ")));
+  return set;
+}
+
+SurrogateSet fit_store(const SweepStore& store, const FitSettings& settings) {
+  if (store.count(PointStatus::kOk) == 0)
+    throw std::runtime_error(store.path + ": no successful point to fit (" +
+                             std::to_string(store.count(PointStatus::kFailed)) + " failed, " +
+                             std::to_string(store.count(PointStatus::kMissing)) + " missing)");
+  SurrogateSet set = fit_surrogates(store.space, store.points, settings);
+  set.sweep = store.path;
+  set.design_hash = store.hash;
+  if (std::size_t missing = store.count(PointStatus::kMissing))
+    set.warnings.insert(set.warnings.begin(),
+                        std::to_string(missing) + " design points are missing (an interrupted "
+                                                  "sweep): rerun it to complete the store");
+  return set;
+}
+
+json to_json(const SurrogateSet& set) {
+  json properties = json::object(), order = json::array();
+  for (const auto& s : set.surfaces) {
+    order.push_back(s.property.name);
+    json sens = json::array();
+    for (const auto& x : surrogate::sensitivities(s))
+      sens.push_back({{"parameter", x.parameter},
+                      {"output_at_centre", x.output_at_centre},
+                      {"range", x.range},
+                      {"relative_range", number_or_null(x.relative_range)},
+                      {"slope_at_centre", x.slope_at_centre}});
+    properties[s.property.name] = {{"q2_loo", number_or_null(s.fit.q2_loo)},
+                                   {"rmse", number_or_null(s.fit.rmse)},
+                                   {"rmse_output", number_or_null(s.fit.rmse_output)},
+                                   {"n_points", s.fit.n_points},
+                                   {"degree", s.basis.degree},
+                                   {"transform", std::string(surrogate::to_string(s.transform))},
+                                   {"sensitivities", sens},
+                                   {"surface", surrogate::to_json(s)}};
+  }
+  return {{"format", kSurrogatesFormat},
+          {"version", kSurrogatesVersion},
+          {"sweep", set.sweep},
+          {"design_hash", set.design_hash},
+          {"confinement_kPa", set.confinement_kPa},
+          {"parameters", parameter_space_json(set.space)},
+          {"warnings", set.warnings},
+          {"property_order", order},
+          {"properties", properties}};
+}
+
+SurrogateSet surrogates_from_json(const json& doc, const std::string& source) {
+  if (!doc.is_object() || doc.value("format", "") != kSurrogatesFormat)
+    throw std::runtime_error(source + ": not a demcal surrogates file (format '" +
+                             std::string(doc.is_object() ? doc.value("format", "none") : "none") +
+                             "', expected '" + kSurrogatesFormat + "')");
+  if (doc.value("version", 0) != kSurrogatesVersion)
+    throw std::runtime_error(source + ": surrogates format version " +
+                             std::to_string(doc.value("version", 0)) + ", this demcal reads " +
+                             std::to_string(kSurrogatesVersion));
+  SurrogateSet set;
+  try {
+    set.sweep = doc.value("sweep", "");
+    set.design_hash = doc.value("design_hash", "");
+    set.confinement_kPa = doc.at("confinement_kPa").get<double>();
+    set.space = parameter_space_from_json(doc.at("parameters"), source);
+    set.warnings = doc.value("warnings", std::vector<std::string>{});
+    const json& properties = doc.at("properties");
+    std::vector<std::string> order = doc.value("property_order", std::vector<std::string>{});
+    if (order.size() != properties.size()) {  // written by hand: any order will do
+      order.clear();
+      for (const auto& [name, entry] : properties.items()) order.push_back(name);
+    }
+    for (const std::string& name : order)
+      set.surfaces.push_back(surrogate::surface_from_json(properties.at(name).at("surface"),
+                                                          source + " property " + name));
+  } catch (const json::exception& e) {
+    throw std::runtime_error(source + ": malformed surrogates file (" + e.what() + ")");
+  }
+  if (set.surfaces.empty()) throw std::runtime_error(source + ": holds no surrogate");
+  return set;
+}
+
+void save_surrogates(const SurrogateSet& set, const std::string& path) {
+  viz::write_file_atomically(path, to_json(set).dump(2) + "\n");
+}
+
+SurrogateSet load_surrogates(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error(path + ": cannot read the surrogates file");
+  json doc;
+  try {
+    doc = json::parse(in);
+  } catch (const json::exception& e) {
+    throw std::runtime_error(path + ": not JSON (" + e.what() + ")");
+  }
+  return surrogates_from_json(doc, path);
+}
+
+std::string surrogate_table(const SurrogateSet& set) {
+  std::ostringstream s;
+  std::vector<std::string> inputs;
+  for (std::size_t i : set.space.free_indices()) inputs.push_back(set.space[i].name);
+  char line[256];
+  std::snprintf(line, sizeof line, "%-16s %4s %3s %-8s %8s %10s %11s", "property", "n", "deg",
+                "fit of", "Q2_LOO", "RMSE(fit)", "RMSE(units)");
+  s << line;
+  for (const auto& name : inputs) {
+    std::snprintf(line, sizeof line, " %9.9s", name.c_str());
+    s << line;
+  }
+  s << "\n";
+  for (const auto& surface : set.surfaces) {
+    std::snprintf(line, sizeof line, "%-16s %4zu %3d %-8s %8.3f %10.3g %11.3g",
+                  surface.property.name.c_str(), surface.fit.n_points, surface.basis.degree,
+                  surface.transform == surrogate::OutputTransform::kLog ? "log" : "value",
+                  surface.fit.q2_loo, surface.fit.rmse, surface.fit.rmse_output);
+    s << line;
+    for (const auto& x : surrogate::sensitivities(surface)) {
+      std::snprintf(line, sizeof line, " %8.1f%%", 100 * x.relative_range);
+      s << line;
+    }
+    s << "\n";
+  }
+  s << "(last columns: range of the property over each parameter's range, the others at the "
+       "centre, relative to the centre value)\n";
+  return s.str();
+}
+
+// ---- invert --------------------------------------------------------------------------------
+
+InversionReport invert_targets(const SurrogateSet& set,
+                               const std::vector<surrogate::Target>& targets, std::size_t n_starts,
+                               const surrogate::ParameterSpace* space) {
+  if (targets.empty()) throw std::invalid_argument("no targets to invert");
+  std::vector<surrogate::ResponseSurface> used;
+  std::vector<std::string> fitted;
+  for (const auto& s : set.surfaces) fitted.push_back(s.property.name);
+  for (const auto& t : targets) {
+    auto it = std::find_if(set.surfaces.begin(), set.surfaces.end(),
+                           [&](const auto& s) { return s.property.name == t.property; });
+    if (it == set.surfaces.end())
+      throw std::invalid_argument("target '" + t.property + "' has no surrogate (fitted: " +
+                                  join(fitted, ", ") + ")");
+    used.push_back(*it);
+  }
+  InversionReport report;
+  report.space = space ? *space : set.space;
+  report.targets = targets;
+  surrogate::InversionOptions options;
+  options.n_starts = n_starts;
+  report.result = surrogate::invert(used, targets, report.space, options);
+  return report;
+}
+
+json to_json(const InversionReport& r) {
+  json parameters = json::object(), sd = json::object(), fixed = json::array();
+  for (std::size_t i = 0; i < r.space.size(); ++i) {
+    const auto& d = r.space[i];
+    parameters[d.name] = r.result.parameters_physical[i];
+    sd[d.name] = number_or_null(r.result.standard_deviation_physical(static_cast<Eigen::Index>(i)));
+    if (d.is_fixed()) fixed.push_back(d.name);
+  }
+  json targets = json::object();
+  for (std::size_t k = 0; k < r.targets.size(); ++k)
+    targets[r.targets[k].property] = {
+        {"value", r.targets[k].value},
+        {"standard_deviation", r.targets[k].standard_deviation},
+        {"surrogate", r.result.predictions[k]},
+        {"normalised_residual", r.result.normalised_residuals[k]}};
+  return {{"parameters", parameters},
+          {"parameter_std", sd},
+          {"fixed", fixed},
+          {"bounds", parameter_space_json(r.space)},
+          {"targets", targets},
+          {"cost", r.result.cost},
+          {"not_identifiable", r.result.not_identifiable},
+          {"warnings", r.result.warnings}};
+}
+
+std::string inversion_table(const InversionReport& r) {
+  std::ostringstream s;
+  char line[256];
+  std::snprintf(line, sizeof line, "%-10s %14s %12s  %s\n", "parameter", "value", "std dev",
+                "range");
+  s << line;
+  for (std::size_t i = 0; i < r.space.size(); ++i) {
+    const auto& d = r.space[i];
+    const double sd = r.result.standard_deviation_physical(static_cast<Eigen::Index>(i));
+    const bool unidentified =
+        std::find(r.result.not_identifiable.begin(), r.result.not_identifiable.end(), d.name) !=
+        r.result.not_identifiable.end();
+    std::ostringstream note;
+    if (d.is_fixed()) note << "fixed";
+    else note << "[" << d.low << ", " << d.high << "]" << (unidentified ? "  NOT IDENTIFIABLE" : "");
+    std::snprintf(line, sizeof line, "%-10s %14.5g %12s  %s\n", d.name.c_str(),
+                  r.result.parameters_physical[i],
+                  d.is_fixed() ? "-" : (std::isfinite(sd) ? format_number(sd).c_str() : "undetermined"),
+                  note.str().c_str());
+    s << line;
+  }
+  s << "\n";
+  std::snprintf(line, sizeof line, "%-16s %10s %8s %10s %9s\n", "target", "value", "sd",
+                "surrogate", "resid/sd");
+  s << line;
+  for (std::size_t k = 0; k < r.targets.size(); ++k) {
+    std::snprintf(line, sizeof line, "%-16s %10.4g %8.3g %10.4g %9.2f\n",
+                  r.targets[k].property.c_str(), r.targets[k].value,
+                  r.targets[k].standard_deviation, r.result.predictions[k],
+                  r.result.normalised_residuals[k]);
+    s << line;
+  }
+  for (const auto& w : r.result.warnings) s << "warning: " << w << "\n";
+  return s.str();
+}
+
+// ---- calibrate -----------------------------------------------------------------------------
+
+namespace {
+
+struct StageInterrupted {};
+
+// The box of half-width h (unit coordinates of `space`) around `centre_unit`, shifted inside
+// [0, 1] rather than clipped so it keeps its size at a bound.
+surrogate::ParameterSpace shrunken_box(const surrogate::ParameterSpace& space,
+                                       const std::vector<double>& centre_unit, double h) {
+  surrogate::ParameterSpace box = space;
+  for (std::size_t i : space.free_indices()) {
+    const auto& d = space[i];
+    const double lo = std::clamp(centre_unit[i] - h, 0.0, 1.0 - 2 * h);
+    box.dimensions[i].low = d.to_physical(lo);
+    box.dimensions[i].high = d.to_physical(lo + 2 * h);
+  }
+  return box;
+}
+
+bool inside(const surrogate::ParameterSpace& box, const std::vector<double>& physical) {
+  for (std::size_t i : box.free_indices()) {
+    const double u = box[i].to_unit(physical[i]);
+    if (u < -1e-9 || u > 1 + 1e-9) return false;
+  }
+  return true;
+}
+
+json outputs_json(const std::map<std::string, double>& outputs) {
+  json j = json::object();
+  for (const auto& [k, v] : outputs) j[k] = number_or_null(v);
+  return j;
+}
+
+json space_values(const surrogate::ParameterSpace& space, const std::vector<double>& values) {
+  json j = json::object();
+  for (std::size_t i = 0; i < space.size(); ++i) j[space[i].name] = number_or_null(values[i]);
+  return j;
+}
+
+}  // namespace
+
+namespace {
+
+void check_targets_are_fitted(const CalibrationConfig& config) {
+  if (config.targets.targets.empty())
+    throw ConfigError(config.source + ": calibrate needs targets ([targets] file or tables)");
+  for (const auto& t : config.targets.targets)
+    if (std::find(config.fit.properties.begin(), config.fit.properties.end(), t.property) ==
+        config.fit.properties.end())
+      throw ConfigError(config.source + ": target '" + t.property +
+                        "' is not among the fitted properties ([fit] properties = " +
+                        join(config.fit.properties, ", ") + ")");
+}
+
+// What the stages of one calibration share: where they write, how they evaluate a point, the
+// table of stages for calibration.json, and the pool of every ok point at the calibration
+// confinement.
+struct CalibrationRun {
+  const CalibrationConfig& config;
+  fs::path dir;
+  const CalibrationHooks& hooks;
+  PointEvaluator evaluate;
+  std::function<void()> prepare;  // the shared sample, made before the first DEM point
+  json stages = json::array();
+  std::vector<StoredPoint> pool;
+  ReportData report;
+
+  CalibrationRun(const CalibrationConfig& c, const fs::path& d, const CalibrationHooks& h)
+      : config(c), dir(d), hooks(h) {
+    const std::string sample_path = (dir / "sample.h5").string();
+    evaluate = hooks.evaluate ? hooks.evaluate : dem_evaluator(config.run, sample_path);
+    if (!hooks.evaluate)
+      prepare = [this, sample_path] { ensure_shared_sample(config.run, sample_path, hooks.quiet); };
+    report.config = &config;
+  }
+
+  void say(const std::string& text) const {
+    if (!hooks.quiet) std::fprintf(stderr, "calibrate: %s\n", text.c_str()), std::fflush(stderr);
+  }
+
+  // One DEM stage: a resumable sweep store at DIR/sub; throws StageInterrupted on a stop.
+  SweepStore run_stage(const std::string& sub, const SweepPlan& plan, const std::string& label,
+                       bool derived) {
+    SweepOptions options;
+    options.quiet = hooks.quiet;
+    options.supersede_foreign = derived;
+    options.stop_requested = hooks.stop_requested;
+    options.label = label;
+    options.before_first_evaluation = prepare;
+    options.side_by_side = hooks.evaluate ? 1 : hooks.side_by_side;  // a test's evaluator: serial
+    const SweepSummary summary = run_sweep((dir / sub).string(), plan, config.run, evaluate, options);
+    if (summary.interrupted) throw StageInterrupted{};
+    SweepStore store = read_sweep_store((dir / sub).string());
+    double dem_wall = 0;
+    for (const auto& p : store.points) dem_wall += p.wall_s;
+    stages.push_back({{"stage", label},
+                      {"store", (dir / sub).string()},
+                      {"points", summary.n_points},
+                      {"ok", summary.n_ok},
+                      {"failed", summary.n_failed},
+                      {"evaluated_now", summary.n_evaluated},
+                      {"dem_wall_s", dem_wall}});
+    return store;
+  }
+
+  void add_ok(const SweepStore& s) {
+    for (const auto& p : s.points)
+      if (p.status == PointStatus::kOk) pool.push_back(p);
+  }
+};
+
+// Round 0's DEM points: the design over the whole box. Throws when every point failed.
+SweepStore run_design_sweep(CalibrationRun& run) {
+  const CalibrationConfig& config = run.config;
+  run.say("sweep over " + std::to_string(config.space.free_count()) + " free parameters at " +
+          format_number(config.run.triaxial.confinement_kPa) + " kPa");
+  const SweepStore sweep = run.run_stage(
+      "sweep", make_design_plan(config.space, config.design, config.run, base_point(config)),
+      "sweep", false);
+  run.add_ok(sweep);
+  if (run.pool.empty()) {
+    std::string reason;
+    for (const auto& p : sweep.points)
+      if (p.status == PointStatus::kFailed) {
+        reason = p.reason;
+        break;
+      }
+    throw std::runtime_error("every sweep point failed (first reason: " + reason + ")");
+  }
+  return sweep;
+}
+
+// A refinement round r > 0: new DEM points in a box around `centre`'s estimate, and the local
+// fit's box, points and degree when the box holds enough of them (else the global ones stay).
+void refine_around(CalibrationRun& run, const RoundRecord& centre, int r, RoundRecord& round,
+                   std::vector<StoredPoint>& training, FitSettings& fit) {
+  const CalibrationConfig& config = run.config;
+  const std::size_t n_free = config.space.free_count();
+  const double h = config.verification.shrink / std::pow(2.0, r - 1);
+  const auto box = shrunken_box(config.space, config.space.to_unit(centre.estimate_physical), h);
+  const std::size_t n_refine = config.verification.refine_points > 0
+                                   ? config.verification.refine_points
+                                   : 2 * (n_free + 1);
+  run.say("round " + std::to_string(r) + ": " + std::to_string(n_refine) +
+          " DEM points in a box of half-width " + format_number(h) +
+          " (unit coordinates) around the estimate of round " + std::to_string(centre.index));
+  DesignSpec refine{DesignKind::kLatinHypercube, n_refine, config.design.seed + r, 2};
+  run.add_ok(run.run_stage("round-" + std::to_string(r) + "/refine",
+                           make_design_plan(box, refine, config.run),
+                           "refine " + std::to_string(r), true));
+  std::vector<StoredPoint> local;
+  for (const auto& p : run.pool)
+    if (inside(box, p.physical)) local.push_back(p);
+  const auto terms = [&](int degree) { return surrogate::PolynomialBasis{n_free, degree}.n_terms(); };
+  int degree = 0;
+  if (local.size() >= terms(2) + 2) degree = std::min(2, config.fit.degree);
+  else if (local.size() >= terms(1) + 2) degree = 1;
+  if (degree > 0) {
+    round.box = box;
+    round.local_fit = true;
+    training = local;
+    fit.degree = degree;
+  } else {
+    round.notes.push_back("too few points in the box for a local surface; global refit");
+  }
+}
+
+// Fits the round's surrogates on `training`, inverts them for the targets within its box, and
+// saves both under DIR/round-R.
+void fit_and_invert(CalibrationRun& run, const SweepStore& sweep,
+                    const std::vector<StoredPoint>& training, const FitSettings& fit,
+                    RoundRecord& round) {
+  const fs::path round_dir = run.dir / ("round-" + std::to_string(round.index));
+  round.pool_size_at_fit = run.pool.size();
+  round.surrogates = fit_surrogates(round.box, training, fit);
+  round.surrogates.sweep = (run.dir / "sweep").string();
+  round.surrogates.design_hash = sweep.hash;
+  round.inversion = invert_targets(round.surrogates, run.config.targets.targets,
+                                   run.config.inversion_starts, &round.box);
+  round.estimate_physical = round.inversion.result.parameters_physical;
+  for (const auto& s : round.surrogates.surfaces)
+    round.surrogate_at_estimate[s.property.name] = s.predict(round.estimate_physical);
+  ensure_output_dir(round_dir.string());
+  save_surrogates(round.surrogates, (round_dir / "surrogates.json").string());
+  viz::write_file_atomically((round_dir / "inversion.json").string(),
+                             to_json(round.inversion).dump(2) + "\n");
+}
+
+// The largest |DEM - target| / sd over the targets (inf for a missing property).
+double max_error_sd(const std::vector<surrogate::Target>& targets,
+                    const std::map<std::string, double>& dem) {
+  double worst = 0;
+  for (const auto& t : targets) {
+    auto it = dem.find(t.property);
+    const double e = it == dem.end() ? std::numeric_limits<double>::infinity()
+                                     : (it->second - t.value) / t.standard_deviation;
+    worst = std::max(worst, std::abs(e));
+  }
+  return worst;
+}
+
+// One DEM run at the round's estimate, judged against the targets.
+void verify_estimate(CalibrationRun& run, RoundRecord& round) {
+  const CalibrationConfig& config = run.config;
+  const std::string r = std::to_string(round.index);
+  run.say("round " + r + ": verification run at the estimate");
+  const SweepStore verify = run.run_stage(
+      "round-" + r + "/verify",
+      make_point_plan(config.space, {round.estimate_physical},
+                      {config.run.triaxial.confinement_kPa}, config.run, "verification round " + r),
+      "verify " + r, true);
+  round.verification = verify.points.at(0);
+  round.max_error_sd = std::numeric_limits<double>::infinity();
+  if (round.verification.status == PointStatus::kOk) {
+    run.pool.push_back(round.verification);
+    round.max_error_sd = max_error_sd(config.targets.targets, round.verification.outputs);
+  } else {
+    round.notes.push_back("verification run failed: " + round.verification.reason);
+  }
+  round.verified = round.max_error_sd <= config.verification.tolerance_sd;
+  run.say("round " + r + ": largest |DEM - target| = " + format_number(round.max_error_sd) +
+          " sd (tolerance " + format_number(config.verification.tolerance_sd) + ")" +
+          (round.verified ? ": verified" : ""));
+}
+
+// Rounds of fit -> invert -> verify until one is verified or the rounds run out; sets the best.
+void run_rounds(CalibrationRun& run, const SweepStore& sweep) {
+  ReportData& report = run.report;
+  std::size_t best = 0;
+  for (int r = 0; r <= run.config.verification.max_rounds; ++r) {
+    RoundRecord round;
+    round.index = r;
+    round.box = run.config.space;
+    std::vector<StoredPoint> training = run.pool;
+    FitSettings fit = run.config.fit;
+    if (r > 0) refine_around(run, report.rounds[best], r, round, training, fit);
+    fit_and_invert(run, sweep, training, fit, round);
+    verify_estimate(run, round);
+    report.rounds.push_back(std::move(round));
+    const RoundRecord& done = report.rounds.back();
+    if (done.max_error_sd < report.rounds[best].max_error_sd) best = report.rounds.size() - 1;
+    if (done.verified) break;
+  }
+  report.best = best;
+}
+
+// DEM runs at the other confinements with the best round's estimate.
+void run_predictions(CalibrationRun& run) {
+  const CalibrationConfig& config = run.config;
+  if (config.predict_confinements_kPa.empty()) return;
+  run.say("predictions at " + std::to_string(config.predict_confinements_kPa.size()) +
+          " confinements");
+  std::vector<std::vector<double>> at(config.predict_confinements_kPa.size(),
+                                      run.report.rounds[run.report.best].estimate_physical);
+  run.report.predictions =
+      run.run_stage("predict",
+                    make_point_plan(config.space, at, config.predict_confinements_kPa, config.run,
+                                    "predictions"),
+                    "predict", true)
+          .points;
+}
+
+// ---- calibration.json ----
+
+json targets_json(const CalibrationConfig& config) {
+  json tj = json::object();
+  for (const auto& t : config.targets.targets)
+    tj[t.property] = {{"value", t.value}, {"standard_deviation", t.standard_deviation}};
+  return {{"confinement_kPa", config.run.triaxial.confinement_kPa},
+          {"source", config.targets.source},
+          {"values", tj}};
+}
+
+json surrogates_summary_json(const SurrogateSet& set) {
+  json surrogates = json::object();
+  for (const auto& s : set.surfaces)
+    surrogates[s.property.name] = {{"q2_loo", number_or_null(s.fit.q2_loo)},
+                                   {"rmse", number_or_null(s.fit.rmse)},
+                                   {"rmse_output", number_or_null(s.fit.rmse_output)},
+                                   {"n_points", s.fit.n_points},
+                                   {"degree", s.basis.degree},
+                                   {"transform", std::string(surrogate::to_string(s.transform))}};
+  return surrogates;
+}
+
+json target_errors_json(const std::vector<surrogate::Target>& targets,
+                        const std::map<std::string, double>& dem) {
+  json e = json::object();
+  for (const auto& t : targets) {
+    auto it = dem.find(t.property);
+    if (it == dem.end()) continue;
+    e[t.property] = {{"target", t.value},
+                     {"standard_deviation", t.standard_deviation},
+                     {"dem", it->second},
+                     {"difference", it->second - t.value},
+                     {"relative", (it->second - t.value) / t.value},
+                     {"normalised", (it->second - t.value) / t.standard_deviation}};
+  }
+  return e;
+}
+
+// The verification of the chosen round, then each prediction.
+json checks_json(const CalibrationConfig& config, const ReportData& report) {
+  const RoundRecord& chosen = report.rounds[report.best];
+  const StoredPoint& v = chosen.verification;
+  json checks = json::array();
+  checks.push_back({{"confinement_kPa", config.run.triaxial.confinement_kPa},
+                    {"role", "calibration"},
+                    {"status", std::string(to_string(v.status))},
+                    {"reason", v.reason},
+                    {"dem", outputs_json(v.outputs)},
+                    {"surrogate", outputs_json(chosen.surrogate_at_estimate)},
+                    {"error", target_errors_json(config.targets.targets, v.outputs)},
+                    {"max_error_sd", number_or_null(chosen.max_error_sd)},
+                    {"within_tolerance", chosen.verified}});
+  for (const auto& p : report.predictions)
+    checks.push_back({{"confinement_kPa", p.confinement_kPa},
+                      {"role", "prediction"},
+                      {"status", std::string(to_string(p.status))},
+                      {"reason", p.reason},
+                      {"dem", outputs_json(p.outputs)},
+                      // The surrogates are fitted at the calibration confinement only.
+                      {"surrogate", nullptr},
+                      {"error", json::object()}});
+  return checks;
+}
+
+json rounds_json(const std::vector<surrogate::Target>& targets, const ReportData& report) {
+  json rounds = json::array();
+  for (const auto& r : report.rounds) {
+    json errors = json::object();
+    for (const auto& t : targets) {
+      auto it = r.verification.outputs.find(t.property);
+      if (it != r.verification.outputs.end())
+        errors[t.property] = (it->second - t.value) / t.standard_deviation;
+    }
+    rounds.push_back({{"round", r.index},
+                      {"box", parameter_space_json(r.box)},
+                      {"training_points", r.surrogates.surfaces.front().fit.n_points},
+                      {"estimate", space_values(r.box, r.estimate_physical)},
+                      {"verification_status", std::string(to_string(r.verification.status))},
+                      {"normalised_errors", errors},
+                      {"max_error_sd", number_or_null(r.max_error_sd)},
+                      {"verified", r.verified},
+                      {"notes", r.notes}});
+  }
+  return rounds;
+}
+
+// DEM runs, failures and DEM wall time over every stage.
+void add_stage_totals(const json& stages, json& doc) {
+  std::size_t runs = 0, failed = 0;
+  double dem_wall = 0;
+  for (const auto& s : stages) {
+    runs += s["ok"].get<std::size_t>() + s["failed"].get<std::size_t>();
+    failed += s["failed"].get<std::size_t>();
+    dem_wall += s["dem_wall_s"].get<double>();
+  }
+  doc["dem_runs"] = runs;
+  doc["dem_runs_failed"] = failed;
+  doc["dem_wall_s"] = dem_wall;
+  doc["stages"] = stages;
+}
+
+std::vector<std::string> calibration_warnings(const CalibrationConfig& config,
+                                              const ReportData& report) {
+  const RoundRecord& chosen = report.rounds[report.best];
+  std::vector<std::string> warnings = chosen.inversion.result.warnings;
+  for (const auto& w : chosen.surrogates.warnings) warnings.push_back("fit: " + w);
+  if (!chosen.verified)
+    warnings.push_back("the DEM verification misses the targets by " +
+                       format_number(chosen.max_error_sd) + " sd (tolerance " +
+                       format_number(config.verification.tolerance_sd) + ") after " +
+                       std::to_string(report.rounds.size() - 1) +
+                       " refinement rounds; the best estimate is reported");
+  return warnings;
+}
+
+json calibration_document(const CalibrationRun& run) {
+  const CalibrationConfig& config = run.config;
+  const RoundRecord& chosen = run.report.rounds[run.report.best];
+  json doc;
+  doc["format"] = "demcal.calibration";
+  doc["version"] = 1;
+  doc["parameters"] = space_values(chosen.inversion.space, chosen.estimate_physical);
+  json sd = json::object();
+  for (std::size_t i = 0; i < chosen.inversion.space.size(); ++i)
+    sd[chosen.inversion.space[i].name] = number_or_null(
+        chosen.inversion.result.standard_deviation_physical(static_cast<Eigen::Index>(i)));
+  doc["parameter_std"] = sd;
+  doc["not_identifiable"] = chosen.inversion.result.not_identifiable;
+  doc["surrogates"] = surrogates_summary_json(chosen.surrogates);
+  doc["targets"] = targets_json(config);
+  doc["checks"] = checks_json(config, run.report);
+  doc["rounds"] = rounds_json(config.targets.targets, run.report);
+  doc["verified"] = chosen.verified;
+  doc["best_round"] = chosen.index;
+  doc["tolerance_sd"] = config.verification.tolerance_sd;
+  add_stage_totals(run.stages, doc);
+  doc["warnings"] = calibration_warnings(config, run.report);
+  doc["provenance"] = {{"demcal_version", demcal_version()},
+                       {"config", config.source},
+                       {"run_config", to_json(config.run)}};
+  return doc;
+}
+
+}  // namespace
+
+CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string& dir_text,
+                             const CalibrationHooks& hooks) {
+  const auto t0 = std::chrono::steady_clock::now();
+  check_targets_are_fitted(config);
+  ensure_output_dir(dir_text);
+  CalibrationRun run(config, fs::path(dir_text), hooks);
+  try {
+    const SweepStore sweep = run_design_sweep(run);
+    run_rounds(run, sweep);
+    run_predictions(run);
+    run.report.global = run.report.rounds.front().surrogates;
+    run.report.training = run.pool;
+  } catch (const StageInterrupted&) {
+    run.say("interrupted: every finished DEM run is stored; rerun the same command to go on");
+    CalibrationOutcome out;
+    out.interrupted = true;
+    return out;
+  }
+
+  const RoundRecord& chosen = run.report.rounds[run.report.best];
+  save_surrogates(chosen.surrogates, (run.dir / "surrogates.json").string());
+  json doc = calibration_document(run);
+  doc["wall_s"] = seconds_since(t0);
+  run.report.warnings = doc["warnings"].get<std::vector<std::string>>();
+  run.report.document = &doc;
+  write_report((run.dir / "report").string(), run.report, hooks.plots);
+  doc["wall_s"] = seconds_since(t0);
+  viz::write_file_atomically((run.dir / "calibration.json").string(), doc.dump(2) + "\n");
+
+  CalibrationOutcome out;
+  out.verified = chosen.verified;
+  out.document = std::move(doc);
+  return out;
+}
+
+}  // namespace workflows

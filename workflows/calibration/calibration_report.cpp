@@ -1,0 +1,252 @@
+#include "workflows/calibration/calibration_report.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <sstream>
+
+#include "viz/files.hpp"
+#include "viz/plot.hpp"
+#include "workflows/lab/triaxial_output.hpp"
+
+namespace workflows {
+namespace {
+
+std::string fmt(double x, const char* spec = "%.4g") {
+  if (!std::isfinite(x)) return "–";
+  char buffer[64];
+  std::snprintf(buffer, sizeof buffer, spec, x);
+  return buffer;
+}
+
+std::string value_of(const std::map<std::string, double>& m, const std::string& key,
+                     const char* spec = "%.4g") {
+  auto it = m.find(key);
+  return it == m.end() ? "–" : fmt(it->second, spec);
+}
+
+bool inside(const surrogate::ParameterSpace& box, const std::vector<double>& physical) {
+  for (std::size_t i : box.free_indices()) {
+    const double u = box[i].to_unit(physical[i]);
+    if (u < -1e-9 || u > 1 + 1e-9) return false;
+  }
+  return true;
+}
+
+struct Plotter {
+  std::string dir;
+  bool enabled;
+  std::vector<std::string> made, problems;
+  void add(const std::string& name, bool ok, const std::string& error) {
+    if (ok) made.push_back(name);
+    else problems.push_back(name + ": " + error);
+  }
+  void xy(const std::string& name, const viz::XYPlot& plot) {
+    if (!enabled) return;
+    std::string error;
+    add(name, viz::write_xy_plot(dir + "/" + name, plot, &error), error);
+  }
+  void curve(const std::string& name, const dem::Curve& c, const viz::PlotMarks& marks) {
+    if (!enabled) return;
+    std::string error;
+    add(name, viz::write_curve_plot(dir + "/" + name, c, marks, &error), error);
+  }
+};
+
+viz::PlotMarks marks_of(const StoredPoint& p, const std::string& title) {
+  viz::PlotMarks m;
+  m.title = title;
+  auto get = [&](const char* key) -> std::optional<double> {
+    auto it = p.outputs.find(key);
+    if (it == p.outputs.end() || !std::isfinite(it->second)) return std::nullopt;
+    return it->second;
+  };
+  m.E50_MPa = get("E_MPa");
+  m.q_peak_kPa = get("q_peak_kPa");
+  m.axial_strain_at_peak = get("axial_strain_at_peak");
+  m.q_residual_kPa = get("q_residual_kPa");
+  m.psi_deg = get("psi_deg");
+  return m;
+}
+
+void make_plots(Plotter& plot, const ReportData& data) {
+  const RoundRecord& chosen = data.rounds[data.best];
+  // Curves at every confinement, the calibration's and the predictions.
+  std::vector<StoredPoint> curves = {chosen.verification};
+  curves.insert(curves.end(), data.predictions.begin(), data.predictions.end());
+  viz::XYPlot q{"deviator at every confinement (DEM, calibrated parameters)", "axial strain [%]",
+                "q [kPa]", {}, false, false, false};
+  viz::XYPlot v{"volumetric strain at every confinement", "axial strain [%]",
+                "volumetric strain [%] (contraction +)", {}, false, false, false};
+  for (const StoredPoint& p : curves) {
+    if (p.status != PointStatus::kOk || p.curve.size() < 2) continue;
+    const std::string label = fmt(p.confinement_kPa, "%.0f") + " kPa";
+    std::vector<double> ea = p.curve.axial_strain, ev = p.curve.volumetric_strain;
+    for (double& x : ea) x *= 100;
+    for (double& x : ev) x *= 100;
+    q.series.push_back({label, ea, p.curve.q_kPa, viz::SeriesStyle::lines});
+    if (ev.size() == ea.size()) v.series.push_back({label, ea, ev, viz::SeriesStyle::lines});
+    plot.curve("curve_" + fmt(p.confinement_kPa, "%.0f") + "kPa.png", p.curve,
+               marks_of(p, "DEM at " + label));
+  }
+  if (!q.series.empty()) plot.xy("curves_q.png", q);
+  if (!v.series.empty()) plot.xy("curves_volumetric.png", v);
+
+  // Parity: the reported surrogates against every DEM point in their box, the points they were
+  // fitted to apart from those run later (out of sample).
+  for (const auto& s : chosen.surrogates.surfaces) {
+    std::vector<double> dem[2], fitted[2];
+    double lo = INFINITY, hi = -INFINITY;
+    for (std::size_t k = 0; k < data.training.size(); ++k) {
+      const StoredPoint& p = data.training[k];
+      auto it = p.outputs.find(s.property.name);
+      if (it == p.outputs.end() || !std::isfinite(it->second) || !inside(chosen.box, p.physical))
+        continue;
+      const int later = k >= chosen.pool_size_at_fit ? 1 : 0;
+      const double y = s.predict(p.physical);
+      dem[later].push_back(it->second);
+      fitted[later].push_back(y);
+      lo = std::min({lo, it->second, y});
+      hi = std::max({hi, it->second, y});
+    }
+    if (!(hi >= lo)) continue;
+    const std::string unit = s.property.unit.empty() || s.property.unit == "1"
+                                 ? ""
+                                 : " [" + s.property.unit + "]";
+    viz::XYPlot p{s.property.name + ": surrogate vs DEM (round " + std::to_string(chosen.index) +
+                      ", Q2_LOO " + fmt(s.fit.q2_loo, "%.3f") + ")",
+                  "DEM " + s.property.name + unit, "surrogate " + s.property.name + unit,
+                  {{"DEM points of the fit", dem[0], fitted[0], viz::SeriesStyle::points},
+                   {"DEM points run later (out of sample)", dem[1], fitted[1],
+                    viz::SeriesStyle::points},
+                   {"y = x", {lo, hi}, {lo, hi}, viz::SeriesStyle::lines}},
+                  false, false, true};
+    plot.xy("parity_" + s.property.name + ".png", p);
+  }
+
+  // Sensitivities of the global surrogates: each parameter across its range, others centred.
+  for (const auto& s : data.global.surfaces) {
+    viz::XYPlot p{s.property.name + " against each parameter (global surrogate, others at the "
+                                    "centre)",
+                  "position in the parameter's range (0 = low, 1 = high; log for log scales)",
+                  s.property.name, {}, false, false, false};
+    for (std::size_t i : s.space.free_indices()) {
+      const auto& d = s.space[i];
+      const surrogate::Sweep sw = surrogate::sweep(s, d.name, 21);
+      std::vector<double> u;
+      for (double x : sw.input_physical) u.push_back(d.to_unit(x));
+      p.series.push_back({d.name, u, sw.output, viz::SeriesStyle::lines});
+    }
+    plot.xy("sensitivity_" + s.property.name + ".png", p);
+  }
+}
+
+}  // namespace
+
+void write_report(const std::string& dir, const ReportData& data, bool plots) {
+  ensure_output_dir(dir);
+  const CalibrationConfig& config = *data.config;
+  const RoundRecord& chosen = data.rounds[data.best];
+  const nlohmann::json& doc = *data.document;
+  Plotter plot{dir, plots, {}, {}};
+  if (plots) make_plots(plot, data);
+
+  std::ostringstream md;
+  const double conf = config.run.triaxial.confinement_kPa;
+  md << "# demcal calibration\n\n"
+     << "Config `" << config.source << "`; " << config.run.sample.particles << " spheres; "
+     << "calibration at " << fmt(conf, "%.0f") << " kPa against `" << config.targets.source
+     << "`.\n\n"
+     << "**" << (chosen.verified ? "Verified" : "Not verified") << "**: the DEM at the estimate "
+     << (chosen.verified ? "matches every target within " : "misses a target by more than ")
+     << fmt(config.verification.tolerance_sd) << " standard deviations (largest miss "
+     << fmt(chosen.max_error_sd, "%.2f") << " sd, round " << chosen.index << " of "
+     << data.rounds.size() << "). " << doc.value("dem_runs", 0) << " DEM runs ("
+     << doc.value("dem_runs_failed", 0) << " failed), " << fmt(doc.value("dem_wall_s", 0.0), "%.0f")
+     << " s of DEM time.\n\n";
+
+  md << "## Parameters\n\n| parameter | value | std dev | range |\n|---|---|---|---|\n";
+  const auto& space = chosen.inversion.space;
+  const auto& not_id = chosen.inversion.result.not_identifiable;
+  for (std::size_t i = 0; i < space.size(); ++i) {
+    const auto& d = space[i];
+    const double sd = chosen.inversion.result.standard_deviation_physical(static_cast<Eigen::Index>(i));
+    const bool unidentified = std::find(not_id.begin(), not_id.end(), d.name) != not_id.end();
+    md << "| " << d.name << " | " << fmt(chosen.estimate_physical[i]) << " | "
+       << (d.is_fixed() ? "fixed" : std::isfinite(sd) ? fmt(sd, "%.3g") : "undetermined")
+       << (unidentified ? " (not identifiable)" : "") << " | ";
+    if (d.is_fixed()) md << "–";
+    else md << "[" << fmt(config.space[i].low) << ", " << fmt(config.space[i].high) << "]";
+    md << " |\n";
+  }
+
+  md << "\n## At the calibration confinement (" << fmt(conf, "%.0f") << " kPa)\n\n"
+     << "| property | target ± sd | DEM | surrogate | (DEM − target) / sd |\n|---|---|---|---|---|\n";
+  std::vector<std::string> listed;
+  for (const auto& t : config.targets.targets) {
+    listed.push_back(t.property);
+    auto it = chosen.verification.outputs.find(t.property);
+    const double dem = it == chosen.verification.outputs.end() ? NAN : it->second;
+    md << "| " << t.property << " | " << fmt(t.value) << " ± " << fmt(t.standard_deviation)
+       << " | " << fmt(dem) << " | " << value_of(chosen.surrogate_at_estimate, t.property)
+       << " | " << fmt((dem - t.value) / t.standard_deviation, "%+.2f") << " |\n";
+  }
+  for (const auto& [name, value] : chosen.verification.outputs) {
+    if (std::find(listed.begin(), listed.end(), name) != listed.end()) continue;
+    md << "| " << name << " | – | " << fmt(value) << " | "
+       << value_of(chosen.surrogate_at_estimate, name) << " | – |\n";
+  }
+  if (chosen.verification.status != PointStatus::kOk)
+    md << "\nThe verification run failed: " << chosen.verification.reason << "\n";
+
+  if (!data.predictions.empty()) {
+    md << "\n## Predictions (DEM with the calibrated parameters)\n\n| property | "
+       << fmt(conf, "%.0f") << " kPa (calibration)";
+    for (const auto& p : data.predictions) md << " | " << fmt(p.confinement_kPa, "%.0f") << " kPa";
+    md << " |\n|---|---";
+    for (std::size_t i = 0; i < data.predictions.size(); ++i) md << "|---";
+    md << "|\n";
+    for (const char* key : {"E_MPa", "nu", "phi_peak_deg", "psi_deg", "q_peak_kPa",
+                            "q_residual_kPa", "porosity"}) {
+      md << "| " << key << " | " << value_of(chosen.verification.outputs, key);
+      for (const auto& p : data.predictions)
+        md << " | " << (p.status == PointStatus::kOk ? value_of(p.outputs, key) : "failed");
+      md << " |\n";
+    }
+    md << "\nNo measured data at these confinements were given, so these are predictions "
+          "only.\n";
+  }
+
+  md << "\n## Surrogates (round " << chosen.index << ")\n\n"
+     << "| property | points | degree | fit of | Q² LOO | RMSE (fit space) |\n"
+        "|---|---|---|---|---|---|\n";
+  for (const auto& s : chosen.surrogates.surfaces)
+    md << "| " << s.property.name << " | " << s.fit.n_points << " | " << s.basis.degree << " | "
+       << (s.transform == surrogate::OutputTransform::kLog ? "log" : "value") << " | "
+       << fmt(s.fit.q2_loo, "%.3f") << " | " << fmt(s.fit.rmse, "%.3g") << " |\n";
+
+  md << "\n## Rounds\n\n| round | fit box | points | max miss (sd) | verified | notes |\n"
+        "|---|---|---|---|---|---|\n";
+  for (const auto& r : data.rounds) {
+    md << "| " << r.index << " | " << (r.local_fit ? "local" : "whole")
+       << " | " << r.surrogates.surfaces.front().fit.n_points << " | "
+       << fmt(r.max_error_sd, "%.2f") << " | " << (r.verified ? "yes" : "no") << " | ";
+    for (const auto& n : r.notes) md << n << "; ";
+    md << " |\n";
+  }
+
+  if (!data.warnings.empty()) {
+    md << "\n## Warnings\n\n";
+    for (const auto& w : data.warnings) md << "- " << w << "\n";
+  }
+  md << "\n## Files\n\n- `calibration.json` (everything above), `surrogates.json` (the reported "
+        "surrogates), `round-R/` (each round's surrogates, inversion and DEM runs), `sweep/` "
+        "(the designed sweep), `predict/`, `sample.h5` (the shared sample)\n";
+  for (const auto& name : plot.made) md << "- ![" << name << "](" << name << ")\n";
+  if (!plots) md << "- plots were not requested\n";
+  for (const auto& p : plot.problems) md << "- plot skipped: " << p << "\n";
+  viz::write_file_atomically(dir + "/summary.md", md.str());
+}
+
+}  // namespace workflows

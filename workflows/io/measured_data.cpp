@@ -1,0 +1,529 @@
+#include "workflows/io/measured_data.hpp"
+
+#include <algorithm>
+#include <array>
+#include <cctype>
+#include <charconv>
+#include <cmath>
+#include <fstream>
+#include <sstream>
+#include <stdexcept>
+#include <toml.hpp>
+
+namespace workflows {
+namespace {
+
+namespace fs = std::filesystem;
+
+constexpr std::array<std::string_view, 3> kCsvRequired = {"axial_strain", "volumetric_strain",
+                                                          "q_kPa"};
+constexpr std::size_t kKfsColumns = 8;
+constexpr std::size_t kKfsHeaderLines = 3;
+
+std::string_view trim(std::string_view s) {
+  const auto first = s.find_first_not_of(" \t\r\n");
+  if (first == std::string_view::npos) return {};
+  const auto last = s.find_last_not_of(" \t\r\n");
+  return s.substr(first, last - first + 1);
+}
+
+bool is_blank(std::string_view line) {
+  return trim(line).empty();
+}
+bool is_comment(std::string_view line) {
+  return trim(line).starts_with('#');
+}
+
+std::vector<std::string_view> split(std::string_view line, char separator) {
+  std::vector<std::string_view> fields;
+  std::size_t start = 0;
+  while (true) {
+    const auto end = line.find(separator, start);
+    fields.push_back(trim(line.substr(start, end - start)));
+    if (end == std::string_view::npos) break;
+    start = end + 1;
+  }
+  return fields;
+}
+
+// A file as lines without their line ends (LF or CRLF); line k of the file is lines[k - 1].
+std::vector<std::string> read_lines(const fs::path& file) {
+  std::ifstream in(file, std::ios::binary);
+  if (!in) {
+    throw std::runtime_error(file.string() + ": cannot open (expected a readable data file)");
+  }
+  std::vector<std::string> lines;
+  std::string line;
+  while (std::getline(in, line)) {
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    lines.push_back(std::move(line));
+  }
+  if (std::all_of(lines.begin(), lines.end(), [](const std::string& l) { return is_blank(l); })) {
+    throw std::runtime_error(file.string() + ": empty file (expected a header and data rows)");
+  }
+  return lines;
+}
+
+[[noreturn]] void fail_at(const fs::path& file, std::size_t line_number, const std::string& what) {
+  throw std::runtime_error(file.string() + ":" + std::to_string(line_number) + ": " + what);
+}
+
+double parse_number(std::string_view field, const fs::path& file, std::size_t line_number,
+                    std::string_view column) {
+  double value = 0.0;
+  const char* begin = field.data();
+  const char* end = field.data() + field.size();
+  const auto [ptr, ec] = std::from_chars(begin, end, value);
+  if (field.empty() || ec != std::errc() || ptr != end || !std::isfinite(value)) {
+    fail_at(file, line_number,
+            "column '" + std::string(column) + "': expected a finite number, got '" +
+                std::string(field) + "'");
+  }
+  return value;
+}
+
+std::string to_lower(std::string s) {
+  std::transform(s.begin(), s.end(), s.begin(),
+                 [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  return s;
+}
+
+bool names_required_csv_columns(std::string_view header) {
+  const auto names = split(header, ',');
+  return std::all_of(kCsvRequired.begin(), kCsvRequired.end(), [&](std::string_view required) {
+    return std::find(names.begin(), names.end(), required) != names.end();
+  });
+}
+
+// --- curve resampling -------------------------------------------------------------------------
+
+void check_curve_columns(const dem::Curve& curve, const char* which) {
+  const std::size_t rows = curve.size();
+  if (rows < 2) {
+    throw std::invalid_argument(std::string("compare_curves: expected the ") + which +
+                                " curve to have >= 2 rows, got " + std::to_string(rows));
+  }
+  if (curve.volumetric_strain.size() != rows || curve.q_kPa.size() != rows) {
+    std::ostringstream msg;
+    msg << "compare_curves: expected the " << which << " curve's columns to have " << rows
+        << " rows (as axial_strain), got volumetric_strain " << curve.volumetric_strain.size()
+        << " and q_kPa " << curve.q_kPa.size();
+    throw std::invalid_argument(msg.str());
+  }
+  for (std::size_t i = 0; i < rows; ++i) {
+    if (!std::isfinite(curve.axial_strain[i]) || !std::isfinite(curve.volumetric_strain[i]) ||
+        !std::isfinite(curve.q_kPa[i])) {
+      std::ostringstream msg;
+      msg << "compare_curves: expected finite values in the " << which << " curve, got a "
+          << "non-finite one at row " << i;
+      throw std::invalid_argument(msg.str());
+    }
+  }
+}
+
+// Rows whose axial strain exceeds every earlier one: a single-valued interpolant.
+std::vector<std::size_t> increasing_rows(const dem::Curve& curve) {
+  std::vector<std::size_t> kept = {0};
+  for (std::size_t i = 1; i < curve.size(); ++i) {
+    if (curve.axial_strain[i] > curve.axial_strain[kept.back()]) kept.push_back(i);
+  }
+  return kept;
+}
+
+dem::Curve interpolate(const dem::Curve& curve, const std::vector<double>& grid) {
+  const std::vector<std::size_t> rows = increasing_rows(curve);
+  std::vector<double> x;
+  x.reserve(rows.size());
+  for (std::size_t r : rows) x.push_back(curve.axial_strain[r]);
+  dem::Curve out;
+  out.axial_strain = grid;
+  out.volumetric_strain.reserve(grid.size());
+  out.q_kPa.reserve(grid.size());
+  for (double g : grid) {
+    // Segment [k - 1, k] with x[k - 1] <= g <= x[k]; the grid lies within [x.front(), x.back()].
+    std::size_t k = static_cast<std::size_t>(std::upper_bound(x.begin(), x.end(), g) - x.begin());
+    k = std::clamp<std::size_t>(k, 1, x.size() - 1);
+    const double t = (g - x[k - 1]) / (x[k] - x[k - 1]);
+    const std::size_t a = rows[k - 1];
+    const std::size_t b = rows[k];
+    out.volumetric_strain.push_back(curve.volumetric_strain[a] +
+                                    t * (curve.volumetric_strain[b] - curve.volumetric_strain[a]));
+    out.q_kPa.push_back(curve.q_kPa[a] + t * (curve.q_kPa[b] - curve.q_kPa[a]));
+  }
+  return out;
+}
+
+// --- manifest --------------------------------------------------------------------------------
+
+[[noreturn]] void fail_manifest(const fs::path& manifest, const std::string& where,
+                                const std::string& what) {
+  throw std::runtime_error(manifest.string() + ": " + where + what);
+}
+
+std::string test_where(std::size_t index) {
+  return "test[" + std::to_string(index) + "]: ";
+}
+
+std::string type_name(const toml::value& v) {
+  std::ostringstream s;
+  s << v.type();
+  return s.str();
+}
+
+std::string get_string(const toml::value& table, const std::string& key, const fs::path& manifest,
+                       const std::string& where) {
+  const toml::value& v = toml::find(table, key);
+  if (!v.is_string()) {
+    fail_manifest(manifest, where, "key '" + key + "': expected a string, got " + type_name(v));
+  }
+  return v.as_string().str;
+}
+
+double get_number(const toml::value& table, const std::string& key, const fs::path& manifest,
+                  const std::string& where) {
+  const toml::value& v = toml::find(table, key);
+  if (v.is_integer()) return static_cast<double>(v.as_integer());
+  if (v.is_floating()) return v.as_floating();
+  fail_manifest(manifest, where, "key '" + key + "': expected a number, got " + type_name(v));
+}
+
+void check_keys(const toml::value& table, const std::vector<std::string>& allowed,
+                const std::vector<std::string>& required, const fs::path& manifest,
+                const std::string& where) {
+  std::vector<std::string> present;
+  for (const auto& [key, value] : table.as_table()) present.push_back(key);
+  std::sort(present.begin(), present.end());  // report the same key whatever the hash order
+  std::string allowed_list;
+  for (const auto& key : allowed) allowed_list += (allowed_list.empty() ? "" : ", ") + key;
+  for (const auto& key : present) {
+    if (std::find(allowed.begin(), allowed.end(), key) == allowed.end()) {
+      fail_manifest(manifest, where,
+                    "unknown key '" + key + "' (expected one of " + allowed_list + ")");
+    }
+  }
+  for (const auto& key : required) {
+    if (!table.contains(key)) fail_manifest(manifest, where, "missing key '" + key + "'");
+  }
+}
+
+TestRole parse_role(const std::string& name, const fs::path& manifest, const std::string& where) {
+  if (name == "calibrate") return TestRole::kCalibrate;
+  if (name == "diagnose") return TestRole::kDiagnose;
+  if (name == "predict") return TestRole::kPredict;
+  fail_manifest(manifest, where,
+                "key 'role': expected calibrate, diagnose or predict, got '" + name + "'");
+}
+
+}  // namespace
+
+DataFormat parse_data_format(std::string_view name) {
+  if (name == "kfs") return DataFormat::kKfs;
+  if (name == "csv") return DataFormat::kCsv;
+  if (name == "infer") return DataFormat::kInfer;
+  throw std::invalid_argument("data format: expected kfs, csv or infer, got '" + std::string(name) +
+                              "'");
+}
+
+std::string_view to_string(DataFormat format) {
+  switch (format) {
+    case DataFormat::kKfs:
+      return "kfs";
+    case DataFormat::kCsv:
+      return "csv";
+    case DataFormat::kInfer:
+      break;
+  }
+  return "infer";
+}
+
+std::string_view to_string(TestRole role) {
+  switch (role) {
+    case TestRole::kCalibrate:
+      return "calibrate";
+    case TestRole::kDiagnose:
+      return "diagnose";
+    case TestRole::kPredict:
+      break;
+  }
+  return "predict";
+}
+
+DataFormat infer_data_format(const fs::path& file) {
+  const std::vector<std::string> lines = read_lines(file);
+  if (to_lower(file.extension().string()) == ".csv") return DataFormat::kCsv;
+  for (std::size_t i = 0; i < lines.size(); ++i) {
+    if (is_blank(lines[i]) || is_comment(lines[i])) continue;
+    const std::string_view first = trim(lines[i]);
+    if (first.starts_with("eps1")) return DataFormat::kKfs;
+    if (names_required_csv_columns(first)) return DataFormat::kCsv;
+    fail_at(file, i + 1,
+            "cannot infer the format: expected the Karlsruhe header (starting with 'eps1') or a "
+            "CSV header naming axial_strain, volumetric_strain, q_kPa, got '" +
+                std::string(first.substr(0, 80)) + "'");
+  }
+  throw std::runtime_error(file.string() + ": empty file (expected a header and data rows)");
+}
+
+MeasuredCurve read_kfs(const fs::path& file) {
+  const std::vector<std::string> lines = read_lines(file);
+  if (!trim(lines[0]).starts_with("eps1")) {
+    fail_at(file, 1,
+            "expected the Karlsruhe header 'eps1 epsv eps3 epsq Void ratio q p eta', got '" +
+                std::string(trim(lines[0]).substr(0, 80)) + "'");
+  }
+  if (lines.size() < 2 || !trim(lines[1]).starts_with('[')) {
+    fail_at(file, 2,
+            "expected the Karlsruhe units line starting with '[', got '" +
+                (lines.size() < 2 ? std::string() : lines[1].substr(0, 80)) + "'");
+  }
+  if (lines.size() < 3 || !is_blank(lines[2])) {
+    fail_at(file, 3,
+            "expected a blank third header line, got '" +
+                (lines.size() < 3 ? std::string() : lines[2].substr(0, 80)) + "'");
+  }
+  static constexpr std::array<std::string_view, kKfsColumns> names = {
+      "eps1", "epsv", "eps3", "epsq", "void ratio", "q", "p", "eta"};
+  MeasuredCurve out;
+  dem::Curve& c = out.curve;
+  for (std::size_t i = kKfsHeaderLines; i < lines.size(); ++i) {
+    if (is_blank(lines[i])) continue;
+    const std::size_t line_number = i + 1;
+    const auto fields = split(lines[i], '\t');
+    if (fields.size() != kKfsColumns) {
+      fail_at(file, line_number,
+              "expected 8 tab-separated columns (eps1 epsv eps3 epsq e q p eta), got " +
+                  std::to_string(fields.size()));
+    }
+    std::array<double, kKfsColumns> v{};
+    for (std::size_t k = 0; k < kKfsColumns; ++k) {
+      v[k] = parse_number(fields[k], file, line_number, names[k]);
+    }
+    const double q = v[5];
+    const double sigma3 = v[6] - q / 3.0;  // p' = (sigma1 + 2 sigma3)/3
+    c.axial_strain.push_back(v[0] / 100.0);
+    c.volumetric_strain.push_back(v[1] / 100.0);
+    c.q_kPa.push_back(q);
+    c.sigma3_kPa.push_back(sigma3);
+    c.sigma1_kPa.push_back(sigma3 + q);
+    if (!out.initial_void_ratio) out.initial_void_ratio = v[4];
+  }
+  if (c.size() == 0) {
+    throw std::runtime_error(file.string() +
+                             ": expected data rows after the 3 header lines, got none");
+  }
+  out.initial_sigma3_kPa = c.sigma3_kPa.front();
+  return out;
+}
+
+MeasuredCurve read_csv_curve(const fs::path& file) {
+  const std::vector<std::string> lines = read_lines(file);
+  std::size_t i = 0;
+  while (i < lines.size() && (is_blank(lines[i]) || is_comment(lines[i]))) ++i;
+  // read_lines guarantees a non-blank line; it may still be a comment only.
+  if (i == lines.size()) {
+    throw std::runtime_error(file.string() + ": expected a CSV header line, got only comments");
+  }
+  const std::size_t header_line = i + 1;
+  const auto header = split(lines[i], ',');
+  const auto column = [&](std::string_view name) -> std::optional<std::size_t> {
+    const auto it = std::find(header.begin(), header.end(), name);
+    if (it == header.end()) return std::nullopt;
+    return static_cast<std::size_t>(it - header.begin());
+  };
+  std::array<std::size_t, 3> required{};
+  for (std::size_t k = 0; k < kCsvRequired.size(); ++k) {
+    const auto index = column(kCsvRequired[k]);
+    if (!index) {
+      fail_at(file, header_line,
+              "missing required column '" + std::string(kCsvRequired[k]) +
+                  "' (expected a header naming axial_strain, volumetric_strain, q_kPa)");
+    }
+    required[k] = *index;
+  }
+  const auto sigma1 = column("sigma1_kPa");
+  const auto sigma3 = column("sigma3_kPa");
+  const auto void_ratio = column("void_ratio");
+
+  MeasuredCurve out;
+  dem::Curve& c = out.curve;
+  for (++i; i < lines.size(); ++i) {
+    if (is_blank(lines[i]) || is_comment(lines[i])) continue;
+    const std::size_t line_number = i + 1;
+    const auto fields = split(lines[i], ',');
+    if (fields.size() != header.size()) {
+      fail_at(file, line_number,
+              "expected " + std::to_string(header.size()) +
+                  " comma-separated columns (as the header), got " + std::to_string(fields.size()));
+    }
+    const auto number = [&](std::size_t k) {
+      return parse_number(fields[k], file, line_number, header[k]);
+    };
+    c.axial_strain.push_back(number(required[0]));
+    c.volumetric_strain.push_back(number(required[1]));
+    c.q_kPa.push_back(number(required[2]));
+    if (sigma1) c.sigma1_kPa.push_back(number(*sigma1));
+    if (sigma3) c.sigma3_kPa.push_back(number(*sigma3));
+    if (void_ratio && !out.initial_void_ratio) out.initial_void_ratio = number(*void_ratio);
+  }
+  if (c.size() == 0) {
+    fail_at(file, header_line, "expected data rows after the header, got none");
+  }
+  if (sigma3) out.initial_sigma3_kPa = c.sigma3_kPa.front();
+  return out;
+}
+
+MeasuredCurve read_measured_curve(const fs::path& file, DataFormat format) {
+  if (format == DataFormat::kInfer) format = infer_data_format(file);
+  return format == DataFormat::kKfs ? read_kfs(file) : read_csv_curve(file);
+}
+
+MeasuredSet read_manifest(const fs::path& manifest) {
+  toml::value root;
+  try {
+    root = toml::parse(manifest);
+  } catch (const std::exception& e) {
+    throw std::runtime_error(manifest.string() + ": cannot parse the TOML manifest: " + e.what());
+  }
+  check_keys(root, {"name", "e_min", "e_max", "test"}, {"name", "test"}, manifest, "");
+  MeasuredSet set;
+  set.name = get_string(root, "name", manifest, "");
+  if (set.name.empty()) fail_manifest(manifest, "", "key 'name': expected a non-empty string");
+  if (root.contains("e_min") != root.contains("e_max"))
+    fail_manifest(manifest, "", "keys 'e_min' and 'e_max': give both limiting void ratios or neither");
+  if (root.contains("e_min")) {
+    const double lo = get_number(root, "e_min", manifest, ""), hi = get_number(root, "e_max", manifest, "");
+    if (!(lo > 0) || !(hi > lo) || !std::isfinite(hi)) {
+      std::ostringstream msg;
+      msg << "keys 'e_min' and 'e_max': expected 0 < e_min < e_max (finite), got " << lo << " and " << hi;
+      fail_manifest(manifest, "", msg.str());
+    }
+    set.e_min = lo, set.e_max = hi;
+  }
+  const toml::value& tests = toml::find(root, "test");
+  if (!tests.is_array() || tests.as_array().empty()) {
+    fail_manifest(
+        manifest, "",
+        "key 'test': expected a non-empty array of tables [[test]], got " + type_name(tests));
+  }
+  const fs::path folder = manifest.parent_path();
+  for (std::size_t index = 0; index < tests.as_array().size(); ++index) {
+    const toml::value& entry = tests.as_array()[index];
+    const std::string where = test_where(index);
+    if (!entry.is_table()) {
+      fail_manifest(manifest, where, "expected a table [[test]], got " + type_name(entry));
+    }
+    check_keys(entry, {"file", "format", "confinement_kPa", "role", "initial_void_ratio"},
+               {"file", "confinement_kPa", "role"}, manifest, where);
+    MeasuredTest test;
+    test.file = get_string(entry, "file", manifest, where);
+    test.path = fs::path(test.file).is_absolute() ? fs::path(test.file) : folder / test.file;
+    test.path = test.path.lexically_normal();
+    if (entry.contains("format")) {
+      const std::string format = get_string(entry, "format", manifest, where);
+      if (format != "kfs" && format != "csv") {
+        fail_manifest(manifest, where, "key 'format': expected kfs or csv, got '" + format + "'");
+      }
+      test.format = parse_data_format(format);
+    }
+    test.confinement_kPa = get_number(entry, "confinement_kPa", manifest, where);
+    if (!(test.confinement_kPa > 0.0) || !std::isfinite(test.confinement_kPa)) {
+      std::ostringstream msg;
+      msg << "key 'confinement_kPa': expected a positive pressure in kPa, got "
+          << test.confinement_kPa;
+      fail_manifest(manifest, where, msg.str());
+    }
+    test.role = parse_role(get_string(entry, "role", manifest, where), manifest, where);
+    if (entry.contains("initial_void_ratio")) {
+      const double e0 = get_number(entry, "initial_void_ratio", manifest, where);
+      if (!(e0 > 0.0) || !std::isfinite(e0)) {
+        std::ostringstream msg;
+        msg << "key 'initial_void_ratio': expected a positive void ratio, got " << e0;
+        fail_manifest(manifest, where, msg.str());
+      }
+      test.initial_void_ratio = e0;
+    }
+
+    MeasuredCurve measured;
+    try {
+      if (test.format == DataFormat::kInfer) test.format = infer_data_format(test.path);
+      measured = read_measured_curve(test.path, test.format);
+    } catch (const std::exception& e) {
+      fail_manifest(manifest, where, std::string("key 'file': ") + e.what());
+    }
+    if (!test.initial_void_ratio) test.initial_void_ratio = measured.initial_void_ratio;
+    test.initial_sigma3_kPa = measured.initial_sigma3_kPa;
+    test.curve = std::move(measured.curve);
+    set.tests.push_back(std::move(test));
+  }
+  return set;
+}
+
+ResampledPair resample_on_common_grid(const dem::Curve& simulated, const dem::Curve& measured,
+                                      const ComparisonOptions& options) {
+  if (options.grid_points < 2) {
+    throw std::invalid_argument("compare_curves: expected grid_points >= 2, got " +
+                                std::to_string(options.grid_points));
+  }
+  check_curve_columns(simulated, "simulated");
+  check_curve_columns(measured, "measured");
+  // The interpolant runs from the first row to the largest strain (see increasing_rows).
+  const auto range = [](const dem::Curve& c) {
+    return std::pair{c.axial_strain.front(),
+                     *std::max_element(c.axial_strain.begin(), c.axial_strain.end())};
+  };
+  const auto [sim_from, sim_to] = range(simulated);
+  const auto [meas_from, meas_to] = range(measured);
+  const double from = std::max(sim_from, meas_from);
+  const double to = std::min(sim_to, meas_to);
+  if (!(to > from)) {
+    std::ostringstream msg;
+    msg << "compare_curves: expected overlapping axial-strain ranges, got simulated [" << sim_from
+        << ", " << sim_to << "] and measured [" << meas_from << ", " << meas_to << "]";
+    throw std::invalid_argument(msg.str());
+  }
+  ResampledPair out;
+  out.axial_strain.resize(options.grid_points);
+  const double n = static_cast<double>(options.grid_points - 1);
+  for (std::size_t k = 0; k < options.grid_points; ++k) {
+    out.axial_strain[k] = from + (to - from) * (static_cast<double>(k) / n);
+  }
+  out.axial_strain.back() = to;  // exactly, so the last point never falls outside a curve
+  out.simulated = interpolate(simulated, out.axial_strain);
+  out.measured = interpolate(measured, out.axial_strain);
+  return out;
+}
+
+CurveErrors compare_curves(const dem::Curve& simulated, const dem::Curve& measured,
+                           const ComparisonOptions& options) {
+  const ResampledPair pair = resample_on_common_grid(simulated, measured, options);
+  const std::vector<double>& q_meas = pair.measured.q_kPa;
+  const std::vector<double>& ev_meas = pair.measured.volumetric_strain;
+  const double q_scale = *std::max_element(q_meas.begin(), q_meas.end());
+  const auto [ev_lo, ev_hi] = std::minmax_element(ev_meas.begin(), ev_meas.end());
+  const double ev_scale = *ev_hi - *ev_lo;
+  if (!(q_scale > 0.0)) {
+    throw std::invalid_argument("compare_curves: expected max(q_meas) > 0 on the overlap, got " +
+                                std::to_string(q_scale));
+  }
+  if (!(ev_scale > 0.0)) {
+    throw std::invalid_argument(
+        "compare_curves: expected the measured eps_v to vary on the overlap, got a constant");
+  }
+  double q_sq = 0.0;
+  double ev_sq = 0.0;
+  for (std::size_t k = 0; k < pair.axial_strain.size(); ++k) {
+    const double dq = pair.simulated.q_kPa[k] - q_meas[k];
+    const double dev = pair.simulated.volumetric_strain[k] - ev_meas[k];
+    q_sq += dq * dq;
+    ev_sq += dev * dev;
+  }
+  const double n = static_cast<double>(pair.axial_strain.size());
+  CurveErrors out;
+  out.nrmse_q = std::sqrt(q_sq / n) / q_scale;
+  out.nrmse_ev = std::sqrt(ev_sq / n) / ev_scale;
+  out.axial_strain_from = pair.axial_strain.front();
+  out.axial_strain_to = pair.axial_strain.back();
+  return out;
+}
+
+}  // namespace workflows

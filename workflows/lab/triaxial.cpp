@@ -1,0 +1,382 @@
+#include "workflows/lab/triaxial.hpp"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <memory>
+#include <numbers>
+#include <sstream>
+
+#include "dem/packing.hpp"
+#include "workflows/io/state_io.hpp"
+
+namespace workflows {
+namespace {
+
+constexpr int kLateral[2] = {0, 1};  // x and y walls hold sigma3; z is the axial direction
+constexpr int kAxial = 2;
+constexpr double kStressTolerance = 0.01;  // servo stresses within 1 % count as reached
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+void set_servo(dem::Simulation& sim, int axis, double stress_Pa) {
+  for (int side = 0; side < 2; ++side) {
+    dem::Wall& w = sim.walls().walls[dem::WallBox::index(axis, side)];
+    w.control = dem::WallControl::servo;
+    w.target_stress_Pa = stress_Pa;
+    w.velocity_m_s = 0;
+    w.servo_integral_m_s = 0;
+  }
+}
+
+double servo_error(const dem::Simulation& sim) {
+  double worst = 0;
+  for (const dem::Wall& w : sim.walls().walls) {
+    if (w.control != dem::WallControl::servo) continue;
+    const double stress = w.normal_force_N / sim.walls().area_m2(w.axis);
+    worst = std::max(worst, std::abs(stress / w.target_stress_Pa - 1));
+  }
+  return worst;
+}
+
+// Servo speed cap: the walls may move at most at this strain rate times the box size.
+void set_servo_speed(dem::Simulation& sim, double strain_rate) {
+  sim.walls().servo.max_speed_m_s = strain_rate * sim.walls().length_m(0);
+}
+
+// Fraction of the full platen speed at time t of a smooth start lasting ramp_s (smoothstep:
+// no jump in speed or acceleration at either end; covers half the strain of full speed).
+double platen_ramp(double t_s, double ramp_s) {
+  if (t_s >= ramp_s) return 1;
+  const double s = t_s / ramp_s;
+  return s * s * (3 - 2 * s);
+}
+
+}  // namespace
+
+double strain_rate_per_s(const RunConfig& c) {
+  const double p_Pa = c.triaxial.confinement_kPa * 1e3;
+  return c.triaxial.inertial_number * std::sqrt(p_Pa / c.material.density_kg_m3) /
+         (2 * c.sample.mean_radius_m);
+}
+
+std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int64_t max_steps) {
+  constexpr std::int64_t kChunk = 200;
+  std::int64_t done = 0;
+  while (done < max_steps) {
+    sim.run(kChunk);
+    done += kChunk;
+    if (servo_error(sim) < kStressTolerance &&
+        dem::unbalanced_force_ratio(sim) < config.sample.equilibrium_unbalanced)
+      return done;
+  }
+  std::ostringstream s;
+  s << "no equilibrium after " << max_steps << " steps: unbalanced-force ratio "
+    << dem::unbalanced_force_ratio(sim) << " (threshold [sample] equilibrium_unbalanced = "
+    << config.sample.equilibrium_unbalanced << "), servo stress error " << servo_error(sim);
+  throw std::runtime_error(s.str());
+}
+
+namespace {
+
+// Compaction steps between renumberings of a large cloud (Simulation::sort_spatially_if_large).
+constexpr std::int64_t kSortEverySteps = 10'000;
+
+// The cloud of `config` compacted at the preparation friction `mu_deg`; `steps` gets the count.
+
+dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std::int64_t& steps) {
+  dem::CloudSpec cloud;
+  cloud.particles = config.sample.particles;
+  cloud.mean_radius_m = config.sample.mean_radius_m;
+  cloud.radius_spread = config.sample.radius_spread;
+  cloud.solid_fraction = config.sample.initial_solid_fraction;
+  cloud.seed = config.sample.seed;
+  double side_m = 0;
+  dem::Particles particles = dem::random_cloud(cloud, config.material.density_kg_m3, side_m);
+  dem::WallBox box = dem::cubic_box(side_m);
+  box.servo.gain = config.triaxial.servo_gain;
+  box.servo.integral_gain = config.triaxial.servo_integral_gain;
+  dem::Material prep = config.material;
+  prep.mu_deg = mu_deg;
+  // The platens get their friction for the test, as the walls get theirs (run_triaxial).
+  prep.extensions.platen_friction.enabled = false;
+  dem::EngineSettings engine = config.engine;
+  engine.damping = config.sample.preparation_damping;
+  dem::Simulation sim(std::move(particles), box, prep, engine);
+
+  // Compaction: servo walls at a strain rate 20x the test's (the sample is re-equilibrated
+  // afterwards, so the rate only has to keep the compaction from ringing).
+  const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
+  for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, confinement_Pa);
+  set_servo_speed(sim, 20 * strain_rate_per_s(config));
+  char label[64];
+  std::snprintf(label, sizeof label, "compaction (friction %.3g deg)", mu_deg);
+  Progress progress(label, quiet);
+  const double solid = dem::solid_volume_m3(sim.particles());
+  const double v0 = sim.walls().volume_m3();
+  // Progress by volume towards a typical dense packing (solid fraction ~0.62).
+  const double v_dense = solid / 0.62;
+  const std::int64_t max_steps = 4'000'000;
+  steps = 0;
+  while (steps < max_steps) {
+    sim.run(200);
+    steps += 200;
+    // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
+    // done, so that its spheres stay near their neighbours in memory (README, cost).
+    if (steps % kSortEverySteps == 0) sim.sort_spatially_if_large();
+    const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
+    progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
+    if (servo_error(sim) < kStressTolerance &&
+        dem::unbalanced_force_ratio(sim) < config.sample.preparation_unbalanced)
+      break;
+  }
+  if (steps >= max_steps) equilibrate(sim, config, 0);  // throws, naming what was not reached
+  sim.sort_spatially_if_large();
+  progress.finish("porosity " + std::to_string(dem::porosity(sim)));
+  return sim;
+}
+
+std::string porosity_text(double x) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.4f", x);
+  return buf;
+}
+
+}  // namespace
+
+FrictionForPorosity find_preparation_friction(double target, double tolerance, double mu_max_deg,
+                                              const std::function<double(double)>& porosity_at,
+                                              int max_evaluations) {
+  FrictionForPorosity best;
+  double best_miss = std::numeric_limits<double>::infinity();
+  auto miss_at = [&](double mu) {
+    const double n = porosity_at(mu);
+    ++best.evaluations;
+    if (std::abs(n - target) < best_miss) {
+      best_miss = std::abs(n - target);
+      best.mu_deg = mu;
+      best.porosity = n;
+    }
+    return n - target;
+  };
+  auto done = [&] {
+    best.reached = best_miss <= tolerance;
+    return best;
+  };
+  double a = 0, fa = miss_at(a);
+  best.densest_porosity = fa + target;
+  if (fa >= -tolerance || best.evaluations >= max_evaluations) return done();  // dense enough
+  double b = mu_max_deg, fb = miss_at(b);
+  best.loosest_porosity = fb + target;
+  if (fb <= tolerance) return done();  // reached, or the target is looser than mu_max gives
+  // Illinois: the end that stays put twice running has its miss halved, so the bracket closes
+  // from both sides even on a curved porosity(mu).
+  int kept = 0;  // +1: a kept twice in a row, -1: b
+  while (best.evaluations < max_evaluations && best_miss > tolerance) {
+    const double c = (a * fb - b * fa) / (fb - fa);
+    const double fc = miss_at(c);
+    if (fc > 0) {
+      b = c, fb = fc;
+      if (kept == +1) fa /= 2;
+      kept = +1;
+    } else {
+      a = c, fa = fc;
+      if (kept == -1) fb /= 2;
+      kept = -1;
+    }
+  }
+  return done();
+}
+
+dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report, bool quiet) {
+  // engine.threads holds for the preparation too (a sweep prepares its shared sample itself):
+  // two spinning OpenMP threads of a small sample on a busy core were 70x slower.
+  if (config.threads > 0) omp_set_num_threads(config.threads);
+  const auto t0 = std::chrono::steady_clock::now();
+  const double target = config.sample.target_porosity;
+  std::int64_t steps = 0;
+  std::unique_ptr<dem::Simulation> kept;
+  if (target <= 0) {
+    kept = std::make_unique<dem::Simulation>(compact(config, config.sample.preparation_mu_deg, quiet, steps));
+    report.preparation_mu_deg = config.sample.preparation_mu_deg;
+    report.compactions = 1;
+  } else {
+    // Every try compacts the same cloud afresh, so the porosity is a function of the friction
+    // alone (continuing a compaction at a lower friction would depend on the path).
+    double kept_miss = std::numeric_limits<double>::infinity();
+    const FrictionForPorosity found = find_preparation_friction(
+        target, config.sample.porosity_tolerance, kMaxPreparationMuDeg, [&](double mu) {
+          std::int64_t n_steps = 0;
+          auto sim = std::make_unique<dem::Simulation>(compact(config, mu, quiet, n_steps));
+          const double n = dem::porosity(*sim);
+          if (std::abs(n - target) < kept_miss) kept_miss = std::abs(n - target), kept = std::move(sim), steps = n_steps;
+          return n;
+        });
+    if (!found.reached) {
+      const bool too_dense = target < found.densest_porosity;
+      const bool too_loose = found.loosest_porosity > 0 && target > found.loosest_porosity;
+      if (too_dense || too_loose)
+        throw ConfigError("[sample] target_porosity = " + porosity_text(target) +
+                          " is outside what this cloud reaches: porosity " +
+                          porosity_text(found.densest_porosity) + " at preparation friction 0 deg" +
+                          (found.loosest_porosity > 0
+                               ? " to " + porosity_text(found.loosest_porosity) + " at " +
+                                     porosity_text(kMaxPreparationMuDeg) + " deg"
+                               : std::string()) +
+                          "; allowed within [sample] porosity_tolerance = " +
+                          porosity_text(config.sample.porosity_tolerance) + " of that range");
+      if (!quiet)
+        std::fprintf(stderr, "warning: [sample] target_porosity = %.4f not met within %.4f after "
+                     "%d compactions; keeping porosity %.4f (preparation friction %.3g deg)\n",
+                     target, config.sample.porosity_tolerance, found.evaluations, found.porosity,
+                     found.mu_deg);
+    }
+    report.preparation_mu_deg = found.mu_deg;
+    report.compactions = found.evaluations;
+  }
+  dem::Simulation sim = std::move(*kept);
+  sim.set_damping(config.engine.damping);
+  report.porosity = dem::porosity(sim);
+  report.coordination = dem::coordination_number(sim);
+  report.steps = steps;
+  report.wall_s = seconds_since(t0);
+  return sim;
+}
+
+TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearHooks& hooks,
+                     bool quiet, const ShearProgress* resume) {
+  const auto t0 = std::chrono::steady_clock::now();
+  TriaxialResult r;
+  const double sigma3_Pa = config.triaxial.confinement_kPa * 1e3;
+  const double rate = strain_rate_per_s(config);
+  r.strain_rate_per_s = rate;
+  r.time_step_s = sim.time_step_s();
+
+  ShearProgress sp;
+  if (resume) {
+    sp = *resume;  // walls, servo memory and springs come with the restored state
+  } else {
+    sp.steps_at_start = sim.steps_done();
+    sp.porosity_before_shear = dem::porosity(sim);
+    sp.coordination_before_shear = dem::coordination_number(sim);
+    // Cemented sand: the contacts of the prepared sample are bonded as the shear starts.
+    if (config.material.extensions.contact_cohesion.enabled) sim.bond_current_contacts();
+    for (int axis : kLateral) set_servo(sim, axis, sigma3_Pa);
+    sp.initial_height_m = sim.walls().length_m(kAxial);
+    sp.initial_volume_m3 = sim.walls().volume_m3();
+    for (int side = 0; side < 2; ++side)
+      sim.walls().walls[dem::WallBox::index(kAxial, side)].control = dem::WallControl::velocity;
+    // Lateral walls must be able to follow dilation at several times the axial rate.
+    set_servo_speed(sim, 10 * rate);
+  }
+  const double h0 = sp.initial_height_m, v0 = sp.initial_volume_m3;
+  const double eps_max = config.triaxial.max_axial_strain;
+  const double record_every = config.triaxial.record_every_strain;
+  const double steps_estimate = eps_max / (rate * sim.time_step_s());
+  dem::Curve& c = sp.curve;
+  auto record = [&](double eps_a) {
+    const dem::WallBox& box = sim.walls();
+    const double s1 = box.stress_Pa(kAxial) / 1e3;
+    const double s3 = 0.5 * (box.stress_Pa(0) + box.stress_Pa(1)) / 1e3;
+    c.axial_strain.push_back(eps_a);
+    c.volumetric_strain.push_back((v0 - box.volume_m3()) / v0);
+    c.q_kPa.push_back(s1 - s3);
+    c.sigma1_kPa.push_back(s1);
+    c.sigma3_kPa.push_back(s3);
+    for (int axis : kLateral)
+      sp.max_sigma3_deviation =
+          std::max(sp.max_sigma3_deviation, std::abs(box.stress_Pa(axis) / sigma3_Pa - 1));
+  };
+  if (!resume) {
+    record(0);
+    sp.next_record_strain = std::min(record_every, 1e-4);
+    if (hooks.observer) hooks.observer(sim, c, false);
+  }
+  const double every = hooks.checkpoint_every_strain;
+  double next_checkpoint = every > 0 ? (std::floor(c.axial_strain.back() / every) + 1) * every : 2;
+  Progress progress("shear", quiet);
+  double eps_a = c.axial_strain.back();
+  // Platens start from rest and reach the test's rate over loading_ramp_strain: a sudden start
+  // at I ~ 1e-3 sends a stress wave that the lateral servo cannot follow (sigma3 off by 3 %).
+  const double ramp_s = 2 * config.triaxial.loading_ramp_strain / rate;
+  auto set_platen_speed = [&] {
+    const double t = double(sim.steps_done() - sp.steps_at_start) * sim.time_step_s();
+    const double speed = rate * h0 * platen_ramp(t, ramp_s);
+    sim.walls().walls[dem::WallBox::index(kAxial, 0)].velocity_m_s = 0.5 * speed;
+    sim.walls().walls[dem::WallBox::index(kAxial, 1)].velocity_m_s = -0.5 * speed;
+  };
+  while (eps_a < eps_max - 1e-12) {
+    set_platen_speed();
+    sim.step();
+    eps_a = (h0 - sim.walls().length_m(kAxial)) / h0;
+    if (eps_a + 1e-12 >= sp.next_record_strain || eps_a >= eps_max - 1e-12) {
+      record(eps_a);
+      // Finer rows over the first 1 % of strain, where E0 and nu are measured.
+      sp.next_record_strain += eps_a < 0.01 ? std::min(record_every, 1e-4) : record_every;
+      const bool final = eps_a >= eps_max - 1e-12;
+      if (hooks.observer) hooks.observer(sim, c, final);
+      if (hooks.checkpoint && eps_a >= next_checkpoint && !final) {
+        hooks.checkpoint(sim, sp);
+        next_checkpoint += every;
+      }
+      progress.update(double(sim.steps_done() - sp.steps_at_start) / steps_estimate,
+                      "eps_a " + std::to_string(eps_a).substr(0, 6) + "  q " +
+                          std::to_string(int(c.q_kPa.back())) + " kPa");
+    }
+    if (hooks.stop_requested && *hooks.stop_requested) {
+      if (hooks.checkpoint) hooks.checkpoint(sim, sp);
+      throw Interrupted("interrupted at axial strain " + std::to_string(eps_a));
+    }
+  }
+  progress.finish();
+  MacroOptions mo;
+  mo.confinement_kPa = config.triaxial.confinement_kPa;
+  r.curve = c;
+  r.macro = extract_macro_properties(c, mo);
+  r.max_sigma3_deviation = sp.max_sigma3_deviation;
+  r.porosity_before_shear = sp.porosity_before_shear;
+  r.coordination_before_shear = sp.coordination_before_shear;
+  r.shear_steps = sim.steps_done() - sp.steps_at_start;
+  r.shear_wall_s = seconds_since(t0);
+  return r;
+}
+
+TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool quiet) {
+  if (config.threads > 0) omp_set_num_threads(config.threads);
+  const auto t0 = std::chrono::steady_clock::now();
+  TriaxialRun run;
+  PreparationReport prep;
+  if (!config.sample.load_from.empty()) {
+    run.sim = std::make_unique<dem::Simulation>(load_sample(config.sample.load_from, config));
+    prep.porosity = dem::porosity(*run.sim);
+    prep.preparation_mu_deg = run.sim->law().material().mu_deg;
+  } else {
+    run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet));
+  }
+  dem::Simulation& sim = *run.sim;
+  sim.walls().servo.gain = config.triaxial.servo_gain;
+  sim.walls().servo.integral_gain = config.triaxial.servo_integral_gain;
+  sim.walls().friction_tan = std::tan(config.triaxial.wall_friction_deg * std::numbers::pi / 180);
+  sim.set_friction_deg(config.material.mu_deg);
+  sim.set_platen_friction(config.material.extensions.platen_friction);
+  const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
+  for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, confinement_Pa);
+  set_servo_speed(sim, 20 * strain_rate_per_s(config));
+  prep.steps += equilibrate(sim, config, 4'000'000);
+  prep.coordination = dem::coordination_number(sim);
+  run.result = shear(sim, config, hooks, quiet);
+  run.result.preparation = prep;
+  run.result.steps = sim.steps_done();
+  run.result.wall_s = seconds_since(t0);
+  run.result.particle_steps_per_s =
+      double(sim.particles().size()) * double(run.result.steps) / run.result.wall_s;
+  return run;
+}
+
+}  // namespace workflows

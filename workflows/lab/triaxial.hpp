@@ -1,0 +1,121 @@
+#pragma once
+// The numerical triaxial test of the paper: a random cloud compacted isotropically by six
+// frictionless servo walls to the confinement, brought to equilibrium at the test friction, then
+// sheared at constant axial strain rate with the lateral walls holding sigma3.
+#include <csignal>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <stdexcept>
+
+#include "dem/curve.hpp"
+#include "dem/simulation.hpp"
+#include "workflows/io/config.hpp"
+#include "workflows/io/progress.hpp"
+#include "workflows/lab/macro_properties.hpp"
+
+namespace workflows {
+
+// Strain rate of the shear from the inertial number I = rate * d_mean * sqrt(rho / p).
+double strain_rate_per_s(const RunConfig& config);
+
+struct PreparationReport {
+  double porosity = 0;
+  double coordination = 0;
+  double preparation_mu_deg = 0;  // the friction the sample was finally compacted with
+  int compactions = 1;            // more than one when a target porosity was searched
+  std::int64_t steps = 0;         // of the compaction kept
+  double wall_s = 0;              // all compactions
+};
+
+// A cloud compacted to the confinement at the preparation friction (not yet at the test
+// friction). With [sample] target_porosity > 0 the preparation friction is searched instead
+// (find_preparation_friction, each try a fresh compaction of the same cloud) and
+// preparation_mu_deg is not used. Throws if equilibrium is not reached, or if the target lies
+// outside what the search range reaches (naming both ends).
+dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report,
+                               bool quiet = false);
+
+// The preparation friction that gives a target porosity. `porosity_at(mu_deg)` grows with the
+// friction (a rougher compaction jams looser), up to noise. Regula falsi with the Illinois
+// correction on [0, mu_max_deg]: stops once within `tolerance`, after `max_evaluations`, or at
+// once when the target is outside [porosity_at(0), porosity_at(mu_max_deg)]. Returns the closest
+// friction evaluated.
+struct FrictionForPorosity {
+  double mu_deg = 0;
+  double porosity = 0;
+  int evaluations = 0;
+  bool reached = false;           // |porosity - target| <= tolerance
+  double densest_porosity = 0;    // at mu = 0
+  double loosest_porosity = 0;    // at mu_max_deg (0 when not evaluated)
+};
+FrictionForPorosity find_preparation_friction(double target_porosity, double tolerance,
+                                              double mu_max_deg,
+                                              const std::function<double(double mu_deg)>& porosity_at,
+                                              int max_evaluations = 10);
+// The search range of prepare_sample's preparation friction.
+inline constexpr double kMaxPreparationMuDeg = 40;
+
+// Runs the servo (all walls at the confinement, or lateral only) until the unbalanced-force
+// ratio is below `unbalanced` and every servo stress is within 1 % of its target.
+std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int64_t max_steps);
+
+// Called at every recorded row of the shear; `final` on the last one.
+using ShearObserver =
+    std::function<void(const dem::Simulation&, const dem::Curve&, bool final)>;
+
+// Everything the shear needs besides the engine state to continue after a restart.
+struct ShearProgress {
+  double initial_height_m = 0;
+  double initial_volume_m3 = 0;
+  double next_record_strain = 0;
+  std::int64_t steps_at_start = 0;
+  double max_sigma3_deviation = 0;
+  double porosity_before_shear = 0;
+  double coordination_before_shear = 0;
+  dem::Curve curve;
+};
+
+struct ShearHooks {
+  ShearObserver observer;
+  // Called every `checkpoint_every_strain` of axial strain (0 = never) and when stopped.
+  std::function<void(const dem::Simulation&, const ShearProgress&)> checkpoint;
+  double checkpoint_every_strain = 0;
+  // Polled every step; when it turns true the shear checkpoints and throws Interrupted.
+  const volatile std::sig_atomic_t* stop_requested = nullptr;
+};
+
+struct Interrupted : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+struct TriaxialResult {
+  dem::Curve curve;
+  MacroProperties macro;
+  PreparationReport preparation;
+  double porosity_before_shear = 0;
+  double coordination_before_shear = 0;
+  double max_sigma3_deviation = 0;    // largest |sigma_lateral / sigma3 - 1| over recorded rows
+  double strain_rate_per_s = 0;
+  double time_step_s = 0;
+  std::int64_t steps = 0;             // preparation + shear
+  std::int64_t shear_steps = 0;
+  double wall_s = 0;
+  double shear_wall_s = 0;
+  double particle_steps_per_s = 0;    // over the whole run
+};
+
+// Shears a prepared, equilibrated sample (or continues `resume`). `sim` is left in its final
+// state.
+TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearHooks& hooks,
+                     bool quiet = false, const ShearProgress* resume = nullptr);
+
+// Prepare (or load), set the test friction, equilibrate, shear.
+struct TriaxialRun {
+  std::unique_ptr<dem::Simulation> sim;
+  TriaxialResult result;
+};
+TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks = {},
+                         bool quiet = false);
+
+}  // namespace workflows
