@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iomanip>
 #include <limits>
 #include <map>
 #include <set>
@@ -374,8 +375,10 @@ std::size_t parse_inversion_starts(const Table& i, const std::string& name, std:
 VerificationSettings parse_verification(const Table& v, const std::string& name) {
   const std::string where = name + ": [verification]";
   as_table(v, where);
-  reject_unknown(v, where, {"tolerance_sd", "max_rounds", "refine_points", "shrink"});
+  reject_unknown(v, where, {"tolerance_sd", "max_rounds", "refine_points", "shrink", "replicates"});
   VerificationSettings s;
+  if (const Table* x = find(v, "replicates"))
+    s.replicates = static_cast<std::size_t>(as_integer(*x, where + " replicates", 1, 100));
   if (const Table* x = find(v, "tolerance_sd")) {
     s.tolerance_sd = as_number(*x, where + " tolerance_sd");
     if (!(s.tolerance_sd > 0)) throw ConfigError(where + " tolerance_sd must be > 0");
@@ -390,6 +393,18 @@ VerificationSettings parse_verification(const Table& v, const std::string& name)
       throw ConfigError(where + " shrink = " + format_number(s.shrink) +
                         " is outside the allowed range (0, 0.5]");
   }
+  return s;
+}
+
+NoiseSettings parse_noise(const Table& n, const std::string& name) {
+  const std::string where = name + ": [noise]";
+  as_table(n, where);
+  reject_unknown(n, where, {"replicates"});
+  NoiseSettings s;
+  if (const Table* x = find(n, "replicates"))
+    s.replicates = static_cast<std::size_t>(as_integer(*x, where + " replicates", 0, 100));
+  if (s.replicates == 1)
+    throw ConfigError(where + " replicates = 1: one run has no scatter; give 0 (none) or 2 to 100");
   return s;
 }
 
@@ -422,7 +437,7 @@ CalibrationConfig parse_calibration_config(const std::string& toml_text, const s
                              "calibrate config names it with run = \"...\" and has [design], "
                              "[parameters.NAME], [targets], ... (see data/labenne/calibrate.toml)");
   reject_unknown(root, name, {"run", "set", "design", "parameters", "fit", "targets", "inversion",
-                              "verification", "predict"});
+                              "noise", "verification", "predict"});
   CalibrationConfig c;
   c.source = name;
   c.run = parse_base_run(root, name, base_dir, run_overrides);
@@ -433,6 +448,7 @@ CalibrationConfig parse_calibration_config(const std::string& toml_text, const s
     c.targets = parse_target_section(*t, name, base_dir, c.run.triaxial.confinement_kPa);
   if (const Table* i = find(root, "inversion"))
     c.inversion_starts = parse_inversion_starts(*i, name, c.inversion_starts);
+  if (const Table* n = find(root, "noise")) c.noise = parse_noise(*n, name);
   if (const Table* v = find(root, "verification")) c.verification = parse_verification(*v, name);
   if (const Table* p = find(root, "predict"))
     c.predict_confinements_kPa = parse_predict_confinements(*p, name);
@@ -739,6 +755,53 @@ std::string inversion_table(const InversionReport& r) {
   return s.str();
 }
 
+// ---- replicates and noise ----------------------------------------------------------------------
+
+ReplicateSet summarise_replicates(std::vector<StoredPoint> runs) {
+  ReplicateSet set;
+  set.runs = std::move(runs);
+  std::map<std::string, std::vector<double>> values;
+  for (const auto& r : set.runs) {
+    if (r.status != PointStatus::kOk) continue;
+    ++set.n_ok;
+    for (const auto& [name, v] : r.outputs)
+      if (std::isfinite(v)) values[name].push_back(v);
+  }
+  for (const auto& [name, vs] : values) {
+    double mean = 0;
+    for (double v : vs) mean += v / double(vs.size());
+    set.mean[name] = mean;
+    if (vs.size() < 2) continue;
+    double ss = 0;
+    for (double v : vs) ss += (v - mean) * (v - mean);
+    set.sd[name] = std::sqrt(ss / double(vs.size() - 1));
+  }
+  return set;
+}
+
+std::map<std::string, NoiseEstimate> pooled_noise(const std::vector<const ReplicateSet*>& sets) {
+  std::map<std::string, double> sum_squares;
+  std::map<std::string, NoiseEstimate> out;
+  for (const ReplicateSet* set : sets) {
+    for (const auto& [name, sd] : set->sd) {
+      std::size_t n = 0;  // the ok runs that gave this property
+      for (const auto& r : set->runs)
+        if (r.status == PointStatus::kOk && r.outputs.count(name) && std::isfinite(r.outputs.at(name))) ++n;
+      sum_squares[name] += double(n - 1) * sd * sd;
+      out[name].replicates += n;
+      out[name].dof += n - 1;
+    }
+  }
+  for (auto& [name, e] : out) e.sd = std::sqrt(sum_squares[name] / double(e.dof));
+  return out;
+}
+
+std::vector<std::uint64_t> replicate_seeds(const RunConfig& run, std::size_t replicates) {
+  std::vector<std::uint64_t> seeds;
+  for (std::size_t k = 0; k < replicates; ++k) seeds.push_back(run.sample.seed + k);
+  return seeds;
+}
+
 // ---- calibrate -----------------------------------------------------------------------------
 
 namespace {
@@ -802,17 +865,14 @@ struct CalibrationRun {
   fs::path dir;
   const CalibrationHooks& hooks;
   PointEvaluator evaluate;
-  std::function<void()> prepare;  // the shared sample, made before the first DEM point
+  std::string sample_path;  // the design's cloud; the replicates' clouds beside it
   json stages = json::array();
   std::vector<StoredPoint> pool;
   ReportData report;
 
   CalibrationRun(const CalibrationConfig& c, const fs::path& d, const CalibrationHooks& h)
-      : config(c), dir(d), hooks(h) {
-    const std::string sample_path = (dir / "sample.h5").string();
+      : config(c), dir(d), hooks(h), sample_path((d / "sample.h5").string()) {
     evaluate = hooks.evaluate ? hooks.evaluate : dem_evaluator(config.run, sample_path);
-    if (!hooks.evaluate)
-      prepare = [this, sample_path] { ensure_shared_sample(config.run, sample_path, hooks.quiet); };
     report.config = &config;
   }
 
@@ -828,7 +888,10 @@ struct CalibrationRun {
     options.supersede_foreign = derived;
     options.stop_requested = hooks.stop_requested;
     options.label = label;
-    options.before_first_evaluation = prepare;
+    if (!hooks.evaluate)  // every cloud the stage needs, made before its first DEM point
+      options.before_first_evaluation = [&] {
+        ensure_samples_of_plan(config.run, sample_path, plan, hooks.quiet);
+      };
     options.side_by_side = hooks.evaluate ? 1 : hooks.side_by_side;  // a test's evaluator: serial
     const SweepSummary summary = run_sweep((dir / sub).string(), plan, config.run, evaluate, options);
     if (summary.interrupted) throw StageInterrupted{};
@@ -851,6 +914,46 @@ struct CalibrationRun {
   }
 };
 
+// The replicates' seeds for R runs of each of `physical` (at the matching confinement): every
+// point's runs side by side in one plan, so one stage runs them all.
+SweepPlan replicate_plan(const CalibrationRun& run, const surrogate::ParameterSpace& space,
+                         const std::vector<std::vector<double>>& physical,
+                         const std::vector<double>& confinements_kPa, std::size_t replicates,
+                         const std::string& label) {
+  std::vector<std::vector<double>> at;
+  std::vector<double> conf;
+  std::vector<std::uint64_t> seeds;
+  for (std::size_t i = 0; i < physical.size(); ++i)
+    for (std::uint64_t seed : replicate_seeds(run.config.run, replicates)) {
+      at.push_back(physical[i]);
+      conf.push_back(confinements_kPa[i]);
+      seeds.push_back(seed);
+    }
+  return make_point_plan(space, at, conf, run.config.run, label, seeds);
+}
+
+// The ReplicateSet of each block of `replicates` consecutive points of a stage's store.
+std::vector<ReplicateSet> replicate_sets(const SweepStore& store, std::size_t replicates) {
+  std::vector<ReplicateSet> sets;
+  for (std::size_t i = 0; i + replicates <= store.points.size(); i += replicates)
+    sets.push_back(summarise_replicates(
+        {store.points.begin() + std::ptrdiff_t(i), store.points.begin() + std::ptrdiff_t(i + replicates)}));
+  return sets;
+}
+
+// The noise floor: replicates at the centre of the design box, before anything is fitted.
+void run_noise_stage(CalibrationRun& run) {
+  const std::size_t r = run.config.noise.replicates;
+  if (r < 2) return;
+  const auto& space = run.config.space;
+  run.say("noise floor: " + std::to_string(r) + " cloud seeds at the centre of the design box");
+  const SweepStore store = run.run_stage(
+      "noise", replicate_plan(run, space, {space.centre_physical()},
+                              {run.config.run.triaxial.confinement_kPa}, r, "noise floor"),
+      "noise", true);
+  run.report.noise_replicates = replicate_sets(store, r).at(0);
+}
+
 // Round 0's DEM points: the design over the whole box. Throws when every point failed.
 SweepStore run_design_sweep(CalibrationRun& run) {
   const CalibrationConfig& config = run.config;
@@ -872,14 +975,64 @@ SweepStore run_design_sweep(CalibrationRun& run) {
   return sweep;
 }
 
-// A refinement round r > 0: new DEM points in a box around `centre`'s estimate, and the local
-// fit's box, points and degree when the box holds enough of them (else the global ones stay).
+// Within 2 % of the range of a bound: the estimate asks for more room there.
+constexpr double kAtBoundUnit = 0.02;
+
+bool on_a_bound(const surrogate::ParameterSpace& box, const std::vector<double>& physical) {
+  for (std::size_t i : box.free_indices()) {
+    const double u = box[i].to_unit(physical[i]);
+    if (u <= kAtBoundUnit || u >= 1 - kAtBoundUnit) return true;
+  }
+  return false;
+}
+
+// The physical limits of a local parameter (the run config's own ranges, mu below 89 deg).
+std::pair<double, double> physical_limits(const std::string& name) {
+  constexpr double inf = std::numeric_limits<double>::infinity();
+  if (name == "mu_deg") return {0.0, 89.0};
+  return {0.0, inf};  // kn_Pa and alpha > 0 (log scales keep them so), beta_r, eta_r >= 0
+}
+
+// `space` extended by half its range past each bound the estimate sits on, up to the physical
+// limits; names each move in `notes`. Log dimensions extend by half their range in log.
+surrogate::ParameterSpace extended_past_bounds(const surrogate::ParameterSpace& space,
+                                               const std::vector<double>& estimate,
+                                               std::vector<std::string>& notes) {
+  surrogate::ParameterSpace out = space;
+  for (std::size_t i : space.free_indices()) {
+    const auto& d = space[i];
+    const double u = d.to_unit(estimate[i]);
+    const auto [lo_limit, hi_limit] = physical_limits(d.name);
+    auto& e = out.dimensions[i];
+    const bool log = d.scale == surrogate::Scale::kLog;
+    const double half = log ? std::sqrt(d.high / d.low) : 0.5 * (d.high - d.low);
+    if (u <= kAtBoundUnit && d.low > lo_limit) {
+      e.low = std::max(log ? d.low / half : d.low - half, lo_limit);
+      notes.push_back(d.name + " at its lower bound: box extended to " + format_number(e.low));
+    } else if (u >= 1 - kAtBoundUnit && d.high < hi_limit) {
+      e.high = std::min(log ? d.high * half : d.high + half, hi_limit);
+      notes.push_back(d.name + " at its upper bound: box extended to " + format_number(e.high));
+    }
+  }
+  return out;
+}
+
+// A refinement round r > 0: the design space follows the estimate past a bound it reached; new
+// DEM points in a box around `centre`'s estimate, and the local fit's box, points and degree
+// when the box holds enough of them (else the points of the whole space).
 void refine_around(CalibrationRun& run, const RoundRecord& centre, int r, RoundRecord& round,
                    std::vector<StoredPoint>& training, FitSettings& fit) {
   const CalibrationConfig& config = run.config;
+  round.space = extended_past_bounds(centre.space, centre.estimate_physical, round.notes);
+  round.box = round.space;
   const std::size_t n_free = config.space.free_count();
-  const double h = config.verification.shrink / std::pow(2.0, r - 1);
-  const auto box = shrunken_box(config.space, config.space.to_unit(centre.estimate_physical), h);
+  // The box halves every round, but not after an estimate that sat on its box's bound: the
+  // answer lies beyond, and a smaller box would only creep towards it.
+  double h = config.verification.shrink / std::pow(2.0, r - 1);
+  if (centre.index > 0 && on_a_bound(centre.box, centre.estimate_physical))
+    h = std::max(h, centre.half_width);
+  round.half_width = h;
+  const auto box = shrunken_box(round.space, round.space.to_unit(centre.estimate_physical), h);
   const std::size_t n_refine = config.verification.refine_points > 0
                                    ? config.verification.refine_points
                                    : 2 * (n_free + 1);
@@ -903,21 +1056,32 @@ void refine_around(CalibrationRun& run, const RoundRecord& centre, int r, RoundR
     training = local;
     fit.degree = degree;
   } else {
-    round.notes.push_back("too few points in the box for a local surface; global refit");
+    round.notes.push_back("too few points in the box for a local surface; refit on the whole space");
   }
 }
 
-// Fits the round's surrogates on `training`, inverts them for the targets within its box, and
-// saves both under DIR/round-R.
+// The targets less the cloud bias measured so far: the design's points share one cloud, whose
+// own deviation the replicate mean does not have.
+std::vector<surrogate::Target> bias_corrected(const std::vector<surrogate::Target>& targets,
+                                              const std::map<std::string, double>& bias) {
+  std::vector<surrogate::Target> out = targets;
+  for (auto& t : out)
+    if (auto it = bias.find(t.property); it != bias.end() && std::isfinite(it->second))
+      t.value -= it->second;
+  return out;
+}
+
+// Fits the round's surrogates on `training`, inverts them for the (bias-corrected) targets
+// within its box, and saves both under DIR/round-R.
 void fit_and_invert(CalibrationRun& run, const SweepStore& sweep,
                     const std::vector<StoredPoint>& training, const FitSettings& fit,
-                    RoundRecord& round) {
+                    const std::map<std::string, double>& bias, RoundRecord& round) {
   const fs::path round_dir = run.dir / ("round-" + std::to_string(round.index));
   round.pool_size_at_fit = run.pool.size();
   round.surrogates = fit_surrogates(round.box, training, fit);
   round.surrogates.sweep = (run.dir / "sweep").string();
   round.surrogates.design_hash = sweep.hash;
-  round.inversion = invert_targets(round.surrogates, run.config.targets.targets,
+  round.inversion = invert_targets(round.surrogates, bias_corrected(run.config.targets.targets, bias),
                                    run.config.inversion_starts, &round.box);
   round.estimate_physical = round.inversion.result.parameters_physical;
   for (const auto& s : round.surrogates.surfaces)
@@ -928,41 +1092,57 @@ void fit_and_invert(CalibrationRun& run, const SweepStore& sweep,
                              to_json(round.inversion).dump(2) + "\n");
 }
 
-// The largest |DEM - target| / sd over the targets (inf for a missing property).
-double max_error_sd(const std::vector<surrogate::Target>& targets,
-                    const std::map<std::string, double>& dem) {
+// The largest |DEM - target| / sd over the targets (inf for a missing property), and where.
+std::pair<double, std::string> max_error_sd(const std::vector<surrogate::Target>& targets,
+                                            const std::map<std::string, double>& dem) {
   double worst = 0;
+  std::string where;
   for (const auto& t : targets) {
     auto it = dem.find(t.property);
     const double e = it == dem.end() ? std::numeric_limits<double>::infinity()
-                                     : (it->second - t.value) / t.standard_deviation;
-    worst = std::max(worst, std::abs(e));
+                                     : std::abs(it->second - t.value) / t.standard_deviation;
+    if (e > worst || where.empty()) worst = e, where = t.property;
   }
-  return worst;
+  return {worst, where};
 }
 
-// One DEM run at the round's estimate, judged against the targets.
+// R DEM runs at the round's estimate (one per cloud seed), judged on their mean against the
+// targets; the run on the design's own cloud joins the training pool.
 void verify_estimate(CalibrationRun& run, RoundRecord& round) {
   const CalibrationConfig& config = run.config;
   const std::string r = std::to_string(round.index);
-  run.say("round " + r + ": verification run at the estimate");
+  const std::size_t n = config.verification.replicates;
+  run.say("round " + r + ": verification at the estimate, " + std::to_string(n) + " cloud seeds");
   const SweepStore verify = run.run_stage(
       "round-" + r + "/verify",
-      make_point_plan(config.space, {round.estimate_physical},
-                      {config.run.triaxial.confinement_kPa}, config.run, "verification round " + r),
+      replicate_plan(run, round.space, {round.estimate_physical},
+                     {config.run.triaxial.confinement_kPa}, n, "verification round " + r),
       "verify " + r, true);
-  round.verification = verify.points.at(0);
+  round.replicates = replicate_sets(verify, n).at(0);
+  const StoredPoint& own_cloud = verify.points.at(0);
+  round.verification = own_cloud;
+  round.verification.outputs = round.replicates.mean;
   round.max_error_sd = std::numeric_limits<double>::infinity();
-  if (round.verification.status == PointStatus::kOk) {
-    run.pool.push_back(round.verification);
-    round.max_error_sd = max_error_sd(config.targets.targets, round.verification.outputs);
-  } else {
-    round.notes.push_back("verification run failed: " + round.verification.reason);
+  if (own_cloud.status == PointStatus::kOk) {
+    run.pool.push_back(own_cloud);
+    for (const auto& [name, mean] : round.replicates.mean)
+      if (own_cloud.outputs.count(name)) round.cloud_bias[name] = mean - own_cloud.outputs.at(name);
   }
+  if (round.replicates.n_ok > 0) {
+    round.verification.status = PointStatus::kOk;
+    std::tie(round.max_error_sd, round.max_error_property) =
+        max_error_sd(config.targets.targets, round.replicates.mean);
+  } else {
+    round.notes.push_back("every verification run failed: " + own_cloud.reason);
+  }
+  if (round.replicates.n_ok < n)
+    round.notes.push_back(std::to_string(n - round.replicates.n_ok) + " of " + std::to_string(n) +
+                          " verification runs failed; the mean is of the others");
   round.verified = round.max_error_sd <= config.verification.tolerance_sd;
-  run.say("round " + r + ": largest |DEM - target| = " + format_number(round.max_error_sd) +
-          " sd (tolerance " + format_number(config.verification.tolerance_sd) + ")" +
-          (round.verified ? ": verified" : ""));
+  run.say("round " + r + ": largest |mean - target| = " + format_number(round.max_error_sd) +
+          " sd (" + round.max_error_property + "; tolerance " +
+          format_number(config.verification.tolerance_sd) + ")" +
+          (round.verified ? ": verified" : ": not verified"));
 }
 
 // Rounds of fit -> invert -> verify until one is verified or the rounds run out; sets the best.
@@ -972,11 +1152,16 @@ void run_rounds(CalibrationRun& run, const SweepStore& sweep) {
   for (int r = 0; r <= run.config.verification.max_rounds; ++r) {
     RoundRecord round;
     round.index = r;
-    round.box = run.config.space;
+    round.space = run.config.space;
+    round.box = round.space;
     std::vector<StoredPoint> training = run.pool;
     FitSettings fit = run.config.fit;
-    if (r > 0) refine_around(run, report.rounds[best], r, round, training, fit);
-    fit_and_invert(run, sweep, training, fit, round);
+    std::map<std::string, double> bias;
+    if (r > 0) {
+      refine_around(run, report.rounds[best], r, round, training, fit);
+      bias = report.rounds.back().cloud_bias;
+    }
+    fit_and_invert(run, sweep, training, fit, bias, round);
     verify_estimate(run, round);
     report.rounds.push_back(std::move(round));
     const RoundRecord& done = report.rounds.back();
@@ -986,20 +1171,104 @@ void run_rounds(CalibrationRun& run, const SweepStore& sweep) {
   report.best = best;
 }
 
-// DEM runs at the other confinements with the best round's estimate.
+// R DEM runs at each other confinement with the best round's estimate.
 void run_predictions(CalibrationRun& run) {
   const CalibrationConfig& config = run.config;
   if (config.predict_confinements_kPa.empty()) return;
+  const std::size_t n = config.verification.replicates;
   run.say("predictions at " + std::to_string(config.predict_confinements_kPa.size()) +
-          " confinements");
+          " confinements, " + std::to_string(n) + " cloud seeds each");
   std::vector<std::vector<double>> at(config.predict_confinements_kPa.size(),
                                       run.report.rounds[run.report.best].estimate_physical);
-  run.report.predictions =
-      run.run_stage("predict",
-                    make_point_plan(config.space, at, config.predict_confinements_kPa, config.run,
-                                    "predictions"),
-                    "predict", true)
-          .points;
+  const SweepStore store = run.run_stage(
+      "predict",
+      replicate_plan(run, run.report.rounds[run.report.best].space, at,
+                     config.predict_confinements_kPa, n, "predictions"),
+      "predict", true);
+  run.report.predictions = replicate_sets(store, n);
+}
+
+// Every replicate set's scatter, pooled: the noise floor the verdicts are read against.
+void estimate_noise(ReportData& report) {
+  std::vector<const ReplicateSet*> sets = {&report.noise_replicates};
+  for (const auto& r : report.rounds) sets.push_back(&r.replicates);
+  for (const auto& p : report.predictions) sets.push_back(&p);
+  // Predictions are at other confinements, where the scatter differs: the floor is the
+  // calibration confinement's.
+  sets.resize(sets.size() - report.predictions.size());
+  report.noise = pooled_noise(sets);
+}
+
+// How a property changes with each free parameter at `at`, per unit range of its dimension.
+std::vector<std::pair<std::string, double>> local_slopes(const surrogate::ResponseSurface& s,
+                                                         const surrogate::ParameterSpace& space,
+                                                         const std::vector<double>& at) {
+  std::vector<std::pair<std::string, double>> slopes;
+  const std::vector<double> unit = space.to_unit(at);
+  for (std::size_t i : space.free_indices()) {
+    constexpr double h = 0.05;
+    std::vector<double> lo = unit, hi = unit;
+    lo[i] = std::clamp(unit[i] - h, 0.0, 1.0);
+    hi[i] = std::clamp(unit[i] + h, 0.0, 1.0);
+    slopes.push_back({space[i].name, (s.predict(space.to_physical(hi)) -
+                                      s.predict(space.to_physical(lo))) / (hi[i] - lo[i])});
+  }
+  return slopes;
+}
+
+// For each target: met, missed, or unattainable within the physical limits (the parameter
+// that moves it most sits on its limit in the direction it must go), the nearest DEM value
+// of any point, and what moves it.
+void judge_attainability(CalibrationRun& run) {
+  const CalibrationConfig& config = run.config;
+  const RoundRecord& chosen = run.report.rounds[run.report.best];
+  for (const auto& t : config.targets.targets) {
+    Attainability a;
+    a.property = t.property;
+    a.target = t.value;
+    a.noise_sd = run.report.noise.count(t.property) ? run.report.noise.at(t.property).sd : kNaN;
+    a.nearest_dem = kNaN;
+    for (const auto& p : run.pool)
+      if (auto it = p.outputs.find(t.property); it != p.outputs.end() && std::isfinite(it->second))
+        if (!std::isfinite(a.nearest_dem) || std::abs(it->second - t.value) < std::abs(a.nearest_dem - t.value))
+          a.nearest_dem = it->second;
+    const auto mean = chosen.replicates.mean.find(t.property);
+    const double value = mean == chosen.replicates.mean.end() ? kNaN : mean->second;
+    if (std::isfinite(value) && std::abs(value - t.value) <= config.verification.tolerance_sd * t.standard_deviation) {
+      a.status = "met";
+      run.report.attainability.push_back(a);
+      continue;
+    }
+    a.status = "missed";
+    const surrogate::ResponseSurface* surface = nullptr;
+    for (const auto& s : chosen.surrogates.surfaces)
+      if (s.property.name == t.property) surface = &s;
+    if (surface && std::isfinite(value)) {
+      auto slopes = local_slopes(*surface, chosen.box, chosen.estimate_physical);
+      std::sort(slopes.begin(), slopes.end(), [](const auto& x, const auto& y) {
+        return std::abs(x.second) > std::abs(y.second);
+      });
+      const auto& [name, slope] = slopes.front();
+      const bool raise = (t.value > value) == (slope > 0);
+      a.moved_by = name;
+      const std::size_t i = std::size_t(std::find(kLocalParameters.begin(), kLocalParameters.end(), name) -
+                                        kLocalParameters.begin());
+      const auto [lo, hi] = physical_limits(name);
+      const double x = chosen.estimate_physical[i];
+      const double span = chosen.space[i].high - chosen.space[i].low;
+      const bool at_limit = raise ? hi - x <= kAtBoundUnit * span : x - lo <= kAtBoundUnit * span;
+      if (at_limit) a.status = "unattainable";
+      a.note = t.property + " = " + format_number(value) + " against " + format_number(t.value) +
+               " (nearest of any DEM run " + format_number(a.nearest_dem) + ", one run's noise " +
+               format_number(a.noise_sd) + "); " + (raise ? "raising " : "lowering ") + name +
+               " moves it most" +
+               (at_limit ? ", and " + name + " is at its physical limit: unattainable with this law "
+                           "at this sample density"
+                         : ", within the limits: more rounds or a wider box may reach it") +
+               "; the sample's density (sample.target_porosity) moves it too";
+    }
+    run.report.attainability.push_back(a);
+  }
 }
 
 // ---- calibration.json ----
@@ -1013,12 +1282,16 @@ json targets_json(const CalibrationConfig& config) {
           {"values", tj}};
 }
 
-json surrogates_summary_json(const SurrogateSet& set) {
+// Each surface's fit, with one run's noise beside its RMSE: no surrogate can beat the noise.
+json surrogates_summary_json(const SurrogateSet& set, const std::map<std::string, NoiseEstimate>& noise) {
   json surrogates = json::object();
   for (const auto& s : set.surfaces)
     surrogates[s.property.name] = {{"q2_loo", number_or_null(s.fit.q2_loo)},
                                    {"rmse", number_or_null(s.fit.rmse)},
                                    {"rmse_output", number_or_null(s.fit.rmse_output)},
+                                   {"noise_sd", noise.count(s.property.name)
+                                                    ? number_or_null(noise.at(s.property.name).sd)
+                                                    : json(nullptr)},
                                    {"n_points", s.fit.n_points},
                                    {"degree", s.basis.degree},
                                    {"transform", std::string(surrogate::to_string(s.transform))}};
@@ -1041,7 +1314,26 @@ json target_errors_json(const std::vector<surrogate::Target>& targets,
   return e;
 }
 
-// The verification of the chosen round, then each prediction.
+json replicates_json(const ReplicateSet& set) {
+  json runs = json::array();
+  for (const auto& r : set.runs)
+    runs.push_back({{"seed", r.seed},
+                    {"status", std::string(to_string(r.status))},
+                    {"reason", r.reason},
+                    {"dem", outputs_json(r.outputs)}});
+  return {{"n", set.runs.size()}, {"n_ok", set.n_ok}, {"mean", outputs_json(set.mean)},
+          {"sd", outputs_json(set.sd)}, {"runs", runs}};
+}
+
+// The standard error of a replicate mean: the pooled noise over sqrt(n_ok).
+json standard_errors_json(const ReplicateSet& set, const std::map<std::string, NoiseEstimate>& noise) {
+  json se = json::object();
+  for (const auto& [name, e] : noise)
+    if (set.n_ok > 0) se[name] = number_or_null(e.sd / std::sqrt(double(set.n_ok)));
+  return se;
+}
+
+// The verification of the chosen round (the replicates' mean), then each prediction.
 json checks_json(const CalibrationConfig& config, const ReportData& report) {
   const RoundRecord& chosen = report.rounds[report.best];
   const StoredPoint& v = chosen.verification;
@@ -1051,20 +1343,50 @@ json checks_json(const CalibrationConfig& config, const ReportData& report) {
                     {"status", std::string(to_string(v.status))},
                     {"reason", v.reason},
                     {"dem", outputs_json(v.outputs)},
+                    {"dem_is", "mean of the replicates"},
+                    {"dem_standard_error", standard_errors_json(chosen.replicates, report.noise)},
+                    {"replicates", replicates_json(chosen.replicates)},
                     {"surrogate", outputs_json(chosen.surrogate_at_estimate)},
                     {"error", target_errors_json(config.targets.targets, v.outputs)},
                     {"max_error_sd", number_or_null(chosen.max_error_sd)},
+                    {"max_error_property", chosen.max_error_property},
                     {"within_tolerance", chosen.verified}});
   for (const auto& p : report.predictions)
-    checks.push_back({{"confinement_kPa", p.confinement_kPa},
+    checks.push_back({{"confinement_kPa", p.runs.empty() ? 0.0 : p.runs.front().confinement_kPa},
                       {"role", "prediction"},
-                      {"status", std::string(to_string(p.status))},
-                      {"reason", p.reason},
-                      {"dem", outputs_json(p.outputs)},
+                      {"status", p.n_ok > 0 ? "ok" : "failed"},
+                      {"reason", p.n_ok > 0 || p.runs.empty() ? "" : p.runs.front().reason},
+                      {"dem", outputs_json(p.mean)},
+                      {"dem_is", "mean of the replicates"},
+                      {"dem_sd", outputs_json(p.sd)},
+                      {"replicates", replicates_json(p)},
                       // The surrogates are fitted at the calibration confinement only.
                       {"surrogate", nullptr},
                       {"error", json::object()}});
   return checks;
+}
+
+json noise_json(const ReportData& report, std::int64_t particles) {
+  json j = json::object();
+  for (const auto& [name, e] : report.noise)
+    j[name] = {{"sd", number_or_null(e.sd)}, {"replicates", e.replicates}, {"dof", e.dof},
+               {"particles", particles}};
+  return j;
+}
+
+json attainability_json(const ReportData& report) {
+  json j = json::array();
+  for (const auto& a : report.attainability)
+    j.push_back({{"property", a.property}, {"status", a.status}, {"target", a.target},
+                 {"nearest_dem", number_or_null(a.nearest_dem)},
+                 {"noise_sd", number_or_null(a.noise_sd)}, {"moved_by", a.moved_by},
+                 {"note", a.note}});
+  return j;
+}
+
+std::size_t points_inside(const std::vector<StoredPoint>& points, const surrogate::ParameterSpace& box) {
+  return std::size_t(std::count_if(points.begin(), points.end(),
+                                   [&](const StoredPoint& p) { return inside(box, p.physical); }));
 }
 
 json rounds_json(const std::vector<surrogate::Target>& targets, const ReportData& report) {
@@ -1077,7 +1399,9 @@ json rounds_json(const std::vector<surrogate::Target>& targets, const ReportData
         errors[t.property] = (it->second - t.value) / t.standard_deviation;
     }
     rounds.push_back({{"round", r.index},
+                      {"space", parameter_space_json(r.space)},
                       {"box", parameter_space_json(r.box)},
+                      {"points_in_box", points_inside(report.training, r.box)},
                       {"training_points", r.surrogates.surfaces.front().fit.n_points},
                       {"estimate", space_values(r.box, r.estimate_physical)},
                       {"verification_status", std::string(to_string(r.verification.status))},
@@ -1104,6 +1428,17 @@ void add_stage_totals(const json& stages, json& doc) {
   doc["stages"] = stages;
 }
 
+// "verified" or "NOT verified", with the largest miss in sd: the first line of the summary
+// and the last of the console say the same.
+std::string verdict_line(const CalibrationConfig& config, const RoundRecord& chosen) {
+  std::ostringstream s;
+  s << (chosen.verified ? "verified" : "NOT verified") << ": largest |mean - target| "
+    << std::setprecision(3) << chosen.max_error_sd << " sd (" << chosen.max_error_property
+    << ") against a tolerance of " << config.verification.tolerance_sd << " sd, mean of "
+    << chosen.replicates.n_ok << " cloud seeds at " << config.run.sample.particles << " spheres";
+  return s.str();
+}
+
 std::vector<std::string> calibration_warnings(const CalibrationConfig& config,
                                               const ReportData& report) {
   const RoundRecord& chosen = report.rounds[report.best];
@@ -1115,6 +1450,15 @@ std::vector<std::string> calibration_warnings(const CalibrationConfig& config,
                        format_number(config.verification.tolerance_sd) + ") after " +
                        std::to_string(report.rounds.size() - 1) +
                        " refinement rounds; the best estimate is reported");
+  for (const auto& t : config.targets.targets)
+    if (auto it = report.noise.find(t.property);
+        it != report.noise.end() && it->second.sd > 0.5 * t.standard_deviation)
+      warnings.push_back("one run's noise in " + t.property + " (sd " + format_number(it->second.sd) +
+                         " between cloud seeds) exceeds half its target's sd (" +
+                         format_number(t.standard_deviation) + "): a larger sample.particles "
+                         "makes single runs, and the surrogates, sharper");
+  for (const auto& a : report.attainability)
+    if (a.status == "unattainable") warnings.push_back("unattainable: " + a.note);
   return warnings;
 }
 
@@ -1131,11 +1475,14 @@ json calibration_document(const CalibrationRun& run) {
         chosen.inversion.result.standard_deviation_physical(static_cast<Eigen::Index>(i)));
   doc["parameter_std"] = sd;
   doc["not_identifiable"] = chosen.inversion.result.not_identifiable;
-  doc["surrogates"] = surrogates_summary_json(chosen.surrogates);
+  doc["surrogates"] = surrogates_summary_json(chosen.surrogates, run.report.noise);
+  doc["noise"] = noise_json(run.report, config.run.sample.particles);
+  doc["attainability"] = attainability_json(run.report);
   doc["targets"] = targets_json(config);
   doc["checks"] = checks_json(config, run.report);
   doc["rounds"] = rounds_json(config.targets.targets, run.report);
   doc["verified"] = chosen.verified;
+  doc["verdict"] = verdict_line(config, chosen);
   doc["best_round"] = chosen.index;
   doc["tolerance_sd"] = config.verification.tolerance_sd;
   add_stage_totals(run.stages, doc);
@@ -1155,9 +1502,12 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
   ensure_output_dir(dir_text);
   CalibrationRun run(config, fs::path(dir_text), hooks);
   try {
+    run_noise_stage(run);
     const SweepStore sweep = run_design_sweep(run);
     run_rounds(run, sweep);
     run_predictions(run);
+    estimate_noise(run.report);
+    judge_attainability(run);
     run.report.global = run.report.rounds.front().surrogates;
     run.report.training = run.pool;
   } catch (const StageInterrupted&) {

@@ -31,6 +31,9 @@
 // standard_deviation (> 0); a [reported] table is free-form and ignored.
 #include <csignal>
 #include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
@@ -68,8 +71,22 @@ struct FitSettings {
   surrogate::RobustLoss loss = surrogate::RobustLoss::kHuber;
 };
 
+// Replicates share the parameters and differ in the cloud's seed (run seed + k, k = 0..R-1): a
+// DEM run is one realisation, and a verdict must stand above the scatter between realisations.
+struct NoiseSettings {
+  // Replicates at the design centre, whose scatter is the noise floor (pooled with every
+  // verification's replicates). 4: 3 degrees of freedom before the first verification.
+  std::size_t replicates = 4;
+};
+
 struct VerificationSettings {
-  double tolerance_sd = 2.0;      // verified: |DEM - target| <= tolerance_sd * sd, every target
+  // Verified: |mean of the replicates - target| <= tolerance_sd * sd, every target.
+  double tolerance_sd = 2.0;
+  // Replicates at each estimate and at each prediction confinement. 3: the standard error of
+  // the mean is 0.58 of one run's noise, so at a sample size whose noise is at most half a
+  // target's sd the mean is known to 0.3 target sd, well inside a 2 sd tolerance; and each
+  // verification adds 2 degrees of freedom to the noise estimate.
+  std::size_t replicates = 3;
   int max_rounds = 2;             // refinement rounds after the first inversion (0: none)
   std::size_t refine_points = 0;  // DEM points per refinement round; 0: 2 (n_free + 1)
   double shrink = 0.25;           // first refinement box half-width, unit coordinates, in (0, 0.5]
@@ -83,6 +100,7 @@ struct CalibrationConfig {
   FitSettings fit;
   TargetSet targets;  // may be empty (sweep and fit need none)
   std::size_t inversion_starts = 16;
+  NoiseSettings noise;
   VerificationSettings verification;
   std::vector<double> predict_confinements_kPa;
 };
@@ -148,6 +166,28 @@ InversionReport invert_targets(const SurrogateSet& set, const std::vector<surrog
 //  "cost", "not_identifiable": [...], "warnings": [...]}
 nlohmann::json to_json(const InversionReport& report);
 std::string inversion_table(const InversionReport& report);
+
+// ---- replicates and noise ----------------------------------------------------------------------
+
+// Replicate DEM runs of one parameter point at one confinement, on clouds of different seeds.
+struct ReplicateSet {
+  std::vector<StoredPoint> runs;            // every replicate, ok or failed
+  std::map<std::string, double> mean, sd;   // over the ok runs, per property (sd: n_ok >= 2)
+  std::size_t n_ok = 0;
+};
+ReplicateSet summarise_replicates(std::vector<StoredPoint> runs);
+
+// One run's scatter between cloud seeds for a property, pooled over replicate sets:
+// sqrt(sum (n_i - 1) s_i^2 / sum (n_i - 1)).
+struct NoiseEstimate {
+  double sd = std::numeric_limits<double>::quiet_NaN();
+  std::size_t replicates = 0;  // ok runs in the sets that had two or more
+  std::size_t dof = 0;         // sum (n_i - 1)
+};
+std::map<std::string, NoiseEstimate> pooled_noise(const std::vector<const ReplicateSet*>& sets);
+
+// The seeds of R replicates: the run's own, then the next R - 1.
+std::vector<std::uint64_t> replicate_seeds(const RunConfig& run, std::size_t replicates);
 
 // ---- calibrate -----------------------------------------------------------------------------
 

@@ -70,11 +70,38 @@ viz::PlotMarks marks_of(const StoredPoint& p, const std::string& title) {
   return m;
 }
 
+// Every DEM point in the plane of the first two targets, with the target marked: where the law
+// reaches at this sample density, and whether the target lies inside it.
+void target_plane_plot(Plotter& plot, const ReportData& data) {
+  const auto& targets = data.config->targets.targets;
+  if (targets.size() < 2) return;
+  const std::string& px = targets[0].property;
+  const std::string& py = targets[1].property;
+  std::vector<double> x, y, mx, my;
+  for (const auto& p : data.training)
+    if (p.outputs.count(px) && p.outputs.count(py)) {
+      x.push_back(p.outputs.at(px));
+      y.push_back(p.outputs.at(py));
+    }
+  for (const auto& r : data.rounds)
+    if (r.replicates.mean.count(px) && r.replicates.mean.count(py)) {
+      mx.push_back(r.replicates.mean.at(px));
+      my.push_back(r.replicates.mean.at(py));
+    }
+  viz::XYPlot p{"DEM points and the target (" + px + ", " + py + ")", px, py,
+                {{"DEM points (design cloud)", x, y, viz::SeriesStyle::points},
+                 {"verification means", mx, my, viz::SeriesStyle::points},
+                 {"target", {targets[0].value}, {targets[1].value}, viz::SeriesStyle::points}},
+                false, false, false};
+  plot.xy("target_plane.png", p);
+}
+
 void make_plots(Plotter& plot, const ReportData& data) {
   const RoundRecord& chosen = data.rounds[data.best];
-  // Curves at every confinement, the calibration's and the predictions.
+  // Curves at every confinement, the calibration's and the predictions (the design's own cloud).
   std::vector<StoredPoint> curves = {chosen.verification};
-  curves.insert(curves.end(), data.predictions.begin(), data.predictions.end());
+  for (const auto& p : data.predictions)
+    if (!p.runs.empty()) curves.push_back(p.runs.front());
   viz::XYPlot q{"deviator at every confinement (DEM, calibrated parameters)", "axial strain [%]",
                 "q [kPa]", {}, false, false, false};
   viz::XYPlot v{"volumetric strain at every confinement", "axial strain [%]",
@@ -125,6 +152,8 @@ void make_plots(Plotter& plot, const ReportData& data) {
     plot.xy("parity_" + s.property.name + ".png", p);
   }
 
+  target_plane_plot(plot, data);
+
   // Sensitivities of the global surrogates: each parameter across its range, others centred.
   for (const auto& s : data.global.surfaces) {
     viz::XYPlot p{s.property.name + " against each parameter (global surrogate, others at the "
@@ -142,6 +171,15 @@ void make_plots(Plotter& plot, const ReportData& data) {
   }
 }
 
+// The free dimensions of a box, "name [low, high]".
+std::string box_text(const surrogate::ParameterSpace& box) {
+  std::string out;
+  for (std::size_t i : box.free_indices())
+    out += (out.empty() ? "" : ", ") + box[i].name + " [" + fmt(box[i].low, "%.3g") + ", " +
+           fmt(box[i].high, "%.3g") + "]";
+  return out;
+}
+
 }  // namespace
 
 void write_report(const std::string& dir, const ReportData& data, bool plots) {
@@ -154,7 +192,8 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
 
   std::ostringstream md;
   const double conf = config.run.triaxial.confinement_kPa;
-  md << "# demcal calibration\n\n"
+  md << "# demcal calibration: " << doc.value("verdict", std::string(chosen.verified ? "verified" : "NOT verified"))
+     << "\n\n"
      << "Config `" << config.source << "`; " << config.run.sample.particles << " spheres; "
      << "calibration at " << fmt(conf, "%.0f") << " kPa against `" << config.targets.source
      << "`.\n\n"
@@ -181,37 +220,71 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
     md << " |\n";
   }
 
+  const std::map<std::string, double>& mean = chosen.verification.outputs;
+  const double n_ok = double(chosen.replicates.n_ok);
+  auto se_of = [&](const std::string& name) {
+    auto it = data.noise.find(name);
+    return it == data.noise.end() || n_ok == 0 ? NAN : it->second.sd / std::sqrt(n_ok);
+  };
   md << "\n## At the calibration confinement (" << fmt(conf, "%.0f") << " kPa)\n\n"
-     << "| property | target ± sd | DEM | surrogate | (DEM − target) / sd |\n|---|---|---|---|---|\n";
+     << "DEM: the mean of " << chosen.replicates.n_ok << " runs on clouds of different seeds, "
+     << "± its standard error (one run's noise / √n).\n\n"
+     << "| property | target ± sd | DEM mean ± se | surrogate | (mean − target) / sd |\n"
+        "|---|---|---|---|---|\n";
   std::vector<std::string> listed;
   for (const auto& t : config.targets.targets) {
     listed.push_back(t.property);
-    auto it = chosen.verification.outputs.find(t.property);
-    const double dem = it == chosen.verification.outputs.end() ? NAN : it->second;
+    auto it = mean.find(t.property);
+    const double dem = it == mean.end() ? NAN : it->second;
     md << "| " << t.property << " | " << fmt(t.value) << " ± " << fmt(t.standard_deviation)
-       << " | " << fmt(dem) << " | " << value_of(chosen.surrogate_at_estimate, t.property)
-       << " | " << fmt((dem - t.value) / t.standard_deviation, "%+.2f") << " |\n";
+       << " | " << fmt(dem) << " ± " << fmt(se_of(t.property), "%.2g") << " | "
+       << value_of(chosen.surrogate_at_estimate, t.property) << " | "
+       << fmt((dem - t.value) / t.standard_deviation, "%+.2f") << " |\n";
   }
-  for (const auto& [name, value] : chosen.verification.outputs) {
+  for (const auto& [name, value] : mean) {
     if (std::find(listed.begin(), listed.end(), name) != listed.end()) continue;
-    md << "| " << name << " | – | " << fmt(value) << " | "
+    md << "| " << name << " | – | " << fmt(value) << " ± " << fmt(se_of(name), "%.2g") << " | "
        << value_of(chosen.surrogate_at_estimate, name) << " | – |\n";
   }
   if (chosen.verification.status != PointStatus::kOk)
-    md << "\nThe verification run failed: " << chosen.verification.reason << "\n";
+    md << "\nEvery verification run failed: " << chosen.verification.reason << "\n";
+
+  md << "\n## Noise floor\n\nOne DEM run's scatter between cloud seeds at "
+     << config.run.sample.particles << " spheres, pooled over the replicate sets at "
+     << fmt(conf, "%.0f") << " kPa (the design centre and every verification). A difference "
+        "smaller than about twice this is not a finding.\n\n"
+        "| property | sd of one run | replicates | dof | target sd | sd / target sd |\n"
+        "|---|---|---|---|---|---|\n";
+  for (const auto& [name, e] : data.noise) {
+    double target_sd = NAN;
+    for (const auto& t : config.targets.targets)
+      if (t.property == name) target_sd = t.standard_deviation;
+    md << "| " << name << " | " << fmt(e.sd, "%.3g") << " | " << e.replicates << " | " << e.dof
+       << " | " << fmt(target_sd) << " | " << fmt(e.sd / target_sd, "%.2f") << " |\n";
+  }
+
+  if (!data.attainability.empty()) {
+    md << "\n## Attainability\n\n";
+    for (const auto& a : data.attainability)
+      md << "- **" << a.property << "**: " << a.status
+         << (a.note.empty() ? "" : " — " + a.note) << "\n";
+  }
 
   if (!data.predictions.empty()) {
-    md << "\n## Predictions (DEM with the calibrated parameters)\n\n| property | "
-       << fmt(conf, "%.0f") << " kPa (calibration)";
-    for (const auto& p : data.predictions) md << " | " << fmt(p.confinement_kPa, "%.0f") << " kPa";
+    md << "\n## Predictions (DEM with the calibrated parameters, mean ± sd of the seeds)\n\n"
+          "| property | " << fmt(conf, "%.0f") << " kPa (calibration)";
+    for (const auto& p : data.predictions)
+      md << " | " << fmt(p.runs.empty() ? NAN : p.runs.front().confinement_kPa, "%.0f") << " kPa";
     md << " |\n|---|---";
     for (std::size_t i = 0; i < data.predictions.size(); ++i) md << "|---";
     md << "|\n";
     for (const char* key : {"E_MPa", "nu", "phi_peak_deg", "psi_deg", "q_peak_kPa",
                             "q_residual_kPa", "porosity"}) {
-      md << "| " << key << " | " << value_of(chosen.verification.outputs, key);
+      md << "| " << key << " | " << value_of(mean, key) << " ± "
+         << value_of(chosen.replicates.sd, key, "%.2g");
       for (const auto& p : data.predictions)
-        md << " | " << (p.status == PointStatus::kOk ? value_of(p.outputs, key) : "failed");
+        md << " | "
+           << (p.n_ok > 0 ? value_of(p.mean, key) + " ± " + value_of(p.sd, key, "%.2g") : "failed");
       md << " |\n";
     }
     md << "\nNo measured data at these confinements were given, so these are predictions "
@@ -219,17 +292,22 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
   }
 
   md << "\n## Surrogates (round " << chosen.index << ")\n\n"
-     << "| property | points | degree | fit of | Q² LOO | RMSE (fit space) |\n"
-        "|---|---|---|---|---|---|\n";
-  for (const auto& s : chosen.surrogates.surfaces)
+     << "| property | points | degree | fit of | Q² LOO | RMSE | one run's noise sd |\n"
+        "|---|---|---|---|---|---|---|\n";
+  for (const auto& s : chosen.surrogates.surfaces) {
+    auto it = data.noise.find(s.property.name);
     md << "| " << s.property.name << " | " << s.fit.n_points << " | " << s.basis.degree << " | "
        << (s.transform == surrogate::OutputTransform::kLog ? "log" : "value") << " | "
-       << fmt(s.fit.q2_loo, "%.3f") << " | " << fmt(s.fit.rmse, "%.3g") << " |\n";
+       << fmt(s.fit.q2_loo, "%.3f") << " | " << fmt(s.fit.rmse_output, "%.3g") << " | "
+       << (it == data.noise.end() ? "–" : fmt(it->second.sd, "%.3g")) << " |\n";
+  }
+  md << "\nRMSE in the property's units; a surrogate whose RMSE is near the noise cannot be "
+        "improved by more points at this sample size, only by larger samples or replicates.\n";
 
   md << "\n## Rounds\n\n| round | fit box | points | max miss (sd) | verified | notes |\n"
         "|---|---|---|---|---|---|\n";
   for (const auto& r : data.rounds) {
-    md << "| " << r.index << " | " << (r.local_fit ? "local" : "whole")
+    md << "| " << r.index << " | " << (r.local_fit ? "local: " : "whole: ") << box_text(r.box)
        << " | " << r.surrogates.surfaces.front().fit.n_points << " | "
        << fmt(r.max_error_sd, "%.2f") << " | " << (r.verified ? "yes" : "no") << " | ";
     for (const auto& n : r.notes) md << n << "; ";
@@ -242,7 +320,8 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
   }
   md << "\n## Files\n\n- `calibration.json` (everything above), `surrogates.json` (the reported "
         "surrogates), `round-R/` (each round's surrogates, inversion and DEM runs), `sweep/` "
-        "(the designed sweep), `predict/`, `sample.h5` (the shared sample)\n";
+        "(the designed sweep), `noise/` (the replicates at the design centre), `predict/`, "
+        "`sample.h5` (the design's cloud) and `sample-seedS.h5` (the replicates' clouds)\n";
   for (const auto& name : plot.made) md << "- ![" << name << "](" << name << ")\n";
   if (!plots) md << "- plots were not requested\n";
   for (const auto& p : plot.problems) md << "- plot skipped: " << p << "\n";

@@ -17,22 +17,42 @@ struct RoundRecord {
   int index = 0;
   surrogate::ParameterSpace box;  // the surrogates' and the inversion's space
   bool local_fit = false;         // fitted on the points in a box around an earlier estimate
+  double half_width = 0.5;        // of the refinement box, unit coordinates of `space`
   std::size_t pool_size_at_fit = 0;  // ReportData::training[0, this) existed when it was fitted
   SurrogateSet surrogates;
   InversionReport inversion;
   std::vector<double> estimate_physical;
   std::map<std::string, double> surrogate_at_estimate;
-  StoredPoint verification;  // the DEM at the estimate
-  double max_error_sd = 0;   // max over targets of |DEM - target| / sd (inf when it failed)
+  surrogate::ParameterSpace space;  // the design space, extended past a bound the estimate reached
+  ReplicateSet replicates;           // the DEM at the estimate, one run per cloud seed
+  StoredPoint verification;  // their mean (status ok when one or more ran), judged on
+  std::map<std::string, double> verification_se;  // standard error of that mean, per property
+  // mean - the run's own cloud at the estimate: what the next round's inversion corrects for,
+  // since the design's points all share that cloud.
+  std::map<std::string, double> cloud_bias;
+  double max_error_sd = 0;   // max over targets of |mean - target| / sd (inf when all failed)
+  std::string max_error_property;
   bool verified = false;
   std::vector<std::string> notes;
+};
+
+// Whether a missed target can be met: the nearest the DEM came, and what moves it.
+struct Attainability {
+  std::string property;
+  std::string status;  // "met", "missed" (within the limits, not reached), "unattainable"
+  double target = 0, nearest_dem = 0, noise_sd = 0;
+  std::string moved_by;  // the parameter the surrogate finds moves it most
+  std::string note;      // in plain words
 };
 
 struct ReportData {
   const CalibrationConfig* config = nullptr;
   std::vector<RoundRecord> rounds;
-  std::size_t best = 0;                  // the round reported
-  std::vector<StoredPoint> predictions;  // DEM at the other confinements
+  std::size_t best = 0;                   // the round reported
+  ReplicateSet noise_replicates;          // at the design centre
+  std::map<std::string, NoiseEstimate> noise;  // pooled over every replicate set
+  std::vector<ReplicateSet> predictions;  // DEM at the other confinements, one set each
+  std::vector<Attainability> attainability;
   SurrogateSet global;                   // round 0's surrogates over the whole box
   std::vector<StoredPoint> training;     // every ok DEM point at the calibration confinement
   std::vector<std::string> warnings;

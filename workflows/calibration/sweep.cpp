@@ -8,6 +8,7 @@
 #include <fstream>
 #include <iomanip>
 #include <limits>
+#include <set>
 #include <sstream>
 #include <stdexcept>
 
@@ -169,8 +170,11 @@ SweepPlan finish_plan(surrogate::ParameterSpace space, std::vector<SweepPoint> p
                                 " points exceeds the limit of one store (" +
                                 std::to_string(kMaxSweepPoints) + " points)");
   json point_list = json::array();
-  for (const SweepPoint& p : points)
-    point_list.push_back({{"unit", p.unit}, {"confinement_kPa", p.confinement_kPa}});
+  for (const SweepPoint& p : points) {
+    json entry = {{"unit", p.unit}, {"confinement_kPa", p.confinement_kPa}};
+    if (p.seed && *p.seed != run.sample.seed) entry["seed"] = *p.seed;  // the run's own: as before
+    point_list.push_back(std::move(entry));
+  }
   identity["format"] = kManifestFormat;
   identity["version"] = kSweepFormatVersion;
   identity["parameters"] = parameter_space_json(space);
@@ -526,17 +530,20 @@ SweepPlan make_design_plan(const surrogate::ParameterSpace& space, const DesignS
   std::vector<SweepPoint> points;
   const std::vector<std::string> names = names_of(space);
   for (std::size_t i = 0; i < unit.size(); ++i)
-    points.push_back({i, names, unit[i], space.to_physical(unit[i]), run.triaxial.confinement_kPa});
+    points.push_back({i, names, unit[i], space.to_physical(unit[i]), run.triaxial.confinement_kPa,
+                      std::nullopt});
   return finish_plan(space, std::move(points), {{"design", design_json}}, run);
 }
 
 SweepPlan make_point_plan(const surrogate::ParameterSpace& space,
                           const std::vector<std::vector<double>>& physical,
                           const std::vector<double>& confinements_kPa, const RunConfig& run,
-                          const std::string& label) {
+                          const std::string& label, const std::vector<std::uint64_t>& seeds) {
   check_space(space);
   if (physical.size() != confinements_kPa.size())
     throw std::invalid_argument("make_point_plan: one confinement per point is needed");
+  if (!seeds.empty() && seeds.size() != physical.size())
+    throw std::invalid_argument("make_point_plan: one seed per point is needed");
   std::vector<SweepPoint> points;
   const std::vector<std::string> names = names_of(space);
   for (std::size_t i = 0; i < physical.size(); ++i) {
@@ -546,7 +553,8 @@ SweepPlan make_point_plan(const surrogate::ParameterSpace& space,
                                   std::to_string(space.size()));
     if (!(confinements_kPa[i] > 0))
       throw std::invalid_argument("make_point_plan: confinement must be > 0 kPa");
-    points.push_back({i, names, space.to_unit(physical[i]), physical[i], confinements_kPa[i]});
+    points.push_back({i, names, space.to_unit(physical[i]), physical[i], confinements_kPa[i],
+                      seeds.empty() ? std::nullopt : std::optional<std::uint64_t>(seeds[i])});
   }
   return finish_plan(space, std::move(points), {{"design", {{"kind", "points"}, {"label", label}}}},
                      run);
@@ -564,7 +572,7 @@ StoredPoint evaluate_point(const SweepPoint& sp, const RunConfig& run,
   p.unit = sp.unit;
   p.physical = sp.physical;
   p.confinement_kPa = sp.confinement_kPa;
-  p.seed = run.sample.seed;
+  p.seed = sp.seed_or(run);
   const auto tp = std::chrono::steady_clock::now();
   try {
     PointResult r = evaluate(sp);
@@ -626,7 +634,7 @@ StoredPoint point_from_message(const json& m, const SweepPlan& plan, const RunCo
   p.unit = sp.unit;
   p.physical = sp.physical;
   p.confinement_kPa = sp.confinement_kPa;
-  p.seed = run.sample.seed;
+  p.seed = sp.seed_or(run);
   p.status = parse_status(m.at("status").get<std::string>(), "point message");
   p.reason = m.at("reason").get<std::string>();
   p.wall_s = m.at("wall_s").get<double>();
@@ -765,7 +773,7 @@ SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const
       p.unit = sp.unit;
       p.physical = sp.physical;
       p.confinement_kPa = sp.confinement_kPa;
-      p.seed = run.sample.seed;
+      p.seed = sp.seed_or(run);
       ++summary.n_missing;
     } else if (p.status == PointStatus::kOk) {
       ++summary.n_ok;
@@ -891,10 +899,29 @@ void ensure_shared_sample(const RunConfig& run, const std::string& sample_path, 
   save_sample(sample_path, sim, prep);
 }
 
+std::string sample_path_for_seed(const std::string& sample_path, const RunConfig& run,
+                                 std::uint64_t seed) {
+  if (seed == run.sample.seed) return sample_path;
+  const fs::path p(sample_path);
+  return (p.parent_path() / (p.stem().string() + "-seed" + std::to_string(seed) + ".h5")).string();
+}
+
+void ensure_samples_of_plan(const RunConfig& run, const std::string& sample_path,
+                            const SweepPlan& plan, bool quiet) {
+  std::set<std::uint64_t> seeds;
+  for (const SweepPoint& p : plan.points) seeds.insert(p.seed_or(run));
+  for (std::uint64_t seed : seeds) {
+    RunConfig r = run;
+    r.sample.seed = seed;
+    ensure_shared_sample(r, sample_path_for_seed(sample_path, run, seed), quiet);
+  }
+}
+
 PointEvaluator dem_evaluator(const RunConfig& run, const std::string& sample_path) {
   return [run, sample_path](const SweepPoint& point) {
     RunConfig c = run;
-    c.sample.load_from = sample_path;
+    c.sample.seed = point.seed_or(run);
+    c.sample.load_from = sample_path_for_seed(sample_path, run, c.sample.seed);
     c.triaxial.confinement_kPa = point.confinement_kPa;
     for (std::size_t i = 0; i < point.names.size(); ++i)
       set_local_parameter(c.material, point.names[i], point.physical[i]);

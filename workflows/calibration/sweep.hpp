@@ -71,6 +71,10 @@ struct SweepPoint {
   std::vector<double> unit;        // in the plan's space, one per dimension
   std::vector<double> physical;    // the run's inputs, one per dimension
   double confinement_kPa = 0;
+  // The cloud's seed ([sample] seed) when it is not the run's own: one per replicate of the same
+  // parameters (make_point_plan's `seeds`), so replicates sample the scatter between clouds.
+  std::optional<std::uint64_t> seed;
+  std::uint64_t seed_or(const RunConfig& run) const { return seed.value_or(run.sample.seed); }
 
   // The physical value of the dimension `name`; throws std::out_of_range when there is none.
   double value(std::string_view name) const;
@@ -98,11 +102,12 @@ struct SweepPlan {
 // low >= high), no free dimension, or more than kMaxSweepPoints points.
 SweepPlan make_design_plan(const surrogate::ParameterSpace& space, const DesignSpec& design,
                            const RunConfig& run, const std::vector<double>& base = {});
-// Given points (verification and prediction runs): one per (physical, confinement) pair.
+// Given points (verification and prediction runs): one per (physical, confinement) pair, on
+// the cloud of seeds[i] (empty: the run's seed for every point).
 SweepPlan make_point_plan(const surrogate::ParameterSpace& space,
                           const std::vector<std::vector<double>>& physical,
                           const std::vector<double>& confinements_kPa, const RunConfig& run,
-                          const std::string& label);
+                          const std::string& label, const std::vector<std::uint64_t>& seeds = {});
 
 // Processes sharing one sweep (the MPI ranks of `mpirun -np K demcal sweep`; workflows/mpi_team
 // implements it). Rank 0 alone reads and writes DIR and prepares the sample; rank r evaluates the
@@ -206,8 +211,16 @@ void set_local_parameter(dem::Material& material, std::string_view name, double 
 // different sample sits at that path.
 void ensure_shared_sample(const RunConfig& run, const std::string& sample_path, bool quiet);
 
-// One triaxial run per point on the shared sample: `run` with the point's local parameters and
-// confinement, [sample] load_from = sample_path. The sample is re-equilibrated at the point's
+// Where the sample of cloud `seed` lives: `sample_path` for the run's own seed, else
+// "<stem>-seed<S>.h5" beside it.
+std::string sample_path_for_seed(const std::string& sample_path, const RunConfig& run,
+                                 std::uint64_t seed);
+// ensure_shared_sample for the cloud of every seed the plan's points use.
+void ensure_samples_of_plan(const RunConfig& run, const std::string& sample_path,
+                            const SweepPlan& plan, bool quiet);
+
+// One triaxial run per point on the shared sample of its cloud: `run` with the point's local
+// parameters and confinement, [sample] load_from = sample_path_for_seed(...). The sample is re-equilibrated at the point's
 // parameters (and confinement) inside run_triaxial. Every point starts from the same fabric, so
 // the differences between points come from the parameters alone, not from sample-to-sample
 // scatter, and the surrogates see a smooth map.

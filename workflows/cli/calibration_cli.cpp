@@ -180,8 +180,13 @@ int calibrate_command(const RunOptions& o) {
                 sd.is_null() ? "undetermined" : std::to_string(sd.get<double>()).c_str());
   }
   for (const auto& check : d["checks"]) {
-    std::printf("%s at %g kPa (%s):", check["role"].get<std::string>().c_str(),
-                check["confinement_kPa"].get<double>(), check["status"].get<std::string>().c_str());
+    const bool calibration = check["role"] == "calibration";
+    const std::string judged =
+        calibration ? (check["within_tolerance"].get<bool>() ? "within tolerance" : "NOT within tolerance")
+                    : "prediction";
+    std::printf("%s at %g kPa (mean of %zu seeds, %s):", check["role"].get<std::string>().c_str(),
+                check["confinement_kPa"].get<double>(),
+                check["replicates"]["n_ok"].get<std::size_t>(), judged.c_str());
     for (const char* key : {"E_MPa", "nu", "phi_peak_deg", "psi_deg", "q_peak_kPa"})
       if (check["dem"].contains(key) && check["dem"][key].is_number())
         std::printf("  %s %.4g", key, check["dem"][key].get<double>());
@@ -191,6 +196,7 @@ int calibrate_command(const RunOptions& o) {
   std::printf("%zu DEM runs, %.0f s -> %s/calibration.json, %s/report/summary.md\n",
               d["dem_runs"].get<std::size_t>(), d["wall_s"].get<double>(), o.out.c_str(),
               o.out.c_str());
+  std::printf("%s\n", d["verdict"].get<std::string>().c_str());  // the last line: the verdict
   return 0;
 }
 

@@ -23,11 +23,15 @@ print(f"\n{m['particles']} spheres, {m['steps']} steps, {m['wall_s']:.0f} s, "
       f"{m['particle_steps_per_s']:.3g} particle-steps/s; outputs in {sys.argv[1].rsplit('/',1)[0]}/")
 PY
 
-# Then the calibration of issue 5: sweep -> fit -> invert -> DEM verification at 100 kPa -> DEM
-# predictions at 200 and 300 kPa (data/labenne/calibrate.toml: 1000 spheres to 10 %; about
-# 3 minutes on 2 cores, runs side by side). DEMO_CALIBRATE=0 skips it.
+# Then the calibration: noise floor -> sweep -> fit -> invert -> DEM verification (replicate
+# mean) at 100 kPa -> DEM predictions at 200 and 300 kPa (data/labenne/calibrate.toml; runs side
+# by side). DEMO_CALIBRATE=0 skips it.
 if [ "${DEMO_CALIBRATE:-1}" != 0 ]; then
   "$build/workflows/demcal" calibrate --config data/labenne/calibrate.toml --threads 1 \
     --out "${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}"
-  echo "report: ${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}/report/summary.md"
+  cal_out=${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}
+  echo "report: $cal_out/report/summary.md"
+  # The verdict last, as the calibration's own console and summary say it.
+  /usr/bin/env python3 -c 'import json,sys; print("calibration:", json.load(open(sys.argv[1]))["verdict"])' \
+    "$cal_out/calibration.json"
 fi

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <random>
 #include <string>
 #include <utility>
 #include <vector>
@@ -260,8 +261,10 @@ TEST(Calibration, CalibrateRefinesAroundTheEstimateUntilTheSimulatorMatches) {
   EXPECT_DOUBLE_EQ(p300["confinement_kPa"].get<double>(), 300);
   EXPECT_NEAR(p300["dem"]["E_MPa"].get<double>() / cal["dem"]["E_MPa"].get<double>(),
               std::sqrt(3.0), 1e-9);
+  // 4 noise replicates, 12 design points, 8 per refinement round, 3 replicates per verification
+  // and per prediction confinement (the defaults).
   EXPECT_EQ(d["dem_runs"].get<std::size_t>(),
-            12 + 8 * (d["rounds"].size() - 1) + d["rounds"].size() + 2);
+            4 + 12 + 8 * (d["rounds"].size() - 1) + 3 * d["rounds"].size() + 3 * 2);
   EXPECT_TRUE(fs::exists(dir / "report" / "summary.md"));
   EXPECT_TRUE(fs::exists(dir / "calibration.json"));
   EXPECT_TRUE(fs::exists(dir / "surrogates.json"));
@@ -275,6 +278,168 @@ TEST(Calibration, CalibrateRefinesAroundTheEstimateUntilTheSimulatorMatches) {
   const CalibrationOutcome again = calibrate(config, dir.string(), hooks);
   EXPECT_EQ(calls, 0);
   EXPECT_EQ(again.document["parameters"], d["parameters"]);
+}
+
+// ---- replicates, noise, a box that follows the estimate, attainability ------------------------
+
+// A cloud's own deviation: every property of every run on the cloud of `seed` is offset by a
+// normal deviate of sd `sd[property]` (the same at every point: what one cloud does), zero for
+// the design's own cloud when `own_cloud_exact`.
+std::map<std::string, double> cloud_offsets(std::uint64_t seed, const std::map<std::string, double>& sd) {
+  std::map<std::string, double> out;
+  std::mt19937_64 rng(seed * 7919 + 13);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  for (const auto& [name, s] : sd) out[name] = s * normal(rng);
+  return out;
+}
+
+// sand_map on the point, plus the cloud's offsets.
+PointEvaluator noisy_sand(std::map<std::string, double> sd) {
+  return [sd](const SweepPoint& p) {
+    PointResult r;
+    r.outputs = sand_map(p.physical);
+    for (const auto& [name, off] : cloud_offsets(p.seed.value_or(1), sd)) r.outputs[name] += off;
+    return r;
+  };
+}
+
+std::string sand_config(const std::string& mu_box, const std::string& extra) {
+  return R"(set = ["sample.particles=300"]
+[design]
+kind = "lhs"
+points = 10
+seed = 2
+[parameters.mu_deg]
+)" + mu_box + R"(
+[parameters.eta_r]
+fixed = 1.0
+[parameters.kn_Pa]
+fixed = 9.6e8
+[parameters.alpha]
+fixed = 0.04
+[parameters.beta_r]
+fixed = 0.1
+[fit]
+properties = ["phi_peak_deg", "psi_deg"]
+)" + extra;
+}
+
+CalibrationOutcome calibrate_with(const std::string& toml, const std::string& dir,
+                                  const PointEvaluator& evaluate) {
+  const CalibrationConfig config = parse_calibration_config(toml, "sand.toml", "");
+  CalibrationHooks hooks;
+  hooks.quiet = true;
+  hooks.plots = false;
+  hooks.evaluate = evaluate;
+  return calibrate(config, fresh_dir(dir).string(), hooks);
+}
+
+TEST(CalibrationNoise, ReplicatesAtTheCentreRecoverTheCloudScatter) {
+  const double sd_phi = 0.8, sd_psi = 1.5;
+  const std::string toml = sand_config("low = 20\nhigh = 40", R"(
+[targets.phi_peak_deg]
+value = 34.0
+standard_deviation = 1.0
+[noise]
+replicates = 20
+[verification]
+max_rounds = 0
+)");
+  const auto out = calibrate_with(toml, "noise", noisy_sand({{"phi_peak_deg", sd_phi}, {"psi_deg", sd_psi}}));
+  const auto& noise = out.document["noise"];
+  ASSERT_TRUE(noise.contains("phi_peak_deg")) << noise.dump(1);
+  // 20 at the centre and 3 at the estimate: 21 degrees of freedom; the sd to within 30 %.
+  EXPECT_EQ(noise["phi_peak_deg"]["dof"].get<std::size_t>(), 19u + 2u);
+  EXPECT_EQ(noise["phi_peak_deg"]["particles"].get<int>(), 300);
+  EXPECT_NEAR(noise["phi_peak_deg"]["sd"].get<double>() / sd_phi, 1.0, 0.3) << noise.dump(1);
+  EXPECT_NEAR(noise["psi_deg"]["sd"].get<double>() / sd_psi, 1.0, 0.3) << noise.dump(1);
+  EXPECT_TRUE(out.document["surrogates"]["phi_peak_deg"]["noise_sd"].is_number());
+}
+
+TEST(CalibrationNoise, VerificationJudgesTheMeanNotTheDesignsOwnCloud) {
+  // The design's cloud (seed 1) is exact; the next two clouds sit 5 sd above in phi: one run on
+  // the design's cloud meets the target, the mean of three misses it by 3.3 sd.
+  const PointEvaluator evaluate = [](const SweepPoint& p) {
+    PointResult r;
+    r.outputs = sand_map(p.physical);
+    if (p.seed.value_or(1) != 1) r.outputs["phi_peak_deg"] += 5.0;
+    return r;
+  };
+  const std::string targets = R"(
+[targets.phi_peak_deg]
+value = 34.0
+standard_deviation = 1.0
+[noise]
+replicates = 0
+[verification]
+tolerance_sd = 2.0
+)";
+  const auto once = calibrate_with(sand_config("low = 20\nhigh = 40", targets + "max_rounds = 0\n"),
+                                   "mean-once", evaluate);
+  const auto& check = once.document["checks"][0];
+  ASSERT_EQ(check["replicates"]["n_ok"].get<int>(), 3);
+  const double own = check["replicates"]["runs"][0]["dem"]["phi_peak_deg"].get<double>();
+  EXPECT_NEAR(own, 34.0, 0.05) << "the single run on the design's cloud passes";
+  EXPECT_NEAR(check["dem"]["phi_peak_deg"].get<double>(), 34.0 + 10.0 / 3, 0.05);
+  EXPECT_FALSE(once.verified) << "the mean misses by 3.3 sd";
+  EXPECT_NE(once.document["verdict"].get<std::string>().find("NOT verified"), std::string::npos);
+  // With a round more, the cloud bias (mean - own cloud) is taken off the targets: the mean hits.
+  const auto twice = calibrate_with(sand_config("low = 20\nhigh = 40", targets + "max_rounds = 1\n"),
+                                    "mean-twice", evaluate);
+  EXPECT_TRUE(twice.verified) << twice.document["rounds"].dump(1);
+  EXPECT_NEAR(twice.document["checks"][0]["dem"]["phi_peak_deg"].get<double>(), 34.0, 2.0);
+}
+
+TEST(CalibrationBox, ATargetOutsideTheBoxIsReachedAfterTheBoxExtends) {
+  // phi = 15 + 0.5 mu + 4 eta_r: 39 needs mu = 40, beyond the box's 30.
+  const std::string toml = sand_config("low = 15\nhigh = 30", R"(
+[targets.phi_peak_deg]
+value = 39.0
+standard_deviation = 0.3
+[noise]
+replicates = 0
+[verification]
+max_rounds = 4
+refine_points = 6
+)");
+  const auto out = calibrate_with(toml, "box", sand);
+  const auto& d = out.document;
+  EXPECT_TRUE(out.verified) << d["rounds"].dump(1);
+  EXPECT_NEAR(d["parameters"]["mu_deg"].get<double>(), 40.0, 0.6);
+  ASSERT_GE(d["rounds"].size(), 2u);
+  bool extended = false;
+  for (const auto& r : d["rounds"])
+    for (const auto& dim : r["space"])
+      if (dim["name"] == "mu_deg" && dim["high"].get<double>() > 30) extended = true;
+  EXPECT_TRUE(extended) << d["rounds"].dump(1);
+}
+
+TEST(CalibrationBox, ATargetBeyondThePhysicalLimitsIsReportedUnattainable) {
+  // phi = 15 + 0.5 mu + 4: 70 needs mu = 102 deg, beyond mu < 89.
+  const std::string toml = sand_config("low = 60\nhigh = 85", R"(
+[targets.phi_peak_deg]
+value = 70.0
+standard_deviation = 0.5
+[noise]
+replicates = 0
+[verification]
+max_rounds = 3
+refine_points = 6
+)");
+  const auto out = calibrate_with(toml, "unattainable", sand);
+  const auto& d = out.document;
+  EXPECT_FALSE(out.verified);
+  ASSERT_EQ(d["attainability"].size(), 1u) << d.dump(1);
+  const auto& a = d["attainability"][0];
+  EXPECT_EQ(a["property"], "phi_peak_deg");
+  EXPECT_EQ(a["status"], "unattainable") << a.dump(1);
+  EXPECT_EQ(a["moved_by"], "mu_deg");
+  EXPECT_NEAR(a["nearest_dem"].get<double>(), 15 + 0.5 * 89 + 4, 0.5) << "mu at its limit, 89 deg";
+  EXPECT_NEAR(d["parameters"]["mu_deg"].get<double>(), 89.0, 0.5);
+  bool warned = false;
+  for (const auto& w : d["warnings"])
+    warned = warned || w.get<std::string>().find("unattainable: phi_peak_deg") != std::string::npos;
+  EXPECT_TRUE(warned) << d["warnings"].dump(1);
 }
 
 // ---- the calibrate config --------------------------------------------------------------------
