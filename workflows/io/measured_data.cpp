@@ -17,8 +17,6 @@ namespace fs = std::filesystem;
 
 constexpr std::array<std::string_view, 3> kCsvRequired = {"axial_strain", "volumetric_strain",
                                                           "q_kPa"};
-constexpr std::size_t kKfsColumns = 8;
-constexpr std::size_t kKfsHeaderLines = 3;
 
 std::string_view trim(std::string_view s) {
   const auto first = s.find_first_not_of(" \t\r\n");
@@ -86,6 +84,120 @@ std::string to_lower(std::string s) {
   std::transform(s.begin(), s.end(), s.begin(),
                  [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
   return s;
+}
+
+std::vector<std::string_view> split_whitespace(std::string_view line) {
+  std::vector<std::string_view> words;
+  std::size_t start = line.find_first_not_of(" \t\r\n");
+  while (start != std::string_view::npos) {
+    const std::size_t end = line.find_first_of(" \t\r\n", start);
+    words.push_back(line.substr(start, end == std::string_view::npos ? end : end - start));
+    start = line.find_first_not_of(" \t\r\n", end == std::string_view::npos ? line.size() : end);
+  }
+  return words;
+}
+
+// --- the Karlsruhe header, placed by name ----------------------------------------------------
+
+enum class KfsColumn : std::size_t { kEps1, kEpsv, kEps3, kEpsq, kVoidRatio, kQ, kP, kEta };
+constexpr std::size_t kKfsKinds = 8;
+constexpr std::array<std::string_view, kKfsKinds> kKfsNames = {
+    "eps1", "epsv", "eps3", "epsq", "void ratio", "q", "p", "eta"};
+constexpr std::array<KfsColumn, 4> kKfsRequired = {KfsColumn::kEps1, KfsColumn::kEpsv,
+                                                   KfsColumn::kQ, KfsColumn::kP};
+
+struct KfsSynonym {
+  KfsColumn column;
+  std::array<std::string_view, 3> words;  // lower case; unused trailing words are empty
+};
+// Longer names first, so "eta = q/p" is taken whole before "eta".
+constexpr std::array<KfsSynonym, 10> kKfsSynonyms = {{
+    {KfsColumn::kEta, {"eta", "=", "q/p"}},
+    {KfsColumn::kVoidRatio, {"void", "ratio", ""}},
+    {KfsColumn::kVoidRatio, {"porenzahl", "", ""}},  // German for void ratio
+    {KfsColumn::kEps1, {"eps1", "", ""}},
+    {KfsColumn::kEpsv, {"epsv", "", ""}},
+    {KfsColumn::kEps3, {"eps3", "", ""}},
+    {KfsColumn::kEpsq, {"epsq", "", ""}},
+    {KfsColumn::kQ, {"q", "", ""}},
+    {KfsColumn::kP, {"p", "", ""}},
+    {KfsColumn::kEta, {"eta", "", ""}},
+}};
+
+const char* const kKfsExpected =
+    "expected the Karlsruhe header 'eps1 epsv eps3 epsq Void ratio q p eta' (columns by name in "
+    "any order, 'Porenzahl' for 'Void ratio', an optional leading '**'; eps1, epsv, q and p "
+    "required)";
+
+struct KfsHeader {
+  std::vector<std::string> names;  // each column's name as the file writes it
+  std::array<std::optional<std::size_t>, kKfsKinds> index{};  // the file's column of each kind
+
+  std::string listing() const {
+    std::string out;
+    for (const auto& n : names) out += (out.empty() ? "" : ", ") + n;
+    return out;
+  }
+};
+
+// The header line without a leading run of '*' (one variant of the database writes "** eps1").
+std::string_view kfs_header_text(std::string_view line) {
+  line = trim(line);
+  while (line.starts_with('*')) line.remove_prefix(1);
+  return trim(line);
+}
+
+// Places every name of the header line on a column kind; throws naming the file, the line, what
+// was expected and the word that could not be placed.
+KfsHeader place_kfs_header(std::string_view line, const fs::path& file, std::size_t line_number) {
+  const std::string_view text = kfs_header_text(line);
+  const auto words = split_whitespace(text);
+  const auto got = [&] { return ", got '" + std::string(trim(line).substr(0, 80)) + "'"; };
+  KfsHeader header;
+  for (std::size_t w = 0; w < words.size();) {
+    const KfsSynonym* match = nullptr;
+    std::size_t length = 0;
+    for (const KfsSynonym& s : kKfsSynonyms) {
+      std::size_t n = 0;
+      while (n < s.words.size() && !s.words[n].empty()) ++n;
+      if (w + n > words.size()) continue;
+      bool same = true;
+      for (std::size_t k = 0; k < n && same; ++k) {
+        same = to_lower(std::string(words[w + k])) == s.words[k];
+      }
+      if (same) {
+        match = &s;
+        length = n;
+        break;
+      }
+    }
+    if (!match) {
+      fail_at(file, line_number,
+              std::string(kKfsExpected) + ": cannot place '" +
+                  std::string(words[w].substr(0, 40)) + "'" + got());
+    }
+    auto& slot = header.index[static_cast<std::size_t>(match->column)];
+    if (slot) {
+      fail_at(file, line_number,
+              std::string(kKfsExpected) + ": the column '" +
+                  std::string(kKfsNames[static_cast<std::size_t>(match->column)]) +
+                  "' is named twice" + got());
+    }
+    slot = header.names.size();
+    const std::size_t from = static_cast<std::size_t>(words[w].data() - text.data());
+    const std::string_view last = words[w + length - 1];
+    header.names.emplace_back(
+        text.substr(from, static_cast<std::size_t>(last.data() - text.data()) + last.size() - from));
+    w += length;
+  }
+  for (KfsColumn required : kKfsRequired) {
+    if (!header.index[static_cast<std::size_t>(required)]) {
+      fail_at(file, line_number,
+              std::string(kKfsExpected) + ": no column '" +
+                  std::string(kKfsNames[static_cast<std::size_t>(required)]) + "'" + got());
+    }
+  }
+  return header;
 }
 
 bool names_required_csv_columns(std::string_view header) {
@@ -254,10 +366,15 @@ DataFormat infer_data_format(const fs::path& file) {
   for (std::size_t i = 0; i < lines.size(); ++i) {
     if (is_blank(lines[i]) || is_comment(lines[i])) continue;
     const std::string_view first = trim(lines[i]);
-    if (first.starts_with("eps1")) return DataFormat::kKfs;
+    if (kfs_header_text(first).starts_with("eps1")) return DataFormat::kKfs;
     if (names_required_csv_columns(first)) return DataFormat::kCsv;
+    try {
+      place_kfs_header(first, file, i + 1);
+      return DataFormat::kKfs;  // the Karlsruhe names in another order
+    } catch (const std::runtime_error&) {
+    }
     fail_at(file, i + 1,
-            "cannot infer the format: expected the Karlsruhe header (starting with 'eps1') or a "
+            "cannot infer the format: expected the Karlsruhe header (its column names, from 'eps1') or a "
             "CSV header naming axial_strain, volumetric_strain, q_kPa, got '" +
                 std::string(first.substr(0, 80)) + "'");
   }
@@ -266,50 +383,47 @@ DataFormat infer_data_format(const fs::path& file) {
 
 MeasuredCurve read_kfs(const fs::path& file) {
   const std::vector<std::string> lines = read_lines(file);
-  if (!trim(lines[0]).starts_with("eps1")) {
-    fail_at(file, 1,
-            "expected the Karlsruhe header 'eps1 epsv eps3 epsq Void ratio q p eta', got '" +
-                std::string(trim(lines[0]).substr(0, 80)) + "'");
-  }
-  if (lines.size() < 2 || !trim(lines[1]).starts_with('[')) {
-    fail_at(file, 2,
-            "expected the Karlsruhe units line starting with '[', got '" +
-                (lines.size() < 2 ? std::string() : lines[1].substr(0, 80)) + "'");
-  }
-  if (lines.size() < 3 || !is_blank(lines[2])) {
-    fail_at(file, 3,
-            "expected a blank third header line, got '" +
-                (lines.size() < 3 ? std::string() : lines[2].substr(0, 80)) + "'");
-  }
-  static constexpr std::array<std::string_view, kKfsColumns> names = {
-      "eps1", "epsv", "eps3", "epsq", "void ratio", "q", "p", "eta"};
+  std::size_t i = 0;
+  while (is_blank(lines[i])) ++i;  // read_lines guarantees a non-blank line
+  const KfsHeader header = place_kfs_header(lines[i], file, i + 1);
+  const std::size_t columns = header.names.size();
+  // An optional units line ("[%] [%] ... [kPa] [-]"), then any blank lines.
+  if (i + 1 < lines.size() && trim(lines[i + 1]).starts_with('[')) ++i;
+  std::size_t header_lines = i + 1;
+  while (header_lines < lines.size() && is_blank(lines[header_lines])) ++header_lines;
+
   MeasuredCurve out;
   dem::Curve& c = out.curve;
-  for (std::size_t i = kKfsHeaderLines; i < lines.size(); ++i) {
+  for (i = header_lines; i < lines.size(); ++i) {
     if (is_blank(lines[i])) continue;
     const std::size_t line_number = i + 1;
-    const auto fields = split(lines[i], '\t');
-    if (fields.size() != kKfsColumns) {
+    const auto fields = split_whitespace(lines[i]);
+    if (fields.size() != columns) {
       fail_at(file, line_number,
-              "expected 8 tab-separated columns (eps1 epsv eps3 epsq e q p eta), got " +
-                  std::to_string(fields.size()));
+              "expected " + std::to_string(columns) +
+                  " tab-separated columns (or space-separated; as the header: " +
+                  header.listing() + "), got " + std::to_string(fields.size()));
     }
-    std::array<double, kKfsColumns> v{};
-    for (std::size_t k = 0; k < kKfsColumns; ++k) {
-      v[k] = parse_number(fields[k], file, line_number, names[k]);
+    // Every field must be a number, the columns the curve does not use too.
+    std::vector<double> row(columns);
+    for (std::size_t k = 0; k < columns; ++k) {
+      row[k] = parse_number(fields[k], file, line_number, header.names[k]);
     }
-    const double q = v[5];
-    const double sigma3 = v[6] - q / 3.0;  // p' = (sigma1 + 2 sigma3)/3
-    c.axial_strain.push_back(v[0] / 100.0);
-    c.volumetric_strain.push_back(v[1] / 100.0);
+    const auto value = [&](KfsColumn k) { return row[*header.index[static_cast<std::size_t>(k)]]; };
+    const double q = value(KfsColumn::kQ);
+    const double sigma3 = value(KfsColumn::kP) - q / 3.0;  // p' = (sigma1 + 2 sigma3)/3
+    c.axial_strain.push_back(value(KfsColumn::kEps1) / 100.0);
+    c.volumetric_strain.push_back(value(KfsColumn::kEpsv) / 100.0);
     c.q_kPa.push_back(q);
     c.sigma3_kPa.push_back(sigma3);
     c.sigma1_kPa.push_back(sigma3 + q);
-    if (!out.initial_void_ratio) out.initial_void_ratio = v[4];
+    if (!out.initial_void_ratio && header.index[static_cast<std::size_t>(KfsColumn::kVoidRatio)]) {
+      out.initial_void_ratio = value(KfsColumn::kVoidRatio);
+    }
   }
   if (c.size() == 0) {
-    throw std::runtime_error(file.string() +
-                             ": expected data rows after the 3 header lines, got none");
+    throw std::runtime_error(file.string() + ": expected data rows after the " +
+                             std::to_string(header_lines) + " header lines, got none");
   }
   out.initial_sigma3_kPa = c.sigma3_kPa.front();
   return out;

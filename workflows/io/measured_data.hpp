@@ -5,10 +5,14 @@
 //
 // Formats
 //   kfs: the Karlsruhe fine sand database (Wichtmann & Triantafyllidis 2016, Acta Geotech. 11,
-//        739-761): 3 header lines (names, units, blank), then 8 tab-separated columns
-//        eps1 [%], epsv [%] (compression +), eps3 [%], epsq [%], void ratio e [-] (the header says
-//        [%]), q [kPa], p' [kPa], eta = q/p' [-]; CRLF line ends. Read as
-//        axial_strain = eps1/100, volumetric_strain = epsv/100, sigma3 = p' - q/3,
+//        739-761): a header line naming the columns, an optional units line ("[%] ... [-]"),
+//        blank lines, then tab- (or space-) separated rows, LF or CRLF line ends. The columns
+//        are placed by name, in any order, case-insensitive: eps1 [%], epsv [%] (compression +),
+//        eps3 [%], epsq [%], the void ratio e [-] ("Void ratio" or "Porenzahl"; the header says
+//        [%]), q [kPa], p' [kPa] ("p"), eta = q/p' [-] ("eta" or "eta = q/p"); the header may
+//        start with "**". eps1, epsv, q and p are required, the others optional; a name it cannot
+//        place, a column named twice or a missing required one is an error naming the line.
+//        Read as axial_strain = eps1/100, volumetric_strain = epsv/100, sigma3 = p' - q/3,
 //        sigma1 = sigma3 + q.
 //   csv: a header line naming at least axial_strain, volumetric_strain and q_kPa in any order,
 //        optionally sigma1_kPa, sigma3_kPa and void_ratio; other columns are ignored. Strains as
@@ -40,9 +44,10 @@ struct MeasuredCurve {
   std::optional<double> initial_sigma3_kPa;  // first row's sigma3, when the file gives it
 };
 
-// kfs when the first non-blank line is the Karlsruhe header (starts with "eps1"); csv for a
-// ".csv" extension or a comma-separated header naming the required columns. Throws
-// std::runtime_error when the file cannot be opened or matches neither.
+// kfs when the first non-blank line is a Karlsruhe header (starts with "eps1", after an optional
+// "**", or names its columns in another order); csv for a ".csv" extension or a comma-separated
+// header naming the required columns. Throws std::runtime_error when the file cannot be opened
+// or matches neither.
 DataFormat infer_data_format(const std::filesystem::path& file);
 
 MeasuredCurve read_kfs(const std::filesystem::path& file);

@@ -123,6 +123,106 @@ TEST_F(MeasuredDataFiles, KfsReaderRejectsMalformedFilesNamingFileAndLine) {
   EXPECT_TRUE(contains(e, "missing.dat: cannot open")) << e;
 }
 
+// The variants of the database's headers: the columns are placed by name. Each file holds the
+// same two rows, so each must give the same numbers.
+void expect_two_kfs_rows(const MeasuredCurve& m, const std::string& variant) {
+  const dem::Curve& c = m.curve;
+  ASSERT_EQ(c.size(), 2u) << variant << ": expected 2 rows, got " << c.size();
+  EXPECT_NEAR(c.axial_strain[1], 0.005, 1e-15) << variant;
+  EXPECT_NEAR(c.volumetric_strain[1], 0.002, 1e-15) << variant;
+  EXPECT_NEAR(c.q_kPa[1], 150.0, 1e-12) << variant;
+  EXPECT_NEAR(c.sigma3_kPa[1], 100.0, 1e-12) << variant;  // p - q/3 = 150 - 50
+  EXPECT_NEAR(c.sigma1_kPa[1], 250.0, 1e-12) << variant;
+  ASSERT_TRUE(m.initial_void_ratio.has_value()) << variant;
+  EXPECT_NEAR(*m.initial_void_ratio, 0.735, 1e-15) << variant;
+  ASSERT_TRUE(m.initial_sigma3_kPa.has_value()) << variant;
+  EXPECT_NEAR(*m.initial_sigma3_kPa, 100.0, 1e-12) << variant;  // 101 - 3/3
+}
+
+const std::string kTwoKfsRows =
+    "0\t0\t0\t0\t0.735\t3.0\t101.0\t0.0297\r\n"
+    "0.5\t0.2\t-0.15\t0.4333\t0.7315\t150.0\t150.0\t1.0\r\n";
+
+TEST_F(MeasuredDataFiles, KfsReaderTakesTheUsualHeaderWithUnitsLine) {
+  const fs::path file = write("usual.dat", kKfsHeader + kTwoKfsRows);
+  EXPECT_EQ(infer_data_format(file), DataFormat::kKfs);
+  expect_two_kfs_rows(read_kfs(file), "usual header");
+}
+
+TEST_F(MeasuredDataFiles, KfsReaderTakesPorenzahlAfterStarsWithoutUnitsLine) {
+  // The variant of the database: one header line, "**" first, German for void ratio.
+  const fs::path file =
+      write("stars.dat", "** eps1  epsv  eps3  epsq  Porenzahl  q  p  eta\r\n" + kTwoKfsRows);
+  EXPECT_EQ(infer_data_format(file), DataFormat::kKfs);
+  expect_two_kfs_rows(read_kfs(file), "** and Porenzahl, no units");
+  expect_two_kfs_rows(read_measured_curve(file), "** and Porenzahl, inferred");
+}
+
+TEST_F(MeasuredDataFiles, KfsReaderTakesPorenzahlWithUnitsLineAndNoStars) {
+  const fs::path file = write("porenzahl.dat",
+                              "eps1\tepsv\teps3\tepsq\tPorenzahl\tq\tp\teta\n"
+                              "[%]\t[%]\t[%]\t[%]\t[-]\t[kPa]\t[kPa]\t[-]\n" +
+                                  kTwoKfsRows);
+  expect_two_kfs_rows(read_kfs(file), "Porenzahl with units");
+}
+
+TEST_F(MeasuredDataFiles, KfsReaderTakesVoidRatioAfterStarsWithUnitsLine) {
+  const fs::path file = write("stars_units.dat", "**" + kKfsHeader + kTwoKfsRows);
+  EXPECT_EQ(infer_data_format(file), DataFormat::kKfs);
+  expect_two_kfs_rows(read_kfs(file), "** and Void ratio, with units");
+}
+
+TEST_F(MeasuredDataFiles, KfsReaderTakesVoidRatioWithoutUnitsLineOrBlankLine) {
+  const fs::path file =
+      write("no_units.dat", "eps1 epsv eps3 epsq Void ratio q p eta = q/p\n" + kTwoKfsRows);
+  expect_two_kfs_rows(read_kfs(file), "Void ratio, no units");
+}
+
+TEST_F(MeasuredDataFiles, KfsReaderPlacesColumnsByNameInAnyOrder) {
+  // The same rows with the columns reordered (q and p first, e last) and space-separated.
+  const fs::path file = write("reordered.dat",
+                              "** q p eps1 epsv eta eps3 epsq porenzahl\n"
+                              "3.0 101.0 0 0 0.0297 0 0 0.735\n"
+                              "150.0 150.0 0.5 0.2 1.0 -0.15 0.4333 0.7315\n");
+  EXPECT_EQ(infer_data_format(file), DataFormat::kKfs);
+  expect_two_kfs_rows(read_kfs(file), "reordered");
+  // Without a void ratio column the curve is read and the void ratio is unknown.
+  const fs::path no_e = write("no_e.dat", "eps1\tepsv\tq\tp\n0\t0\t3\t101\n0.5\t0.2\t150\t150\n");
+  const MeasuredCurve m = read_kfs(no_e);
+  ASSERT_EQ(m.curve.size(), 2u);
+  EXPECT_NEAR(m.curve.sigma3_kPa[1], 100.0, 1e-12);
+  EXPECT_FALSE(m.initial_void_ratio.has_value());
+}
+
+TEST_F(MeasuredDataFiles, KfsHeaderThatCannotBePlacedNamesFileLineAndExpectation) {
+  const fs::path unknown =
+      write("unknown.dat", "\n** eps1  epsv  eps3  epsq  Dichte  q  p  eta\n" + kTwoKfsRows);
+  std::string e = error_of([&] { read_kfs(unknown); });
+  EXPECT_TRUE(contains(e, unknown.string() + ":2: expected the Karlsruhe header 'eps1 epsv eps3 "
+                                             "epsq Void ratio q p eta'"))
+      << e;
+  EXPECT_TRUE(contains(e, "'Porenzahl' for 'Void ratio'")) << e;
+  EXPECT_TRUE(contains(e, "cannot place 'Dichte'")) << e;
+
+  const fs::path twice = write("twice.dat", "eps1 epsv q q p\n0 0 1 1 50\n");
+  e = error_of([&] { read_kfs(twice); });
+  EXPECT_TRUE(contains(e, "twice.dat:1: expected the Karlsruhe header")) << e;
+  EXPECT_TRUE(contains(e, "the column 'q' is named twice")) << e;
+
+  const fs::path no_p = write("no_p.dat", "eps1 epsv eps3 epsq Porenzahl q eta\n0 0 0 0 1 1 1\n");
+  e = error_of([&] { read_kfs(no_p); });
+  EXPECT_TRUE(contains(e, "no_p.dat:1: expected the Karlsruhe header")) << e;
+  EXPECT_TRUE(contains(e, "no column 'p'")) << e;
+
+  // A row that does not match the header's columns names its line (header + units = 2 lines).
+  const fs::path ragged = write("ragged.dat",
+                                "** eps1 epsv eps3 epsq Porenzahl q p eta\n[%] [%] [%] [%] [-] "
+                                "[kPa] [kPa] [-]\n0 0 0 0 0.7 1 50\n");
+  e = error_of([&] { read_kfs(ragged); });
+  EXPECT_TRUE(contains(e, "ragged.dat:3: expected 8 tab-separated columns")) << e;
+  EXPECT_TRUE(contains(e, "got 7")) << e;
+}
+
 TEST_F(MeasuredDataFiles, CsvReaderTakesColumnsInAnyOrderWithExtras) {
   const fs::path file = write("run.csv",
                               "# a comment line\r\n"
