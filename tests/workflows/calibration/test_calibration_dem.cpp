@@ -55,17 +55,26 @@ TEST(CalibrationDem, SyntheticTwinRecoversPropertiesOfHiddenParameters) {
   fs::remove_all(dir);
   fs::create_directories(dir);
 
-  // The truth: the DEM at the hidden parameters on the sample calibrate will share.
+  // The truth: the DEM at the hidden parameters, the mean over the clouds calibrate verifies on
+  // (a material's response, not one packing's: calibrate judges the replicates' mean).
   const CalibrationConfig plain = parse_calibration_config(twin_config(""), "twin.toml", "");
   const std::string sample = (dir / "sample.h5").string();
-  ensure_shared_sample(plain.run, sample, /*quiet=*/true);
   SweepPoint hidden;
   hidden.names = {"kn_Pa", "alpha", "mu_deg", "beta_r", "eta_r"};
   hidden.physical = {kHiddenKn, plain.run.material.alpha, kHiddenMu, plain.run.material.beta_r,
                      plain.run.material.eta_r};
   hidden.confinement_kPa = plain.run.triaxial.confinement_kPa;
-  const PointResult truth = dem_evaluator(plain.run, sample)(hidden);
-  const double E = truth.outputs.at("E_MPa"), phi = truth.outputs.at("phi_peak_deg");
+  const auto seeds = replicate_seeds(plain.run, plain.verification.replicates);
+  double E = 0, phi = 0;
+  for (std::uint64_t seed : seeds) {
+    RunConfig cloud = plain.run;
+    cloud.sample.seed = seed;
+    ensure_shared_sample(cloud, sample_path_for_seed(sample, plain.run, seed), /*quiet=*/true);
+    hidden.seed = seed;
+    const PointResult truth = dem_evaluator(plain.run, sample)(hidden);
+    E += truth.outputs.at("E_MPa") / double(seeds.size());
+    phi += truth.outputs.at("phi_peak_deg") / double(seeds.size());
+  }
   ASSERT_GT(E, 5.0);
   ASSERT_GT(phi, 15.0);
 
