@@ -22,10 +22,15 @@ test: build
 demo: build
 	@bash workflows/demo.sh $(BUILD)
 
-# Five timed segments each: the median and the range (one run on a VM varies by +-20 %).
+# Five timed segments each: the median and the range (one run on a VM varies by +-20 %). Each
+# run alternates the engine on a fresh sample, the same sample saved and loaded back from HDF5,
+# and the bare kernel of the law on its fixed contacts: `loaded_over_fresh` and
+# `engine_over_kernel` in the JSON (dem/README.md).
 bench: build
-	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 1 --repeats 5
-	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 2 --repeats 5
+	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 1 --repeats 5 \
+	  --save-sample $(BUILD)/bench-sample-10000.h5
+	@$(BUILD)/workflows/demcal bench --particles 10000 --steps 2000 --threads 2 --repeats 5 \
+	  --save-sample $(BUILD)/bench-sample-10000.h5
 
 # Cost against size (README): each size in its own process, then a Markdown table on stdout.
 # Every size is prepared alike and quickly (README); 100 000 spheres still take several minutes,

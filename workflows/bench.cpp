@@ -14,9 +14,11 @@
 #include <cstring>
 #include <iostream>
 #include <numeric>
+#include <optional>
 #include <sstream>
 #include <stdexcept>
 
+#include "dem/kernel.hpp"
 #include "workflows/state_io.hpp"
 #include "workflows/triaxial.hpp"
 
@@ -106,6 +108,47 @@ std::string format(const char* spec, double value) {
   return s;
 }
 
+// The rates of timed segments of `steps` steps each: the median, every segment's, their range.
+nlohmann::json rates_json(const std::vector<double>& segment_s, double particle_steps) {
+  std::vector<double> rates;
+  for (double s : segment_s) rates.push_back(particle_steps / s);
+  return {{"particle_steps_per_s", particle_steps / median_of(segment_s)},
+          {"particle_steps_per_s_of_each_repeat", rates},
+          {"particle_steps_per_s_range",
+           {*std::min_element(rates.begin(), rates.end()), *std::max_element(rates.begin(), rates.end())}}};
+}
+
+// Rate ratios of two series of segments: the ratio of their medians, and pair by pair (segment k
+// of each ran one after the other, so the pair shares the machine's spell).
+nlohmann::json ratio_json(const std::vector<double>& numerator_s, const std::vector<double>& denominator_s) {
+  std::vector<double> pairs;
+  for (std::size_t k = 0; k < numerator_s.size(); ++k) pairs.push_back(denominator_s[k] / numerator_s[k]);
+  return {{"of_medians", median_of(denominator_s) / median_of(numerator_s)},
+          {"median_of_pairs", median_of(pairs)},
+          {"of_each_repeat", pairs}};
+}
+
+// One step of the engine and of the kernel from the same state: the contact forces they give the
+// spheres with no wall in their list (whose force is the contacts' alone), sum |F_engine - F_kernel|
+// over sum |F_kernel|, and how many spheres were compared.
+nlohmann::json kernel_force_check(dem::Simulation& sim, dem::FixedContactKernel& kernel) {
+  sim.step();
+  kernel.step();
+  const dem::Particles &e = sim.particles(), &k = kernel.particles();
+  const dem::WallContactList& walls = sim.wall_contacts();
+  double difference = 0, total = 0;
+  std::int64_t compared = 0;
+  for (std::size_t i = 0; i < e.size(); ++i) {
+    if (walls.first[i] != walls.first[i + 1]) continue;
+    difference += (e.force[i] - k.force[i]).norm() + (e.torque[i] - k.torque[i]).norm();
+    total += k.force[i].norm();
+    ++compared;
+  }
+  return {{"spheres", compared},
+          {"relative_difference", total > 0 ? difference / total : HUGE_VAL},
+          {"contact_force_sum_N", total}};
+}
+
 }  // namespace
 
 std::vector<std::string> scaling_preparation_overrides() {
@@ -139,33 +182,53 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
   // be; for a newer one this changes nothing.
   if (!config.sample.load_from.empty()) sim.sort_spatially_if_large();
   const std::int64_t particles = static_cast<std::int64_t>(sim.particles().size());
-  sim.set_friction_deg(config.material.mu_deg);
   omp_set_num_threads(options.threads);
 
   // Shear set-up as in the triaxial test, then time `steps` steps of it.
   const double rate = strain_rate_per_s(config);
-  const double h0 = sim.walls().length_m(2);
-  for (int side = 0; side < 2; ++side) {
-    dem::Wall& w = sim.walls().walls[dem::WallBox::index(2, side)];
-    w.control = dem::WallControl::velocity;
-    w.velocity_m_s = (side == 0 ? 0.5 : -0.5) * rate * h0;
+  auto set_up_shear = [&](dem::Simulation& s) {
+    s.set_friction_deg(config.material.mu_deg);
+    const double h0 = s.walls().length_m(2);
+    for (int side = 0; side < 2; ++side) {
+      dem::Wall& w = s.walls().walls[dem::WallBox::index(2, side)];
+      w.control = dem::WallControl::velocity;
+      w.velocity_m_s = (side == 0 ? 0.5 : -0.5) * rate * h0;
+    }
+    s.walls().servo.max_speed_m_s = 10 * rate * s.walls().length_m(0);
+    s.run(50);  // warm-up: first list build, page faults
+  };
+  set_up_shear(sim);
+  // The saved sample loaded back, as every sweep point starts (only beside a fresh one).
+  std::optional<dem::Simulation> loaded;
+  if (!options.save_sample_to.empty() && config.sample.load_from.empty()) {
+    loaded.emplace(load_sample(options.save_sample_to, config));
+    loaded->sort_spatially_if_large();
+    set_up_shear(*loaded);
   }
-  sim.walls().servo.max_speed_m_s = 10 * rate * sim.walls().length_m(0);
-  sim.run(50);  // warm-up: first list build, page faults
+  std::optional<dem::FixedContactKernel> kernel;
+  nlohmann::json force_check;
+  if (options.kernel) {
+    kernel.emplace(sim);
+    force_check = kernel_force_check(sim, *kernel);
+  }
   const dem::StepTimings before = sim.timings();
   const std::int64_t builds0 = sim.list_builds();
-  std::vector<double> segment_s;
-  for (int k = 0; k < options.repeats; ++k) {
+  // Segments of each, one after the other (engine, loaded, kernel), `repeats` times.
+  auto timed = [&](auto& runner) {
     const auto t0 = std::chrono::steady_clock::now();
-    sim.run(options.steps);
-    segment_s.push_back(
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    runner.run(options.steps);
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  };
+  std::vector<double> segment_s, loaded_s, kernel_s;
+  for (int k = 0; k < options.repeats; ++k) {
+    segment_s.push_back(timed(sim));
+    if (loaded) loaded_s.push_back(timed(*loaded));
+    if (kernel) kernel_s.push_back(timed(*kernel));
   }
   const double wall_s = std::accumulate(segment_s.begin(), segment_s.end(), 0.0);
   const double median_s = median_of(segment_s);
   const double particle_steps = double(particles) * double(options.steps);
-  std::vector<double> rates;
-  for (double s : segment_s) rates.push_back(particle_steps / s);
+  const nlohmann::json engine_rates = rates_json(segment_s, particle_steps);
   const dem::StepTimings& t = sim.timings();
   // After the timed steps: the lists have their shear-phase size.
   const dem::EngineMemory memory = sim.memory();
@@ -185,10 +248,17 @@ nlohmann::json run_bench(const RunConfig& base, const BenchOptions& options, boo
                      {"contacts_and_motion",
                       (t.contacts_and_motion_s - before.contacts_and_motion_s) / wall_s},
                      {"walls_servo", (t.walls_s - before.walls_s) / wall_s}};
-  j["particle_steps_per_s"] = particle_steps / median_s;  // of the median segment
-  j["particle_steps_per_s_of_each_repeat"] = rates;
-  j["particle_steps_per_s_range"] = {*std::min_element(rates.begin(), rates.end()),
-                                     *std::max_element(rates.begin(), rates.end())};
+  for (const auto& [key, value] : engine_rates.items()) j[key] = value;  // of the median segment
+  if (kernel) {
+    j["kernel"] = rates_json(kernel_s, particle_steps);
+    j["kernel"]["contacts_per_particle"] = double(kernel->contacts()) / double(particles);
+    j["kernel"]["force_check"] = force_check;
+    j["engine_over_kernel"] = ratio_json(segment_s, kernel_s);
+  }
+  if (loaded) {
+    j["loaded"] = rates_json(loaded_s, particle_steps);
+    j["loaded_over_fresh"] = ratio_json(loaded_s, segment_s);
+  }
   j["engine_memory_bytes"] = to_json(memory);
   j["engine_bytes_per_particle"] = double(memory.total_bytes()) / double(particles);
   j["peak_rss_bytes"] = peak_rss;

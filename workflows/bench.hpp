@@ -4,6 +4,14 @@
 // (untimed), then sheared for `steps` steps. Also reports memory: the engine's arrays and the
 // process's peak resident set, both per particle.
 //
+// Beside the engine, the same run times the bare kernel of its law (dem::FixedContactKernel: the
+// contact law on the fixed list of contacts of the prepared packing, no neighbour search, no
+// walls, no servo) in segments alternating with the engine's, on a copy of the same state, and
+// reports the ratio engine / kernel. Before timing, one step of each from the same state checks
+// that the kernel is the same law: the contact forces on the spheres away from the walls agree
+// (`kernel.force_check`). With --save-sample, the saved sample is loaded back and timed too, in
+// segments alternating with the fresh one's, so that a loaded sample slower than a fresh one shows.
+//
 // `demcal bench --sizes N1,N2,...`: the same at several sizes, each in a child process of its own
 // (the peak resident set is per process), and a Markdown table of cost against size. Every size
 // is prepared alike by scaling_preparation_overrides().
@@ -25,7 +33,10 @@ struct BenchOptions {
   // +-20 % between single runs).
   int repeats = 1;
   int threads = 1;
-  std::string save_sample_to;  // if set, the prepared sample is saved here (for load_from)
+  // If set, the prepared sample is saved here (for load_from), loaded back and timed beside the
+  // fresh one (`loaded`, `loaded_over_fresh`).
+  std::string save_sample_to;
+  bool kernel = true;  // time the bare kernel beside the engine (`kernel`, `engine_over_kernel`)
 };
 
 nlohmann::json run_bench(const RunConfig& config, const BenchOptions& options, bool quiet);

@@ -1,8 +1,11 @@
 // The pieces of `demcal bench --sizes` that need no DEM run: the growth exponent of the cost per
-// step, the Markdown table, the preparation every size shares, and the peak resident memory.
+// step, the Markdown table, the preparation every size shares, and the peak resident memory. And
+// one small bench run: the kernel and the loaded sample timed beside the engine.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cmath>
+#include <filesystem>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -84,6 +87,57 @@ TEST(Bench, PeakResidentMemoryIsSaneAndNeverDecreases) {
   EXPECT_GE(after, before);
   EXPECT_GE(after, block.size()) << "64 MiB touched, yet the peak is " << after << " bytes";
   EXPECT_EQ(block[block.size() / 2], 1);
+}
+
+// A rate or ratio of the bench's JSON: present, finite and positive.
+double positive_figure(const nlohmann::json& j, const std::string& path) {
+  const nlohmann::json::json_pointer pointer(path);
+  EXPECT_TRUE(j.contains(pointer)) << path << " missing in " << j.dump();
+  if (!j.contains(pointer)) return 0;
+  const double v = j.at(pointer).get<double>();
+  EXPECT_TRUE(std::isfinite(v) && v > 0) << path << " = " << v;
+  return v;
+}
+
+// The kernel is the engine's law: one step of each from the same state gives the spheres away
+// from the walls the same contact forces (to 1e-12 of their sum), at 1 and 2 threads; its rate,
+// the loaded sample's and their ratios to the engine's are reported.
+TEST(Bench, TimesTheKernelOfTheSameLawAndALoadedSampleBesideTheEngine) {
+  namespace fs = std::filesystem;
+  const fs::path sample =
+      fs::temp_directory_path() / ("demcal_test_bench_" + std::to_string(::getpid()) + ".h5");
+  const RunConfig config =
+      with_overrides(parse_config("", "defaults"), scaling_preparation_overrides());
+  for (const int threads : {1, 2}) {
+    BenchOptions options;
+    options.particles = 400;
+    options.steps = 20;
+    options.repeats = 3;
+    options.threads = threads;
+    options.save_sample_to = sample.string();
+    const nlohmann::json j = run_bench(config, options, true);
+    SCOPED_TRACE("threads " + std::to_string(threads));
+    const double engine = positive_figure(j, "/particle_steps_per_s");
+    const double kernel = positive_figure(j, "/kernel/particle_steps_per_s");
+    EXPECT_NEAR(positive_figure(j, "/engine_over_kernel/of_medians"), engine / kernel,
+                1e-12 * engine / kernel);
+    positive_figure(j, "/engine_over_kernel/median_of_pairs");
+    EXPECT_EQ(j.at("/kernel/particle_steps_per_s_of_each_repeat"_json_pointer).size(), 3u);
+    const double loaded = positive_figure(j, "/loaded/particle_steps_per_s");
+    EXPECT_NEAR(positive_figure(j, "/loaded_over_fresh/of_medians"), loaded / engine,
+                1e-12 * loaded / engine);
+    positive_figure(j, "/loaded_over_fresh/median_of_pairs");
+    // A dense packing: about 4 to 6 contacts per sphere, each listed once.
+    const double contacts = positive_figure(j, "/kernel/contacts_per_particle");
+    EXPECT_GT(contacts, 1.0);
+    EXPECT_LT(contacts, 4.0);
+    const nlohmann::json& check = j.at("/kernel/force_check"_json_pointer);
+    EXPECT_GT(check.at("spheres").get<int>(), 20) << "spheres away from the walls";
+    positive_figure(j, "/kernel/force_check/contact_force_sum_N");
+    EXPECT_LE(check.at("relative_difference").get<double>(), 1e-12)
+        << "expected the engine's contact forces, got " << check.dump();
+  }
+  fs::remove(sample);
 }
 
 }  // namespace
