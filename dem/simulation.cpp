@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <array>
+#include <bit>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -11,6 +12,7 @@
 #endif
 #include <sstream>
 #include <stdexcept>
+#include <vector>
 
 #include "dem/contact_batch.hpp"
 
@@ -422,12 +424,39 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
     }
 #pragma omp barrier
 
+    // The base law leaves out the listed pairs that neither touch nor touched at the last step
+    // (springs all +0, bit for bit): the law would give them zero contributions and write their
+    // zero springs back. Their records are set to zero instead, which sums to the same bits (a sum
+    // that starts at +0 is not changed by adding zeros of either sign). The distance test is
+    // looser than the law's, so a pair at the limit goes through the law, which decides.
+    auto needs_law = [&](std::int64_t q) {
+      const Vec3 d = x[pb[q]] - x[pa[q]];
+      const double reach = r[pa[q]] + r[pb[q]];
+      const double* h = reinterpret_cast<const double*>(&hist[q]);
+      std::uint64_t spring_bits = 0;
+      for (int f = 0; f < kBaseHistoryFields; ++f) spring_bits |= std::bit_cast<std::uint64_t>(h[f]);
+      return !(d.squaredNorm() > reach * reach * (1 + 1e-9)) || spring_bits != 0;
+    };
+    // Kept from step to step: no allocation in the pass.
+    static thread_local std::vector<std::int32_t> active;
     // Pairs [k, end) of one block, kLanes at a time (the last batch padded with its last pair).
-    auto evaluate_pairs = [&](std::int64_t k, const std::int64_t end) {
-      for (; k < end; k += kLanes) {
+    auto evaluate_pairs = [&](const std::int64_t k, const std::int64_t end) {
+      std::int64_t count = end - k;
+      if constexpr (!Extended) {
+        if (active.size() < std::size_t(count)) active.resize(2 * std::size_t(count));
+        count = 0;
+        for (std::int64_t q = k; q < end; ++q) {
+          to[slot[q][0]] = ContactContribution{};
+          to[slot[q][1]] = ContactContribution{};
+          active[count] = std::int32_t(q);
+          count += needs_law(q);
+        }
+      }
+      for (std::int64_t j = 0; j < count; j += kLanes) {
         LaneIndex q, a, b, slot_a, slot_b;
         for (int l = 0; l < kLanes; ++l) {
-          q[l] = std::int32_t(std::min<std::int64_t>(k + l, end - 1));
+          const std::int64_t at = std::min<std::int64_t>(j + l, count - 1);
+          q[l] = Extended ? std::int32_t(k + at) : active[at];
           a[l] = pa[q[l]];
           b[l] = pb[q[l]];
           slot_a[l] = slot[q[l]][0];
