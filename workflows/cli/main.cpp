@@ -63,6 +63,7 @@ std::vector<std::string> bench_command(const CommonOptions& common,
                                       "--steps", std::to_string(options.steps),
                                       "--threads", std::to_string(options.threads),
                                       "--repeats", std::to_string(options.repeats)};
+  if (options.kernel) command.push_back("--kernel");
   if (!common.config_path.empty()) command.insert(command.end(), {"--config", common.config_path});
   for (const std::string& o : workflows::scaling_preparation_overrides())
     command.insert(command.end(), {"--set", o});
@@ -226,6 +227,9 @@ int main(int argc, char** argv) {
   bench->add_option("--threads", bench_options.threads, "OpenMP threads");
   bench->add_option("--repeats", bench_options.repeats,
                     "timed segments of --steps steps, one after the other; the median is reported");
+  bench->add_flag("--kernel", bench_options.kernel,
+                  "also time the bare kernel of the law (fixed contacts, no search, no walls) "
+                  "in segments alternating with the engine's");
   bench->add_option("--save-sample", bench_options.save_sample_to,
                     "save the prepared packing here; reuse it with --set sample.load_from=FILE");
   std::vector<std::int64_t> bench_sizes;
