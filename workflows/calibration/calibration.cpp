@@ -375,10 +375,15 @@ std::size_t parse_inversion_starts(const Table& i, const std::string& name, std:
 VerificationSettings parse_verification(const Table& v, const std::string& name) {
   const std::string where = name + ": [verification]";
   as_table(v, where);
-  reject_unknown(v, where, {"tolerance_sd", "max_rounds", "refine_points", "shrink", "replicates"});
+  reject_unknown(v, where, {"tolerance_sd", "max_rounds", "refine_points", "shrink", "replicates",
+                            "follow_estimate"});
   VerificationSettings s;
   if (const Table* x = find(v, "replicates"))
     s.replicates = static_cast<std::size_t>(as_integer(*x, where + " replicates", 1, 100));
+  if (const Table* x = find(v, "follow_estimate")) {
+    if (!x->is_boolean()) throw ConfigError(where + " follow_estimate must be true or false");
+    s.follow_estimate = x->as_boolean();
+  }
   if (const Table* x = find(v, "tolerance_sd")) {
     s.tolerance_sd = as_number(*x, where + " tolerance_sd");
     if (!(s.tolerance_sd > 0)) throw ConfigError(where + " tolerance_sd must be > 0");
@@ -1023,13 +1028,15 @@ surrogate::ParameterSpace extended_past_bounds(const surrogate::ParameterSpace& 
 void refine_around(CalibrationRun& run, const RoundRecord& centre, int r, RoundRecord& round,
                    std::vector<StoredPoint>& training, FitSettings& fit) {
   const CalibrationConfig& config = run.config;
-  round.space = extended_past_bounds(centre.space, centre.estimate_physical, round.notes);
+  const bool follow = config.verification.follow_estimate;
+  round.space = follow ? extended_past_bounds(centre.space, centre.estimate_physical, round.notes)
+                       : centre.space;
   round.box = round.space;
   const std::size_t n_free = config.space.free_count();
   // The box halves every round, but not after an estimate that sat on its box's bound: the
   // answer lies beyond, and a smaller box would only creep towards it.
   double h = config.verification.shrink / std::pow(2.0, r - 1);
-  if (centre.index > 0 && on_a_bound(centre.box, centre.estimate_physical))
+  if (follow && centre.index > 0 && on_a_bound(centre.box, centre.estimate_physical))
     h = std::max(h, centre.half_width);
   round.half_width = h;
   const auto box = shrunken_box(round.space, round.space.to_unit(centre.estimate_physical), h);

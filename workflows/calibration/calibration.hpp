@@ -90,6 +90,9 @@ struct VerificationSettings {
   int max_rounds = 2;             // refinement rounds after the first inversion (0: none)
   std::size_t refine_points = 0;  // DEM points per refinement round; 0: 2 (n_free + 1)
   double shrink = 0.25;           // first refinement box half-width, unit coordinates, in (0, 0.5]
+  // An estimate on a bound of the design space extends the space past it (up to the physical
+  // limits), and the box does not shrink after an estimate on its bound; false: fixed bounds.
+  bool follow_estimate = true;
 };
 
 struct CalibrationConfig {

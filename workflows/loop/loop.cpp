@@ -571,10 +571,11 @@ struct LoopRun {
     cal.targets = targets;
     cal.run.triaxial.confinement_kPa = *targets.confinement_kPa;
     cal.predict_confinements_kPa.clear();  // the loop runs every test itself
-    // One cloud, as the loop's predictions and diagnoses use: its replicates, a refit baseline
-    // and a joint calibration are the loop's own next step (workflows/loop/README.md).
+    // One cloud in a fixed box, as the loop's predictions and diagnoses use: its replicates, a
+    // refit baseline and a joint calibration are the loop's own next step (README beside this).
     cal.noise.replicates = 0;
     cal.verification.replicates = 1;
+    cal.verification.follow_estimate = false;
     calibration_hooks.quiet = hooks.quiet;
     calibration_hooks.plots = hooks.plots;
     calibration_hooks.side_by_side = hooks.side_by_side;
