@@ -157,7 +157,7 @@ class Simulation {
   // are. Returns whether it renumbered.
   bool sort_spatially_if_large();
   // Below this many spheres the engine's arrays sit in the caches in any order, and a sort would
-  // only change the trajectory at round-off (README, cost).
+  // only change the trajectory at round-off (dem/README.md, cost against size).
   static constexpr std::size_t kSortFromParticles = 20'000;
   // Restores contact springs saved from an earlier state (pairs sorted by a, then b) and the
   // clock; pairs no longer within reach are dropped.

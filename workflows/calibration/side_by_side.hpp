@@ -1,7 +1,7 @@
 #pragma once
 // Independent DEM runs side by side in one process: worker threads, each with its own OpenMP
 // thread count (an OpenMP setting is per thread). On a small machine, several 1-thread runs of a
-// small sample beat one run at a time with all threads (README, "Runs side by side"). Results
+// small sample beat one run at a time with all threads (README, quick start). Results
 // are handed to the calling thread as they finish, so that only it writes files. The engine's
 // results do not depend on the thread count, so neither do the runs'.
 #include <omp.h>

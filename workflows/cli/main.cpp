@@ -235,7 +235,7 @@ int main(int argc, char** argv) {
   std::vector<std::int64_t> bench_sizes;
   auto* o_sizes = bench->add_option("--sizes", bench_sizes,
                                     "increasing sizes, e.g. 1000,10000,100000: one child process "
-                                    "each, all prepared alike (README), then a Markdown table of "
+                                    "each, all prepared alike (dem/README.md), then a Markdown table of "
                                     "cost against size")
                       ->delimiter(',')
                       ->excludes("--particles")

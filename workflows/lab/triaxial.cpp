@@ -128,7 +128,7 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
     sim.run(200);
     steps += 200;
     // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
-    // done, so that its spheres stay near their neighbours in memory (README, cost).
+    // done, so that its spheres stay near their neighbours in memory (dem/README.md, cost against size).
     if (steps % kSortEverySteps == 0) sim.sort_spatially_if_large();
     const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
     progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
