@@ -919,8 +919,8 @@ struct CalibrationRun {
   }
 };
 
-// The replicates' seeds for R runs of each of `physical` (at the matching confinement): every
-// point's runs side by side in one plan, so one stage runs them all.
+// R runs of each of `physical` (at the matching confinement), one per cloud seed, all in one
+// plan so that one stage runs them side by side; point i's runs are entries [i R, (i + 1) R).
 SweepPlan replicate_plan(const CalibrationRun& run, const surrogate::ParameterSpace& space,
                          const std::vector<std::vector<double>>& physical,
                          const std::vector<double>& confinements_kPa, std::size_t replicates,
@@ -1195,14 +1195,12 @@ void run_predictions(CalibrationRun& run) {
   run.report.predictions = replicate_sets(store, n);
 }
 
-// Every replicate set's scatter, pooled: the noise floor the verdicts are read against.
+// The replicate sets' scatter at the calibration confinement (the design centre and every
+// verification), pooled: the noise floor the verdicts are read against. The predictions are at
+// other confinements, where the scatter differs, so they stay out.
 void estimate_noise(ReportData& report) {
   std::vector<const ReplicateSet*> sets = {&report.noise_replicates};
   for (const auto& r : report.rounds) sets.push_back(&r.replicates);
-  for (const auto& p : report.predictions) sets.push_back(&p);
-  // Predictions are at other confinements, where the scatter differs: the floor is the
-  // calibration confinement's.
-  sets.resize(sets.size() - report.predictions.size());
   report.noise = pooled_noise(sets);
 }
 
