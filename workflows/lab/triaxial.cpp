@@ -58,7 +58,43 @@ double platen_ramp(double t_s, double ramp_s) {
   return s * s * (3 - 2 * s);
 }
 
+// Mean normal stress the six walls carry now [Pa].
+double mean_wall_stress_Pa(const dem::Simulation& sim) {
+  return (sim.walls().stress_Pa(0) + sim.walls().stress_Pa(1) + sim.walls().stress_Pa(2)) / 3;
+}
+
+// What the sample carried when the shear stopped: a static overlap (the load on a contact too
+// soft for it) shows as a low unbalanced-force ratio, a shock as a high one.
+std::string load_at_failure(const dem::Simulation& sim, double eps_a) {
+  const double sigma1_Pa = sim.walls().stress_Pa(kAxial);
+  char text[320];
+  std::snprintf(text, sizeof text,
+                "during the shear at axial strain %.4f: sigma1 %.4g kPa = %.3g K^n, "
+                "force-weighted mean overlap %.3g of the radius, unbalanced-force ratio %.3g",
+                eps_a, sigma1_Pa / 1e3, sigma1_Pa / sim.law().material().kn_Pa,
+                dem::loaded_overlap_ratio(sim), dem::unbalanced_force_ratio(sim));
+  return text;
+}
+
 }  // namespace
+
+std::int64_t ramp_servo_targets(dem::Simulation& sim, double target_Pa) {
+  const double from_Pa = mean_wall_stress_Pa(sim);
+  if (!(from_Pa > 0) || target_Pa < kServoRampAbove * from_Pa) return 0;
+  const double ratio = target_Pa / from_Pa;
+  const auto steps = std::int64_t(std::ceil(kServoRampStepsPerDoubling * std::log2(ratio)));
+  for (std::int64_t k = 1; k <= steps; ++k) {
+    // Geometric in stress (each step the same fraction), with a smooth start and end.
+    const double s = double(k) / double(steps);
+    const double stress_Pa = from_Pa * std::pow(ratio, s * s * (3 - 2 * s));
+    for (dem::Wall& w : sim.walls().walls)
+      if (w.control == dem::WallControl::servo) w.target_stress_Pa = stress_Pa;
+    sim.step();
+  }
+  for (dem::Wall& w : sim.walls().walls)
+    if (w.control == dem::WallControl::servo) w.target_stress_Pa = target_Pa;
+  return steps;
+}
 
 double strain_rate_per_s(const RunConfig& c) {
   const double p_Pa = c.triaxial.confinement_kPa * 1e3;
@@ -111,10 +147,19 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
   dem::Simulation sim(std::move(particles), box, prep, engine);
 
   // Compaction: servo walls at a strain rate 20x the test's (the sample is re-equilibrated
-  // afterwards, so the rate only has to keep the compaction from ringing).
+  // afterwards, so the rate only has to keep the compaction from ringing). The walls close in
+  // on the loose cloud at their cap, which grows with sqrt(stress) and the box, and hit the
+  // grains at it: a cloud is compacted at no more than kMaxCompactionStressPerKn K^n, then
+  // brought to the confinement gradually.
   const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
-  for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, confinement_Pa);
-  set_servo_speed(sim, 20 * strain_rate_per_s(config));
+  const double compaction_Pa =
+      std::min(confinement_Pa, kMaxCompactionStressPerKn * config.material.kn_Pa);
+  for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, compaction_Pa);
+  // The walls close in on the cloud at their cap, so the grains they meet are hit at that speed:
+  // the cap is that of the compaction stress.
+  RunConfig at_compaction = config;
+  if (compaction_Pa < confinement_Pa) at_compaction.triaxial.confinement_kPa = compaction_Pa / 1e3;
+  set_servo_speed(sim, 20 * strain_rate_per_s(at_compaction));
   char label[64];
   std::snprintf(label, sizeof label, "compaction (friction %.3g deg)", mu_deg);
   Progress progress(label, quiet);
@@ -124,17 +169,21 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
   const double v_dense = solid / 0.62;
   const std::int64_t max_steps = 4'000'000;
   steps = 0;
-  while (steps < max_steps) {
-    sim.run(200);
-    steps += 200;
-    // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
-    // done, so that its spheres stay near their neighbours in memory (dem/README.md, cost against size).
-    if (steps % kSortEverySteps == 0) sim.sort_spatially_if_large();
-    const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
-    progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
-    if (servo_error(sim) < kStressTolerance &&
-        dem::unbalanced_force_ratio(sim) < config.sample.preparation_unbalanced)
-      break;
+  for (bool at_confinement = compaction_Pa == confinement_Pa;; at_confinement = true) {
+    while (steps < max_steps) {
+      sim.run(200);
+      steps += 200;
+      // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
+      // done, so that its spheres stay near their neighbours in memory (dem/README.md, cost against size).
+      if (steps % kSortEverySteps == 0) sim.sort_spatially_if_large();
+      const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
+      progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
+      if (servo_error(sim) < kStressTolerance &&
+          dem::unbalanced_force_ratio(sim) < config.sample.preparation_unbalanced)
+        break;
+    }
+    if (at_confinement || steps >= max_steps) break;
+    steps += ramp_servo_targets(sim, confinement_Pa);
   }
   if (steps >= max_steps) equilibrate(sim, config, 0);  // throws, naming what was not reached
   sim.sort_spatially_if_large();
@@ -313,7 +362,11 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
   };
   while (eps_a < eps_max - 1e-12) {
     set_platen_speed();
-    sim.step();
+    try {
+      sim.step();
+    } catch (const dem::InstabilityError& e) {
+      throw dem::InstabilityError(std::string(e.what()) + "; " + load_at_failure(sim, eps_a));
+    }
     eps_a = (h0 - sim.walls().length_m(kAxial)) / h0;
     if (eps_a + 1e-12 >= sp.next_record_strain || eps_a >= eps_max - 1e-12) {
       record(eps_a);

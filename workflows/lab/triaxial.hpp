@@ -60,6 +60,25 @@ inline constexpr double kMaxPreparationMuDeg = 40;
 // ratio is below `unbalanced` and every servo stress is within 1 % of its target.
 std::int64_t equilibrate(dem::Simulation& sim, const RunConfig& config, std::int64_t max_steps);
 
+// Raises the servo walls' target from the mean stress the walls carry now to `target_Pa`, over
+// kServoRampStepsPerDoubling steps per doubling (geometric in stress, smoothstep in time), when
+// the target is at least kServoRampAbove times that stress; returns the steps run (0 if none).
+// A target that jumps far above the walls' stress makes the servo drive the walls into the
+// packing at their speed cap at once: from 200 to 1000 kPa at 1000 spheres the walls ran at
+// 3.9 m/s, grains reached 3 m/s and the stress overshot by 4.5 % before it settled.
+// prepare_sample ramps after a capped compaction. run_triaxial's re-equilibration still jumps:
+// ramping it changes the DEM twins the loop's tests are built on (workflows/loop/README.md).
+inline constexpr double kServoRampAbove = 1.5;
+inline constexpr double kServoRampStepsPerDoubling = 1000;
+std::int64_t ramp_servo_targets(dem::Simulation& sim, double target_Pa);
+
+// prepare_sample compacts a cloud at no more than this fraction of K^n, with that stress's wall
+// speed cap, then ramps it to the confinement. The walls close in at their cap (20 times the
+// test's strain rate times the box, so it grows with sqrt(stress)) and hit the grains at it: at
+// K^n = 9.6e8 Pa and 1000 spheres a compaction straight at 1000 kPa (1.04e-3 K^n) stopped at the
+// overlap bound 0.1 at step 398; 400 and 600 kPa went through, 100 kPa stays below 0.03.
+inline constexpr double kMaxCompactionStressPerKn = 4e-4;
+
 // Called at every recorded row of the shear; `final` on the last one.
 using ShearObserver =
     std::function<void(const dem::Simulation&, const dem::Curve&, bool final)>;
