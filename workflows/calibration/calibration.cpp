@@ -872,6 +872,10 @@ struct CalibrationRun {
   PointEvaluator evaluate;
   std::string sample_path;  // the design's cloud; the replicates' clouds beside it
   json stages = json::array();
+  // Wall time by kind of work [s]: the clouds' preparation, the DEM runs (re-equilibration and
+  // shear; each point's own time is in its store), fitting and inversion, the report.
+  std::map<std::string, double> wall_s = {
+      {"preparation", 0}, {"dem_runs", 0}, {"fit_and_inversion", 0}, {"report", 0}};
   std::vector<StoredPoint> pool;
   ReportData report;
 
@@ -893,9 +897,12 @@ struct CalibrationRun {
     options.supersede_foreign = derived;
     options.stop_requested = hooks.stop_requested;
     options.label = label;
+    double preparation_s = 0;
     if (!hooks.evaluate)  // every cloud the stage needs, made before its first DEM point
       options.before_first_evaluation = [&] {
+        const auto t0 = std::chrono::steady_clock::now();
         ensure_samples_of_plan(config.run, sample_path, plan, hooks.quiet);
+        preparation_s = seconds_since(t0);
       };
     options.side_by_side = hooks.evaluate ? 1 : hooks.side_by_side;  // a test's evaluator: serial
     const SweepSummary summary = run_sweep((dir / sub).string(), plan, config.run, evaluate, options);
@@ -903,7 +910,11 @@ struct CalibrationRun {
     SweepStore store = read_sweep_store((dir / sub).string());
     double dem_wall = 0;
     for (const auto& p : store.points) dem_wall += p.wall_s;
+    wall_s["preparation"] += preparation_s;
+    wall_s["dem_runs"] += summary.wall_s - preparation_s;
     stages.push_back({{"stage", label},
+                      {"wall_s", summary.wall_s},
+                      {"preparation_wall_s", preparation_s},
                       {"store", (dir / sub).string()},
                       {"points", summary.n_points},
                       {"ok", summary.n_ok},
@@ -1083,6 +1094,7 @@ std::vector<surrogate::Target> bias_corrected(const std::vector<surrogate::Targe
 void fit_and_invert(CalibrationRun& run, const SweepStore& sweep,
                     const std::vector<StoredPoint>& training, const FitSettings& fit,
                     const std::map<std::string, double>& bias, RoundRecord& round) {
+  const auto t0 = std::chrono::steady_clock::now();
   const fs::path round_dir = run.dir / ("round-" + std::to_string(round.index));
   round.pool_size_at_fit = run.pool.size();
   round.surrogates = fit_surrogates(round.box, training, fit);
@@ -1097,6 +1109,7 @@ void fit_and_invert(CalibrationRun& run, const SweepStore& sweep,
   save_surrogates(round.surrogates, (round_dir / "surrogates.json").string());
   viz::write_file_atomically((round_dir / "inversion.json").string(),
                              to_json(round.inversion).dump(2) + "\n");
+  run.wall_s["fit_and_inversion"] += seconds_since(t0);
 }
 
 // The largest |DEM - target| / sd over the targets (inf for a missing property), and where.
@@ -1528,8 +1541,15 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
   doc["wall_s"] = seconds_since(t0);
   run.report.warnings = doc["warnings"].get<std::vector<std::string>>();
   run.report.document = &doc;
+  const auto report_t0 = std::chrono::steady_clock::now();
   write_report((run.dir / "report").string(), run.report, hooks.plots);
+  run.wall_s["report"] = seconds_since(report_t0);
   doc["wall_s"] = seconds_since(t0);
+  json by_work = run.wall_s;  // and the rest: config checks, reading stores, surrogates' files
+  double accounted = 0;
+  for (const auto& [work, seconds] : run.wall_s) accounted += seconds;
+  by_work["other"] = std::max(0.0, doc["wall_s"].get<double>() - accounted);
+  doc["wall_s_by_work"] = by_work;
   viz::write_file_atomically((run.dir / "calibration.json").string(), doc.dump(2) + "\n");
 
   CalibrationOutcome out;

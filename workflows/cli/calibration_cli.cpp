@@ -10,6 +10,7 @@
 #include "viz/files.hpp"
 #include "workflows/calibration/calibration.hpp"
 #include "workflows/calibration/mpi_team.hpp"
+#include "workflows/calibration/noise_by_size.hpp"
 #include "workflows/calibration/sweep.hpp"
 #include "workflows/lab/triaxial_output.hpp"
 #include "workflows/loop/loop.hpp"
@@ -200,6 +201,33 @@ int calibrate_command(const RunOptions& o) {
   return 0;
 }
 
+struct NoiseOptions {
+  RunOptions run;
+  NoiseBySizeSettings settings;
+};
+
+int noise_command(const NoiseOptions& o) {
+  const CalibrationConfig c = load(o.run);
+  CalibrationHooks hooks;
+  hooks.stop_requested = &g_stop;
+  hooks.side_by_side = o.run.side_by_side;
+  nlohmann::json doc;
+  {
+    InterruptGuard guard;
+    doc = measure_noise_by_size(c, o.settings, o.run.out, hooks);
+  }
+  for (const auto& s : doc["sizes"]) {
+    std::printf("%6zu spheres:", s["particles"].get<std::size_t>());
+    for (const char* p : {"E_MPa", "nu", "phi_peak_deg", "psi_deg"})
+      if (s["properties"].contains(p) && s["properties"][p].contains("sd"))
+        std::printf("  sd %s %.3g", p, s["properties"][p]["sd"].get<double>());
+    std::printf("\n");
+  }
+  std::printf("%s\noutputs: %s/{noise.json, noise.md}\n",
+              doc["quiet_size"]["why"].get<std::string>().c_str(), o.run.out.c_str());
+  return 0;
+}
+
 struct LoopOptions {
   RunOptions run;
   std::string manifest;
@@ -227,10 +255,14 @@ int loop_command(const LoopOptions& o) {
   std::printf("chosen effect: %s\n", doc["diagnosis"]["chosen"].get<std::string>().c_str());
   for (const auto& r : doc["diagnosis"]["ranking"])
     std::printf("  %-30s score %+.3f %s\n", r["effect"].get<std::string>().c_str(),
-                r["score"].get<double>(), r["identifiable"].get<bool>() ? "" : "(not identifiable)");
+                r["score"].get<double>(),
+                !r["judged"].get<bool>()        ? "(not judged)"
+                : r["identifiable"].get<bool>() ? ""
+                                                : "(not identifiable)");
   std::printf("mean NRMSE of q over the predict tests: before %.4f, after %.4f (%d DEM runs, %.0f s)\n",
               doc.value("predict_error_before", NAN), doc.value("predict_error_after", NAN),
               doc["dem_runs"].get<int>(), doc["wall_s"].get<double>());
+  for (const auto& line : doc["not_judged"]) std::printf("not judged: %s\n", line.get<std::string>().c_str());
   std::printf("outputs: %s/{loop.json, report/summary.md}\n", o.run.out.c_str());
   return 0;
 }
@@ -318,6 +350,27 @@ void add_calibration_commands(CLI::App& app) {
   add_run_options(cal, *cal_options);
   cal->add_flag("--no-plots", cal_options->no_plots, "skip the PNG plots of the report");
   cal->callback([cal_options] { guarded([&] { return calibrate_command(*cal_options); }); });
+
+  // ---- noise ----
+  auto noise_options = std::make_shared<NoiseOptions>();
+  auto* noise = app.add_subcommand(
+      "noise", "one run's scatter between cloud seeds at several sample sizes (resumable)");
+  noise->add_option("--config", noise_options->run.config_path,
+                    "calibrate config (TOML): its base run, confinement and targets")
+      ->required();
+  noise->add_option("--out", noise_options->run.out, "output folder (resumable)")->required();
+  noise->add_option("--threads", noise_options->run.threads, "OpenMP threads per DEM run (0 = all)");
+  noise->add_option("--side-by-side", noise_options->run.side_by_side, "DEM runs at once (0 = auto)");
+  noise->add_option("--set", noise_options->run.overrides, "override a run config value (repeatable)");
+  noise->add_option("--sizes", noise_options->settings.particles,
+                    "sample sizes [spheres], e.g. --sizes 1000 2000 4000")
+      ->check(CLI::Range(std::size_t(8), std::size_t(10000000)));
+  noise->add_option("--replicates", noise_options->settings.replicates, "cloud seeds per size")
+      ->check(CLI::Range(std::size_t(2), std::size_t(100)));
+  noise->add_option("--share", noise_options->settings.share,
+                    "a size is quiet when one run's sd is at most this share of every target's sd")
+      ->check(CLI::Range(0.01, 10.0));
+  noise->callback([noise_options] { guarded([&] { return noise_command(*noise_options); }); });
 
   // ---- loop ----
   auto loop_options = std::make_shared<LoopOptions>();

@@ -133,6 +133,54 @@ double steepest_dilation_rate(const std::vector<double>& eps_a, const std::vecto
   return any_window ? steepest : least_squares_slope(eps_a, eps_v, 0, rows - 1);
 }
 
+// The median spacing of the axial strain between rows (0 for fewer than 2 rows).
+double median_row_spacing(const std::vector<double>& eps_a) {
+  std::vector<double> steps;
+  for (std::size_t i = 1; i < eps_a.size(); ++i) steps.push_back(std::abs(eps_a[i] - eps_a[i - 1]));
+  if (steps.empty()) return 0.0;
+  std::nth_element(steps.begin(), steps.begin() + std::ptrdiff_t(steps.size() / 2), steps.end());
+  return steps[steps.size() / 2];
+}
+
+// The most rows (odd when `odd`) that span no more than `max_strain` at row spacing `h`, and no
+// more than `rows`.
+std::size_t rows_within(double max_strain, double h, std::size_t rows, bool odd) {
+  if (!(h > 0.0)) return rows;
+  const double fit = std::floor(max_strain / h) + 1.0;
+  std::size_t n = fit >= double(rows) ? rows : std::max<std::size_t>(1, std::size_t(fit));
+  if (odd && n % 2 == 0) --n;
+  return std::max<std::size_t>(1, n);
+}
+
+// Why the sampling does not resolve the strain at q_peak/2, or "": the rows around the crossing
+// give it by linear interpolation (`eps50`) and by a quadratic through the three rows ending at
+// `cross` (eps as a function of q). Their gap, relative to eps50 from the start, is curvature the
+// rows do not sample; the quadratic misses part of it too (the Karlsruhe curves digitised at 40
+// points erred by 1.6-1.9 times the gap against their full logs), so twice the gap is taken as
+// the linear estimate's error.
+std::string e50_resolution(const std::vector<double>& eps_a, const std::vector<double>& q,
+                           std::size_t cross, double eps50, const MacroOptions& options) {
+  const double from = eps50 - eps_a.front();
+  if (cross < 2)
+    return "no row between the start and q_peak/2 (the first row past the start, at axial "
+           "strain " + std::to_string(eps_a[1]) + ", is already above it)";
+  const double q_half = q[cross] - (q[cross] - q[cross - 1]) * (eps_a[cross] - eps50) /
+                                       (eps_a[cross] - eps_a[cross - 1]);
+  double quadratic = 0.0;  // Lagrange in q through rows cross-2 .. cross
+  for (std::size_t j = cross - 2; j <= cross; ++j) {
+    double w = 1.0;
+    for (std::size_t k = cross - 2; k <= cross; ++k)
+      if (k != j) w *= (q_half - q[k]) / (q[j] - q[k]);
+    quadratic += w * eps_a[j];
+  }
+  const double error = 2 * std::abs(quadratic - eps50) / from;
+  if (std::isfinite(error) && error <= options.e50_interpolation_tolerance) return "";
+  return "the rows around q_peak/2 (axial strain " + std::to_string(eps_a[cross - 1]) + " to " +
+         std::to_string(eps_a[cross]) + ") leave its strain uncertain by about " +
+         std::to_string(100 * error).substr(0, 5) + " % (twice the gap of linear and quadratic interpolation; tolerance " +
+         std::to_string(100 * options.e50_interpolation_tolerance).substr(0, 4) + " %)";
+}
+
 }  // namespace
 
 bool MacroOptions::is_valid(std::string* error) const {
@@ -154,6 +202,12 @@ bool MacroOptions::is_valid(std::string* error) const {
         << quadratic_window_samples;
   } else if (!(dilation_window_axial_strain >= 0.0 && dilation_window_axial_strain < 1.0)) {
     msg << "dilation_window_axial_strain: expected in [0, 1), got " << dilation_window_axial_strain;
+  } else if (!(smoothing_max_axial_strain > 0.0 && smoothing_max_axial_strain < 1.0)) {
+    msg << "smoothing_max_axial_strain: expected in (0, 1), got " << smoothing_max_axial_strain;
+  } else if (!(dilation_window_max_axial_strain > 0.0 && dilation_window_max_axial_strain < 1.0)) {
+    msg << "dilation_window_max_axial_strain: expected in (0, 1), got " << dilation_window_max_axial_strain;
+  } else if (!(e50_interpolation_tolerance > 0.0)) {
+    msg << "e50_interpolation_tolerance: expected > 0, got " << e50_interpolation_tolerance;
   } else if (dilation_window_min_samples < 2) {
     msg << "dilation_window_min_samples: expected >= 2, got " << dilation_window_min_samples;
   } else if (!(confinement_kPa >= 0.0 && std::isfinite(confinement_kPa))) {
@@ -270,12 +324,21 @@ MacroProperties extract_macro_properties(const dem::Curve& curve, const MacroOpt
   check_curve(curve, options);
 
   const std::vector<double>& eps_a = curve.axial_strain;
+  const double h = median_row_spacing(eps_a);
+  const std::size_t median_window = std::min(
+      options.median_window_samples, rows_within(options.smoothing_max_axial_strain, h, curve.size(), true));
+  const std::size_t quadratic_window = std::min(
+      options.quadratic_window_samples, rows_within(options.smoothing_max_axial_strain, h, curve.size(), true));
+  // The spike test judges a row by the chord through its two neighbours: a 3-row window, kept
+  // to the same strain span (on a coarse curve the knee's row is real, not a spike).
+  const bool spikes = rows_within(options.smoothing_max_axial_strain, h, curve.size(), true) >= 3;
   const auto smooth = [&](const std::vector<double>& values) {
     return local_quadratic_smooth(
-        moving_median(remove_spikes(values, eps_a, options.spike_threshold_sigmas,
-                                    options.spike_floor_fraction),
-                      options.median_window_samples),
-        eps_a, options.quadratic_window_samples);
+        moving_median(spikes ? remove_spikes(values, eps_a, options.spike_threshold_sigmas,
+                                             options.spike_floor_fraction)
+                             : values,
+                      median_window),
+        eps_a, quadratic_window);
   };
   const std::vector<double> q = smooth(curve.q_kPa);
   const std::vector<double> eps_v = smooth(curve.volumetric_strain);
@@ -309,6 +372,8 @@ MacroProperties extract_macro_properties(const dem::Curve& curve, const MacroOpt
     fail(msg.str());
   }
   out.E_MPa = (q_half - q0) / (eps50 - eps0) * kPerMega;
+  if (const std::string why = e50_resolution(eps_a, q, cross, eps50, options); !why.empty())
+    out.unresolved["E_MPa"] = why;
 
   // E0 and nu share the initial range.
   std::size_t initial_last = 0;
@@ -317,12 +382,18 @@ MacroProperties extract_macro_properties(const dem::Curve& curve, const MacroOpt
   initial_last = std::min(rows - 1, std::max(initial_last, options.initial_range_min_samples - 1));
   out.E0_MPa = least_squares_slope(eps_a, q, 0, initial_last) * kPerMega;
   out.nu = 0.5 * (1.0 - least_squares_slope(eps_a, eps_v, 0, initial_last));
+  if (q[initial_last] > q_half)
+    for (const char* p : {"E0_MPa", "nu"})
+      out.unresolved[p] = "the initial range's " + std::to_string(initial_last + 1) +
+                          " rows reach above q_peak/2";
 
   const double ratio_peak = *std::max_element(ratio.begin(), ratio.end());
   out.phi_peak_deg = std::asin((ratio_peak - 1.0) / (ratio_peak + 1.0)) * kRadToDeg;
 
-  const double rate = steepest_dilation_rate(eps_a, eps_v, options.dilation_window_axial_strain,
-                                             options.dilation_window_min_samples);
+  const std::size_t dilation_rows =
+      std::min(options.dilation_window_min_samples,
+               std::max<std::size_t>(3, rows_within(options.dilation_window_max_axial_strain, h, rows, false)));
+  const double rate = steepest_dilation_rate(eps_a, eps_v, options.dilation_window_axial_strain, dilation_rows);
   out.psi_deg = rate < 0.0 ? std::asin(-rate / (2.0 - rate)) * kRadToDeg : 0.0;
 
   const auto [lo, hi] = std::minmax_element(eps_a.begin(), eps_a.end());

@@ -32,6 +32,7 @@
 // clean curve the cost is confined to sharp features: q_peak may sit up to two rows down the
 // flanks of a kinked or narrow peak.
 #include <cstddef>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -63,12 +64,26 @@ struct MacroOptions {
   // Then a centred local quadratic least-squares fit over this many rows (odd; Savitzky-Golay on
   // the actual axial strains): averages noise yet keeps lines and parabolas exact. 1 disables it.
   std::size_t quadratic_window_samples = 7;
+  // Both windows, and the spike test's 3 rows, are narrowed (to odd row counts, down to 1; the
+  // spike test is then skipped) so that they span no more than this
+  // axial strain at the curve's median row spacing: on a curve digitised at 1 % steps a 7-row
+  // window would average the peak away. Dense logs (Karlsruhe 0.05 %, DEM <= 0.1 %) are not
+  // narrowed.
+  double smoothing_max_axial_strain = 0.01;
 
   // Window for the local dilation rate: each window spans at least this axial strain (fraction)
   // and at least `dilation_window_min_samples` rows, whichever is larger; windows start at every
   // row. A curve shorter than one window is fitted as a single window.
   double dilation_window_axial_strain = 0.01;
   std::size_t dilation_window_min_samples = 21;
+  // The row minimum counts no more rows than span this axial strain at the median row spacing
+  // (and at least 3): 21 rows of a coarse curve would be its whole dilation.
+  double dilation_window_max_axial_strain = 0.03;
+
+  // E50 is unresolved (MacroProperties::unresolved) when twice the gap between its strain by
+  // linear interpolation between the rows around q_peak/2 and by a quadratic through three rows
+  // exceeds this share of that strain: half the loop's 5 % measurement sd of E50.
+  double e50_interpolation_tolerance = 0.025;
 
   // sigma3 used when the curve carries no sigma3_kPa (kPa, > 0 then); ignored otherwise.
   double confinement_kPa = 0.0;
@@ -94,6 +109,9 @@ struct MacroProperties {
   double q_residual_kPa = 0.0;
   double axial_strain_at_peak = 0.0;       // fraction
   double volumetric_strain_at_peak = 0.0;  // fraction, contraction positive
+  // Properties the curve's sampling cannot resolve (name -> why), e.g. E50 of a curve whose first
+  // row past the start is already above q_peak/2. Their values above are still the formula's.
+  std::map<std::string, std::string> unresolved;
 };
 
 // Throws std::invalid_argument for invalid options, for a curve with fewer than

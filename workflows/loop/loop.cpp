@@ -1,6 +1,7 @@
 #include "workflows/loop/loop.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -9,6 +10,7 @@
 #include <memory>
 #include <numbers>
 #include <numeric>
+#include <optional>
 #include <sstream>
 #include <stdexcept>
 
@@ -62,8 +64,22 @@ struct TestEvaluation {
   SimulatedTest simulated;
   CurveErrors errors;
   std::map<std::string, double> macro_error;  // relative (E, q) or absolute (deg, nu)
-  double cost() const { return errors.nrmse_q * errors.nrmse_q + errors.nrmse_ev * errors.nrmse_ev; }
+  std::string failure;                        // why the DEM run failed; empty when it ran
+  bool ok() const { return failure.empty(); }
+  double cost() const {
+    return ok() ? errors.nrmse_q * errors.nrmse_q + errors.nrmse_ev * errors.nrmse_ev
+                : std::numeric_limits<double>::quiet_NaN();
+  }
 };
+
+// A test whose DEM run failed: recorded with its reason, its errors not a number.
+TestEvaluation failed_test(const MeasuredTest& t, const std::string& why) {
+  TestEvaluation e;
+  e.test = &t;
+  e.failure = why.empty() ? "failed without a reason" : why;
+  e.errors.nrmse_q = e.errors.nrmse_ev = std::numeric_limits<double>::quiet_NaN();
+  return e;
+}
 
 // The measured curve cut to the strain the DEM reaches, so both cover the same range.
 dem::Curve measured_up_to(const dem::Curve& c, double max_strain) {
@@ -85,10 +101,11 @@ TestEvaluation evaluate_test(const MeasuredTest& t, const SimulatedTest& s, doub
   e.simulated = s;
   e.errors = compare_curves(s.curve, measured_up_to(t.curve, max_strain));
   const MacroProperties m = measured_macro(t);
+  // Errors of properties the measured curve resolves only (MacroProperties::unresolved).
   for (const char* p : {"E_MPa", "q_peak_kPa", "q_residual_kPa"})
-    if (s.macro.count(p)) e.macro_error[p] = s.macro.at(p) / macro_value(m, p) - 1;
+    if (s.macro.count(p) && !m.unresolved.count(p)) e.macro_error[p] = s.macro.at(p) / macro_value(m, p) - 1;
   for (const char* p : {"nu", "phi_peak_deg", "psi_deg"})
-    if (s.macro.count(p)) e.macro_error[p] = s.macro.at(p) - macro_value(m, p);
+    if (s.macro.count(p) && !m.unresolved.count(p)) e.macro_error[p] = s.macro.at(p) - macro_value(m, p);
   return e;
 }
 
@@ -111,23 +128,40 @@ json evaluations_json(const std::vector<TestEvaluation>& evs, bool effect_fitted
               {"confinement_kPa", e.test->confinement_kPa},
               {"role", std::string(to_string(e.test->role))},
               {"use", role_use(e.test->role, effect_fitted)},
+              {"status", e.ok() ? "ok" : "failed"},
               {"nrmse_q", e.errors.nrmse_q},
               {"nrmse_ev", e.errors.nrmse_ev},
               {"axial_strain_range", {e.errors.axial_strain_from, e.errors.axial_strain_to}},
               {"macro_errors", m},
               {"simulated_macro", e.simulated.macro}};
     if (e.test->initial_void_ratio) j["initial_void_ratio"] = *e.test->initial_void_ratio;
+    if (!e.ok()) j["reason"] = e.failure;
     out.push_back(j);
   }
   return out;
 }
 
-double mean_nrmse_q(const std::vector<TestEvaluation>& evs, TestRole role) {
-  double sum = 0;
-  int n = 0;
-  for (const auto& e : evs)
-    if (e.test->role == role) sum += e.errors.nrmse_q, ++n;
-  return n ? sum / n : std::numeric_limits<double>::quiet_NaN();
+// The mean NRMSE of q before and after over the predict tests that ran on both sides (the same
+// tests on both, so a failed run cannot make either side look better); NaN when none did.
+struct PredictError {
+  double before = std::numeric_limits<double>::quiet_NaN();
+  double after = std::numeric_limits<double>::quiet_NaN();
+  int tests = 0, failed = 0;  // predict tests judged, and left out for a failed run
+};
+PredictError predict_error(const std::vector<TestEvaluation>& before,
+                           const std::vector<TestEvaluation>& after) {
+  PredictError out;
+  double sum_before = 0, sum_after = 0;
+  for (std::size_t i = 0; i < before.size(); ++i) {
+    if (before[i].test->role != TestRole::kPredict) continue;
+    if (!before[i].ok() || !after[i].ok()) {
+      ++out.failed;
+      continue;
+    }
+    sum_before += before[i].errors.nrmse_q, sum_after += after[i].errors.nrmse_q, ++out.tests;
+  }
+  if (out.tests) out.before = sum_before / out.tests, out.after = sum_after / out.tests;
+  return out;
 }
 
 std::map<std::string, double> parameters_of(const json& calibration) {
@@ -150,7 +184,7 @@ double calibration_overlap_ratio(const std::vector<TestEvaluation>& evs) {
   double sum = 0;
   int n = 0;
   for (const auto& e : evs)
-    if (e.test->role == TestRole::kCalibrate) sum += e.simulated.loaded_overlap_ratio, ++n;
+    if (e.test->role == TestRole::kCalibrate && e.ok()) sum += e.simulated.loaded_overlap_ratio, ++n;
   return n ? sum / n : 1e-3;
 }
 
@@ -159,6 +193,7 @@ struct CandidateScore {
   std::string effect;
   double best_value = 0;
   double explained = 0;  // 1 - held-out cost / base cost
+  bool judged = true;    // some value ran on every diagnose test
   bool identifiable = true;
   std::string evidence;
   std::vector<std::vector<double>> cost;  // [value][diagnose test]
@@ -201,6 +236,82 @@ struct RunsSideBySide {
   int omp_threads = 1;
 };
 
+// Every (value, diagnose test) run of a candidate, side by side: cost [value][test] (infinite
+// for a failed run, said) and the macro properties (empty for a failed run).
+struct CandidateRuns {
+  std::vector<std::vector<double>> cost;
+  std::vector<std::vector<std::map<std::string, double>>> macro;
+};
+CandidateRuns run_candidate_grid(const EffectCandidate& cand, const std::vector<const MeasuredTest*>& diag,
+                                 const std::vector<std::map<std::string, double>>& parameters,
+                                 const TestSimulator& simulate, double max_strain,
+                                 const RunsSideBySide& runs,
+                                 const std::function<void(const std::string&)>& say) {
+  struct Run {
+    double cost = std::numeric_limits<double>::infinity();
+    std::map<std::string, double> macro;
+    std::string error;
+  };
+  const std::size_t n_values = cand.values.size(), n_diag = diag.size();
+  std::atomic<std::size_t> finished{0};
+  const std::vector<Run> done = map_side_by_side<Run>(
+      n_values * n_diag, runs.at_once, runs.omp_threads, [&](std::size_t job) {
+        const std::size_t v = job / n_diag;
+        const MeasuredTest* t = diag[job % n_diag];
+        const auto t0 = std::chrono::steady_clock::now();
+        Run r;
+        try {
+          if (parameters[v].empty()) throw std::runtime_error("its recalibration failed");
+          const SimulatedTest sim = simulate(parameters[v], *t, cand.overrides(cand.values[v]));
+          r.cost = evaluate_test(*t, sim, max_strain).cost();
+          r.macro = sim.macro;
+        } catch (const std::exception& ex) {
+          r.error = ex.what();
+        }
+        say("[" + std::to_string(++finished) + "/" + std::to_string(n_values * n_diag) + "] " +
+            cand.name + " " + cand.parameter + " = " + num(cand.values[v]) + " at " +
+            num(t->confinement_kPa) + " kPa: " + (r.error.empty() ? "cost " + num(r.cost, "%.4f") : "failed") +
+            " (" + num(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), "%.0f") + " s)");
+        return r;
+      });
+  CandidateRuns out;
+  for (std::size_t v = 0; v < n_values; ++v) {
+    out.cost.emplace_back();
+    out.macro.emplace_back();
+    for (std::size_t k = 0; k < n_diag; ++k) {
+      const Run& r = done[v * n_diag + k];
+      if (!r.error.empty())
+        say(cand.name + " " + cand.parameter + "=" + num(cand.values[v]) + " at " +
+            num(diag[k]->confinement_kPa) + " kPa failed: " + r.error);
+      out.cost.back().push_back(r.cost);
+      out.macro.back().push_back(r.macro);
+    }
+    say(cand.name + " " + cand.parameter + " = " + num(cand.values[v]) + ": diagnose cost " +
+        num(std::accumulate(out.cost.back().begin(), out.cost.back().end(), 0.0)));
+  }
+  return out;
+}
+
+bool all_finite(const std::vector<double>& v) {
+  return std::all_of(v.begin(), v.end(), [](double x) { return std::isfinite(x); });
+}
+
+// The value with the least cost summed over the diagnose tests but `left_out` (none: all), among
+// the values that ran on every diagnose test; nullopt when none did.
+std::optional<std::size_t> best_value_index(const std::vector<std::vector<double>>& cost,
+                                            std::optional<std::size_t> left_out) {
+  std::optional<std::size_t> best;
+  double best_fit = std::numeric_limits<double>::infinity();
+  for (std::size_t v = 0; v < cost.size(); ++v) {
+    if (!all_finite(cost[v])) continue;
+    double fit = 0;
+    for (std::size_t k = 0; k < cost[v].size(); ++k)
+      if (k != left_out || cost[v].size() == 1) fit += cost[v][k];
+    if (!best || fit < best_fit) best_fit = fit, best = v;
+  }
+  return best;
+}
+
 CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<const MeasuredTest*>& diag,
                                const std::vector<TestEvaluation>& base_evs,
                                const Recalibration& recalibrate,
@@ -209,99 +320,48 @@ CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<co
                                const std::function<void(const std::string&)>& say) {
   CandidateScore s;
   s.effect = cand.name;
-  const std::size_t n_values = cand.values.size(), n_diag = diag.size();
-  for (std::size_t v = 0; v < n_values; ++v) {
+  for (double value : cand.values) {
     std::map<std::string, double> params;
     try {
-      params = recalibrate(cand.overrides(cand.values[v]));
+      params = recalibrate(cand.overrides(value));
     } catch (const std::exception& ex) {
-      say(cand.name + " " + cand.parameter + "=" + num(cand.values[v]) +
-          ": recalibration failed: " + ex.what());
+      say(cand.name + " " + cand.parameter + "=" + num(value) + ": recalibration failed: " + ex.what());
     }
     s.parameters.push_back(params);
   }
-  // Every (value, diagnose test) run is independent: side by side.
-  struct Run {
-    double cost = std::numeric_limits<double>::infinity();
-    std::map<std::string, double> macro;
-    std::string error;
-  };
-  const std::vector<Run> done = map_side_by_side<Run>(
-      n_values * n_diag, runs.at_once, runs.omp_threads, [&](std::size_t job) {
-        const std::size_t v = job / n_diag;
-        const MeasuredTest* t = diag[job % n_diag];
-        Run r;
-        try {
-          if (s.parameters[v].empty()) throw std::runtime_error("no parameters");
-          const SimulatedTest sim = simulate(s.parameters[v], *t, cand.overrides(cand.values[v]));
-          r.cost = evaluate_test(*t, sim, max_strain).cost();
-          r.macro = sim.macro;
-        } catch (const std::exception& ex) {
-          r.error = ex.what();
-        }
-        return r;
-      });
-  std::vector<std::vector<std::map<std::string, double>>> macro(n_values);
-  for (std::size_t v = 0; v < n_values; ++v) {
-    s.cost.emplace_back();
-    for (std::size_t k = 0; k < n_diag; ++k) {
-      const Run& r = done[v * n_diag + k];
-      if (!r.error.empty())
-        say(cand.name + " " + cand.parameter + "=" + num(cand.values[v]) + " at " +
-            num(diag[k]->confinement_kPa) + " kPa failed: " + r.error);
-      s.cost.back().push_back(r.cost);
-      macro[v].push_back(r.macro);
-    }
-    say(cand.name + " " + cand.parameter + " = " + num(cand.values[v]) + ": diagnose cost " +
-        num(std::accumulate(s.cost.back().begin(), s.cost.back().end(), 0.0)));
-  }
+  const CandidateRuns grid = run_candidate_grid(cand, diag, s.parameters, simulate, max_strain, runs, say);
+  s.cost = grid.cost;
+  const std::size_t n = diag.size();
+  std::vector<std::map<std::string, double>> base_macro;
   double base_cost = 0;
-  std::vector<double> base_by_test;
   for (const MeasuredTest* t : diag)
     for (const auto& e : base_evs)
-      if (e.test == t) base_by_test.push_back(e.cost()), base_cost += e.cost();
+      if (e.test == t) base_cost += e.cost(), base_macro.push_back(e.simulated.macro);
+  const std::optional<std::size_t> best = best_value_index(s.cost, std::nullopt);
+  if (!best) {
+    s.judged = false;
+    s.identifiable = false;
+    s.evidence = "not judged: no value of " + cand.parameter + " ran on every diagnose test";
+    return s;
+  }
   // Held out: the value chosen on the other diagnose tests, the error on this one.
   double held_out = 0;
-  const std::size_t n = diag.size();
-  for (std::size_t i = 0; i < n; ++i) {
-    std::size_t best = 0;
-    double best_fit = std::numeric_limits<double>::infinity();
-    for (std::size_t v = 0; v < cand.values.size(); ++v) {
-      double fit = 0;
-      for (std::size_t k = 0; k < n; ++k)
-        if (k != i || n == 1) fit += s.cost[v][k];
-      if (fit < best_fit) best_fit = fit, best = v;
-    }
-    held_out += s.cost[best][i];
-  }
+  for (std::size_t i = 0; i < n; ++i) held_out += s.cost[*best_value_index(s.cost, i)][i];
   s.explained = base_cost > 0 ? 1 - held_out / base_cost : 0;
   if (!std::isfinite(s.explained)) s.explained = -1;
-  std::size_t best = 0;
-  double best_total = std::numeric_limits<double>::infinity();
-  for (std::size_t v = 0; v < cand.values.size(); ++v) {
-    const double total = std::accumulate(s.cost[v].begin(), s.cost[v].end(), 0.0);
-    if (total < best_total) best_total = total, best = v;
-  }
-  s.best_value = cand.values[best];
-  s.best_parameters = s.parameters[best];
+  s.best_value = cand.values[*best];
+  s.best_parameters = s.parameters[*best];
   s.evidence = cand.parameter + " = " + num(s.best_value) + " explains " +
                num(100 * s.explained, "%.0f") + " % of the diagnose tests' error held out (" +
                (n > 1 ? "leave one test out" : "one diagnose test: in sample") + "); ";
-  std::vector<std::map<std::string, double>> base_macro;
-  for (const MeasuredTest* t : diag)
-    for (const auto& e : base_evs)
-      if (e.test == t) base_macro.push_back(e.simulated.macro);
-  bool complete = true;
-  for (const auto& m : macro[best]) complete = complete && !m.empty();
-  if (complete && n >= 2) {
-    s.identifiable = !changes_like_base(base_macro, macro[best], tol, s.evidence);
+  if (n >= 2) {
+    s.identifiable = !changes_like_base(base_macro, grid.macro[*best], tol, s.evidence);
     if (!s.identifiable)
       s.evidence += "the same change at every confinement: not identifiable from these tests "
                     "(a recalibration of the base parameters gives it too)";
   } else {
-    s.identifiable = n >= 2 && complete;
-    s.evidence += n < 2 ? "one confinement cannot tell it from a recalibration"
-                        : "some runs failed";
+    s.identifiable = false;
+    s.evidence += "one confinement cannot tell it from a recalibration";
   }
   return s;
 }
@@ -337,25 +397,25 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
                               num(t.confinement_kPa, "%.0f") + " kPa (" +
                               std::string(to_string(t.role)) + ")";
     viz::XYPlot q{title, "axial strain [%]", "q [kPa]",
-                  {{"measured", percent(m.axial_strain), m.q_kPa, viz::SeriesStyle::lines},
-                   {"before", percent(before[i].simulated.curve.axial_strain),
-                    before[i].simulated.curve.q_kPa, viz::SeriesStyle::lines},
-                   {"after", percent(after[i].simulated.curve.axial_strain),
-                    after[i].simulated.curve.q_kPa, viz::SeriesStyle::lines}}};
-    plots.xy(stem + "_q.png", q);
+                  {{"measured", percent(m.axial_strain), m.q_kPa, viz::SeriesStyle::lines}}};
     viz::XYPlot v{title, "axial strain [%]", "volumetric strain [%] (contraction +)",
                   {{"measured", percent(m.axial_strain), percent(m.volumetric_strain),
-                    viz::SeriesStyle::lines},
-                   {"before", percent(before[i].simulated.curve.axial_strain),
-                    percent(before[i].simulated.curve.volumetric_strain), viz::SeriesStyle::lines},
-                   {"after", percent(after[i].simulated.curve.axial_strain),
-                    percent(after[i].simulated.curve.volumetric_strain), viz::SeriesStyle::lines}}};
+                    viz::SeriesStyle::lines}}};
+    for (const auto& [name, e] : {std::pair{"before", &before[i]}, std::pair{"after", &after[i]}}) {
+      if (!e->ok()) continue;  // a failed run has no curve
+      const dem::Curve& c = e->simulated.curve;
+      q.series.push_back({name, percent(c.axial_strain), c.q_kPa, viz::SeriesStyle::lines});
+      v.series.push_back({name, percent(c.axial_strain), percent(c.volumetric_strain),
+                          viz::SeriesStyle::lines});
+    }
+    plots.xy(stem + "_q.png", q);
     plots.xy(stem + "_ev.png", v);
   }
   // The residual's structure that the diagnosis reads: simulated / measured against confinement.
   std::vector<double> p, e_ratio, q_ratio, nq;
   std::vector<std::pair<double, std::size_t>> order;
-  for (std::size_t i = 0; i < before.size(); ++i) order.push_back({before[i].test->confinement_kPa, i});
+  for (std::size_t i = 0; i < before.size(); ++i)
+    if (before[i].ok()) order.push_back({before[i].test->confinement_kPa, i});
   std::sort(order.begin(), order.end());
   for (const auto& [conf, i] : order) {
     p.push_back(conf);
@@ -372,10 +432,20 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
 
   std::ostringstream md;
   md << "# demcal loop: " << doc.value("measured_set", std::string()) << "\n\n";
+  // A share as a percentage, or "failed" where a run gave none (null in loop.json).
+  auto pct = [](const json& j) {
+    return j.is_number() && std::isfinite(j.get<double>()) ? num(100 * j.get<double>(), "%.1f") + " %"
+                                                           : std::string("failed");
+  };
   md << "Chosen effect: **" << doc["diagnosis"]["chosen"].get<std::string>() << "**. Mean NRMSE "
-     << "of q over the predict tests: **" << num(100 * doc["predict_error_before"].get<double>(), "%.1f")
-     << " %** before, **" << num(100 * doc["predict_error_after"].get<double>(), "%.1f")
-     << " %** after.\n\n";
+     << "of q over the predict tests that ran (" << doc["predict_tests_judged"].get<int>() << "): **"
+     << pct(doc["predict_error_before"]) << "** before, **" << pct(doc["predict_error_after"])
+     << "** after.\n\n";
+  if (!doc["not_judged"].empty()) {
+    md << "## What this run could not judge\n\n";
+    for (const auto& line : doc["not_judged"]) md << "- " << line.get<std::string>() << "\n";
+    md << "\n";
+  }
   md << "| test | kPa | role | use | NRMSE q before | after | NRMSE ev before | after |\n"
         "|---|---|---|---|---|---|---|---|\n";
   for (std::size_t i = 0; i < before.size(); ++i) {
@@ -383,11 +453,8 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     const auto& a = doc["after"][i];
     md << "| " << fs::path(b["file"].get<std::string>()).filename().string() << " | "
        << num(b["confinement_kPa"].get<double>(), "%.0f") << " | " << b["role"].get<std::string>()
-       << " | " << a["use"].get<std::string>() << " | "
-       << num(100 * b["nrmse_q"].get<double>(), "%.1f") << " % | "
-       << num(100 * a["nrmse_q"].get<double>(), "%.1f") << " % | "
-       << num(100 * b["nrmse_ev"].get<double>(), "%.1f") << " % | "
-       << num(100 * a["nrmse_ev"].get<double>(), "%.1f") << " % |\n";
+       << " | " << a["use"].get<std::string>() << " | " << pct(b["nrmse_q"]) << " | "
+       << pct(a["nrmse_q"]) << " | " << pct(b["nrmse_ev"]) << " | " << pct(a["nrmse_ev"]) << " |\n";
   }
   const json& density = doc["initial_density"];
   md << "\n## Initial densities\n\n" << density["method"].get<std::string>() << ".\n\n"
@@ -407,7 +474,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
   md << "\n## Diagnosis\n\n| effect | score | identifiable | evidence |\n|---|---|---|---|\n";
   for (const auto& r : doc["diagnosis"]["ranking"])
     md << "| " << r["effect"].get<std::string>() << " | " << num(r["score"].get<double>(), "%.3f")
-       << " | " << (r["identifiable"].get<bool>() ? "yes" : "no") << " | "
+       << " | " << (!r["judged"].get<bool>() ? "not judged" : r["identifiable"].get<bool>() ? "yes" : "no") << " | "
        << r["evidence"].get<std::string>() << " |\n";
   md << "\nScore: the share of the diagnose tests' error (NRMSE² of q and of ε_v) that the effect "
         "removes on a test its parameter was not chosen on (leave one test out).\n";
@@ -478,7 +545,8 @@ shrink = 0.25
 )";
 }
 
-TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::string>& properties) {
+TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::string>& properties,
+                                std::vector<std::string>* left_out) {
   std::vector<const MeasuredTest*> cal;
   for (const auto& t : set.tests)
     if (t.role == TestRole::kCalibrate) cal.push_back(&t);
@@ -495,6 +563,14 @@ TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::s
   std::vector<MacroProperties> macros;
   for (const auto* t : cal) macros.push_back(measured_macro(*t));
   for (const auto& p : properties) {
+    std::string why;
+    for (std::size_t i = 0; i < cal.size() && why.empty(); ++i)
+      if (macros[i].unresolved.count(p))
+        why = p + " is not a target: " + cal[i]->file + " does not resolve it (" + macros[i].unresolved.at(p) + ")";
+    if (!why.empty()) {
+      if (left_out) left_out->push_back(why);
+      continue;
+    }
     double v = 0;
     for (const auto& m : macros) v += macro_value(m, p) / double(macros.size());
     out.targets.push_back({p, v, target_sd(p, v)});
@@ -561,11 +637,16 @@ struct LoopRun {
   RunsSideBySide runs;
   RunConfig prep;  // how the loop prepares a sample: the calibration's run, on its own cloud
   int dem_runs = 0;
+  json completed = json::object();  // what the stages have given so far (loop.json of a failure)
+  std::vector<std::string> targets_left_out;  // properties the calibrate curves do not resolve
+  json stages = json::array();  // wall time and DEM runs per stage, as loop.json lists them
+  std::chrono::steady_clock::time_point lap_start = std::chrono::steady_clock::now();
+  int lap_runs = 0;
 
   LoopRun(const std::string& manifest_path, const CalibrationConfig& config, const fs::path& d,
           const LoopHooks& h)
       : dir(d), hooks(h), set(read_manifest(manifest_path)) {
-    targets = targets_from_measured(set, config.fit.properties);
+    targets = targets_from_measured(set, config.fit.properties, &targets_left_out);
     max_strain = config.run.triaxial.max_axial_strain;
     cal = config;
     cal.targets = targets;
@@ -589,6 +670,15 @@ struct LoopRun {
 
   void say(const std::string& text) const {
     if (!hooks.quiet) std::fprintf(stderr, "loop: %s\n", text.c_str()), std::fflush(stderr);
+  }
+
+  // Closes a stage: its wall time and DEM runs since the last lap go into `stages`.
+  void lap(const std::string& stage) {
+    const auto now = std::chrono::steady_clock::now();
+    const double wall = std::chrono::duration<double>(now - lap_start).count();
+    stages.push_back({{"stage", stage}, {"wall_s", wall}, {"dem_runs", dem_runs - lap_runs}});
+    say(stage + ": " + num(wall, "%.0f") + " s, " + std::to_string(dem_runs - lap_runs) + " DEM runs");
+    lap_start = now, lap_runs = dem_runs;
   }
 };
 
@@ -648,11 +738,20 @@ json calibrate_stage(LoopRun& run, const CalibrationConfig& c, const std::string
   return out.document;
 }
 
+// Each test's sample (path, or why it could not be prepared), in the order of the set's tests.
+struct TestSamples {
+  std::vector<std::string> paths;
+  std::vector<std::string> failures;  // "" where prepared
+};
+
 // Each test's sample: the calibration's where the density is the calibration's, else the same
-// cloud prepared at the test's target porosity (side by side; kept for a rerun).
-std::vector<std::string> prepare_test_samples(LoopRun& run, const std::vector<double>& porosity_targets) {
+// cloud prepared at the test's target porosity (side by side; kept for a rerun). A preparation
+// that fails is recorded for its test; the others go on.
+TestSamples prepare_test_samples(LoopRun& run, const std::vector<double>& porosity_targets) {
   const std::string calibration_sample = (run.dir / "calibrate-before" / "sample.h5").string();
-  std::vector<std::string> sample_paths(run.set.tests.size(), calibration_sample);
+  TestSamples out{std::vector<std::string>(run.set.tests.size(), calibration_sample),
+                  std::vector<std::string>(run.set.tests.size())};
+  std::vector<std::string>& sample_paths = out.paths;
   std::vector<std::size_t> to_prepare;
   for (std::size_t i = 0; i < porosity_targets.size(); ++i)
     if (std::abs(porosity_targets[i] - run.cal.run.sample.target_porosity) > 1e-12) {
@@ -675,21 +774,35 @@ std::vector<std::string> prepare_test_samples(LoopRun& run, const std::vector<do
     using Prepared = std::shared_ptr<dem::Simulation>;
     run_side_by_side<Prepared>(
         missing, run.runs.at_once, run.runs.omp_threads, nullptr,
-        [&](std::size_t i) {
-          PreparationReport report;
-          return std::make_shared<dem::Simulation>(prepare_sample(prep_at(i), report, true));
+        [&](std::size_t i) -> Prepared {
+          try {
+            PreparationReport report;
+            return std::make_shared<dem::Simulation>(prepare_sample(prep_at(i), report, true));
+          } catch (const std::exception& e) {
+            out.failures[i] = std::string("its sample could not be prepared: ") + e.what();
+            return nullptr;
+          }
         },
-        [&](std::size_t i, Prepared sim) { save_sample(sample_paths[i], *sim, prep_at(i)); });
+        [&](std::size_t i, Prepared sim) {
+          if (sim) save_sample(sample_paths[i], *sim, prep_at(i));
+        });
   }
-  return sample_paths;
+  for (std::size_t i = 0; i < out.failures.size(); ++i)
+    if (!out.failures[i].empty()) run.say(run.set.tests[i].file + ": " + out.failures[i]);
+  return out;
 }
 
 // Each test's sample as loop.json records it: its porosity, and its target where densities map.
-json samples_json(const LoopRun& run, const std::vector<std::string>& sample_paths,
+json samples_json(const LoopRun& run, const TestSamples& test_samples,
                   const std::vector<double>& porosity_targets) {
+  const std::vector<std::string>& sample_paths = test_samples.paths;
   json samples = json::array();
   for (std::size_t i = 0; i < run.set.tests.size(); ++i) {
     const MeasuredTest& test = run.set.tests[i];
+    if (!test_samples.failures[i].empty()) {
+      samples.push_back({{"file", test.file}, {"status", "failed"}, {"reason", test_samples.failures[i]}});
+      continue;
+    }
     const dem::Simulation sim = load_sample(sample_paths[i], run.prep);
     json j = {{"file", test.file},
               {"sample", fs::relative(sample_paths[i], run.dir).string()},
@@ -716,11 +829,24 @@ std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simu
   run.say("predicting " + std::to_string(run.set.tests.size()) + " tests (" +
           std::to_string(run.runs.at_once) + " side by side)");
   run.dem_runs += int(run.set.tests.size());
-  return map_side_by_side<TestEvaluation>(
-      run.set.tests.size(), run.runs.at_once, run.runs.omp_threads, [&](std::size_t i) {
-        const MeasuredTest& t = run.set.tests[i];
-        return evaluate_test(t, simulate(params, t, overrides), run.max_strain);
-      });
+  const std::size_t n = run.set.tests.size();
+  std::atomic<std::size_t> done{0};
+  return map_side_by_side<TestEvaluation>(n, run.runs.at_once, run.runs.omp_threads, [&](std::size_t i) {
+    const MeasuredTest& t = run.set.tests[i];
+    const auto t0 = std::chrono::steady_clock::now();
+    TestEvaluation e;
+    try {
+      e = evaluate_test(t, simulate(params, t, overrides), run.max_strain);
+    } catch (const std::exception& ex) {
+      e = failed_test(t, ex.what());
+    }
+    const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    run.say("[" + std::to_string(++done) + "/" + std::to_string(n) + "] " +
+            fs::path(t.file).filename().string() + " at " + num(t.confinement_kPa) + " kPa: " +
+            (e.ok() ? "NRMSE q " + num(e.errors.nrmse_q, "%.3f") : "failed: " + e.failure) + " (" +
+            num(wall, "%.0f") + " s)");
+    return e;
+  });
 }
 
 // Each candidate value comes with the base parameters recalibrated for it: the effect's shift
@@ -735,9 +861,11 @@ Recalibration shifted_target_recalibration(LoopRun& run, const TestSimulator& si
       load_surrogates((run.dir / "calibrate-before" / "surrogates.json").string()));
   const TestEvaluation* calibrate_eval = nullptr;
   for (const auto& e : before)
-    if (e.test->role == TestRole::kCalibrate) calibrate_eval = &e;
+    if (e.test->role == TestRole::kCalibrate && e.ok()) calibrate_eval = &e;
   return [&run, simulate, params_before, calibrate_eval,
           base_surrogates](const std::vector<std::string>& overrides) {
+    if (!calibrate_eval)
+      throw std::runtime_error("every calibrate test's base run failed: nothing to shift the targets by");
     const SimulatedTest with_effect = simulate(params_before, *calibrate_eval->test, overrides);
     ++run.dem_runs;
     std::vector<surrogate::Target> shifted = run.targets.targets;
@@ -765,9 +893,9 @@ struct Diagnosis {
 // explains enough is chosen.
 void diagnose(LoopRun& run, const LoopSettings& settings, const std::vector<TestEvaluation>& before,
               const Recalibration& recalibrate, const TestSimulator& simulate, Diagnosis& d) {
-  std::vector<const MeasuredTest*> diag;
-  for (const auto& t : run.set.tests)
-    if (t.role == TestRole::kDiagnose) diag.push_back(&t);
+  std::vector<const MeasuredTest*> diag;  // those whose base run ran: the others give no baseline
+  for (const auto& e : before)
+    if (e.test->role == TestRole::kDiagnose && e.ok()) diag.push_back(e.test);
   d.candidates = settings.candidates.empty()
                      ? default_candidates(*run.targets.confinement_kPa,
                                           calibration_overlap_ratio(before))
@@ -780,12 +908,13 @@ void diagnose(LoopRun& run, const LoopSettings& settings, const std::vector<Test
       run.dem_runs += int(cand.values.size() * diag.size());
     }
   std::sort(d.scores.begin(), d.scores.end(), [](const CandidateScore& a, const CandidateScore& b) {
-    // Identifiable effects first: the others cannot be told from a recalibration.
+    // Judged and identifiable effects first: the others cannot be told from a recalibration.
+    if (a.judged != b.judged) return a.judged;
     if (a.identifiable != b.identifiable) return a.identifiable;
     return a.explained > b.explained;
   });
   for (const auto& s : d.scores)
-    if (s.identifiable && s.explained >= settings.choose_min_explained) {
+    if (s.judged && s.identifiable && s.explained >= settings.choose_min_explained) {
       d.chosen = &s;
       break;
     }
@@ -798,6 +927,7 @@ json ranking_json(const Diagnosis& d) {
     ranking.push_back({{"effect", s.effect},
                        {"overrides", d.candidate(s.effect).overrides(s.best_value)},
                        {"score", s.explained},
+                       {"judged", s.judged},
                        {"identifiable", s.identifiable},
                        {"value", s.best_value},
                        {"evidence", s.evidence}});
@@ -814,6 +944,44 @@ struct LoopOutcome {
   const std::map<std::string, double>& params_after;
   const std::vector<std::string>& effect_overrides;
 };
+
+// What this run could not judge, in words: failed runs, missing roles, unjudged candidates.
+std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o) {
+  std::vector<std::string> out = run.targets_left_out;
+  auto where = [](const MeasuredTest& t) {
+    return fs::path(t.file).filename().string() + " (" + num(t.confinement_kPa) + " kPa, " +
+           std::string(to_string(t.role)) + ")";
+  };
+  int diagnose_set = 0, diagnose_ran = 0, predict_set = 0;
+  for (std::size_t i = 0; i < o.before.size(); ++i) {
+    const MeasuredTest& t = *o.before[i].test;
+    diagnose_set += t.role == TestRole::kDiagnose;
+    predict_set += t.role == TestRole::kPredict;
+    if (!o.before[i].ok()) {
+      out.push_back(where(t) + ": the base model's run failed (" + o.before[i].failure + ")");
+      continue;
+    }
+    diagnose_ran += t.role == TestRole::kDiagnose;
+    if (!o.after[i].ok())
+      out.push_back(where(t) + ": the run with the effect failed (" + o.after[i].failure + ")");
+  }
+  if (!o.density.document["used"].get<bool>())
+    out.push_back("the tests' own densities: " + o.density.document["method"].get<std::string>());
+  if (diagnose_set == 0)
+    out.push_back("which effect is missing: the set has no diagnose test, so none is chosen");
+  else if (diagnose_ran == 0)
+    out.push_back("which effect is missing: no diagnose test's base run ran, so none is chosen");
+  else if (diagnose_ran == 1)
+    out.push_back("whether an effect differs from a recalibration: one diagnose test is one "
+                  "confinement, so its score is in sample and no effect is chosen (two are needed)");
+  for (const auto& sc : o.diagnosis.scores)
+    if (!sc.judged) out.push_back(sc.effect + ": " + sc.evidence);
+  if (predict_set == 0)
+    out.push_back("the prediction error: the set has no predict test");
+  else if (!std::isfinite(predict_error(o.before, o.after).before))
+    out.push_back("the prediction error: no predict test ran both before and after");
+  return out;
+}
 
 json loop_document(const LoopRun& run, const std::string& manifest_path, const LoopOutcome& o) {
   const CandidateScore* chosen = o.diagnosis.chosen;
@@ -836,8 +1004,12 @@ json loop_document(const LoopRun& run, const std::string& manifest_path, const L
   doc["effect_overrides"] = o.effect_overrides;
   doc["parameters_before"] = o.params_before;
   doc["parameters_after"] = o.params_after;
-  doc["predict_error_before"] = mean_nrmse_q(o.before, TestRole::kPredict);
-  doc["predict_error_after"] = mean_nrmse_q(o.after, TestRole::kPredict);
+  const PredictError predict = predict_error(o.before, o.after);
+  doc["status"] = "ok";
+  doc["predict_error_before"] = predict.before;
+  doc["predict_error_after"] = predict.after;
+  doc["predict_tests_judged"] = predict.tests;
+  doc["not_judged"] = not_judged(run, o);
   doc["dem_runs"] = run.dem_runs;
   doc["provenance"] = {{"demcal_version", demcal_version()},
                        {"seed", run.cal.run.sample.seed},
@@ -845,34 +1017,55 @@ json loop_document(const LoopRun& run, const std::string& manifest_path, const L
   return doc;
 }
 
-}  // namespace
+// loop.json of a loop that could not finish: the reason and what the stages had given.
+void write_failure_document(const LoopRun& run, const std::string& manifest_path,
+                            const std::string& reason) {
+  json doc = {{"format", "demcal.loop"},
+              {"version", 1},
+              {"status", "failed"},
+              {"reason", reason},
+              {"measured_set", run.set.name},
+              {"manifest", manifest_path},
+              {"completed", run.completed},
+              {"stages", run.stages},
+              {"dem_runs", run.dem_runs},
+              {"provenance", {{"demcal_version", demcal_version()}, {"config", to_json(run.cal.run)}}}};
+  viz::write_file_atomically((run.dir / "loop.json").string(), doc.dump(2) + "\n");
+}
 
-json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
-              const LoopSettings& settings, const std::string& dir_text, const LoopHooks& hooks) {
-  const auto t0 = std::chrono::steady_clock::now();
-  ensure_output_dir(dir_text);
-  LoopRun run(manifest_path, config, fs::path(dir_text), hooks);
+json loop_stages(LoopRun& run, const std::string& manifest_path, const LoopSettings& settings,
+                 std::chrono::steady_clock::time_point t0) {
+  const LoopHooks& hooks = run.hooks;
 
   // ---- 0-2: the measured densities, the paper's model calibrated and predicting every test ----
   InitialDensity density = map_initial_density(run);
+  run.lap("initial densities");
   const json cal_before = calibrate_stage(run, run.cal, "calibrate-before");
+  run.lap("calibration (before)");
   const auto params_before = parameters_of(cal_before);
-  const std::vector<std::string> sample_paths = prepare_test_samples(run, density.porosity_targets);
-  density.document["samples"] = samples_json(run, sample_paths, density.porosity_targets);
+  run.completed["parameters_before"] = params_before;
+  const TestSamples samples = prepare_test_samples(run, density.porosity_targets);
+  density.document["samples"] = samples_json(run, samples, density.porosity_targets);
+  run.lap("test samples");
   const MeasuredSet& set = run.set;
-  const TestSimulator simulate_before =
-      dem_test_simulator(run.cal.run, [&set, sample_paths](const MeasuredTest& t) {
+  TestSimulator simulate_before =
+      dem_test_simulator(run.cal.run, [&set, samples](const MeasuredTest& t) {
         const auto i = std::size_t(&t - set.tests.data());
-        if (i >= sample_paths.size()) throw std::logic_error("loop: a test not of the measured set");
-        return sample_paths[i];
+        if (i >= samples.paths.size()) throw std::logic_error("loop: a test not of the measured set");
+        if (!samples.failures[i].empty()) throw std::runtime_error(samples.failures[i]);
+        return samples.paths[i];
       });
+  if (hooks.decorate_simulator) simulate_before = hooks.decorate_simulator(simulate_before);
   const std::vector<TestEvaluation> before = evaluate_all(run, simulate_before, params_before, {});
+  run.completed["before"] = evaluations_json(before, false);
+  run.lap("every test (before)");
 
   // ---- 3: diagnosis on the diagnose tests ----
   Diagnosis diagnosis;
   diagnose(run, settings, before,
            shifted_target_recalibration(run, simulate_before, params_before, before),
            simulate_before, diagnosis);
+  run.lap("diagnosis");
   const CandidateScore* chosen = diagnosis.chosen;
 
   // ---- 4: the chosen effect added, recalibrated, predicting again ----
@@ -886,16 +1079,35 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
     effect_overrides = diagnosis.candidate(chosen->effect).overrides(chosen->best_value);
     params_after = chosen->best_parameters;
     after = evaluate_all(run, simulate_before, params_after, effect_overrides);
+    run.lap("every test (after)");
   }
 
   // ---- 5: loop.json and the report ----
   const LoopOutcome outcome{density,       diagnosis,    before,          after,
                             params_before, params_after, effect_overrides};
   json doc = loop_document(run, manifest_path, outcome);
+  write_report(run.dir.string(), doc, before, after, run.max_strain, hooks.plots);
+  run.lap("report");
+  doc["stages"] = run.stages;
   doc["wall_s"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   viz::write_file_atomically((run.dir / "loop.json").string(), doc.dump(2) + "\n");
-  write_report(run.dir.string(), doc, before, after, run.max_strain, hooks.plots);
   return doc;
+}
+
+}  // namespace
+
+json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
+              const LoopSettings& settings, const std::string& dir_text, const LoopHooks& hooks) {
+  const auto t0 = std::chrono::steady_clock::now();
+  ensure_output_dir(dir_text);
+  LoopRun run(manifest_path, config, fs::path(dir_text), hooks);
+  try {
+    return loop_stages(run, manifest_path, settings, t0);
+  } catch (const std::exception& e) {
+    // Whatever was computed is on disk before the error leaves (its stores and samples too).
+    write_failure_document(run, manifest_path, e.what());
+    throw;
+  }
 }
 
 }  // namespace workflows

@@ -23,6 +23,9 @@
 //   response is the same at every diagnose confinement (the same factor on E and q_peak, the
 //   same shift of psi) is what a recalibration of the base parameters would also give: it is
 //   ranked but marked "not identifiable from these tests" and never chosen.
+// - A failed DEM run is recorded with its reason and the loop goes on; what it leaves unjudged
+//   is listed in loop.json's `not_judged`. A loop that cannot finish writes loop.json with
+//   `status: "failed"` and its reason before the error leaves (README beside this).
 #include <csignal>
 #include <functional>
 #include <map>
@@ -63,8 +66,11 @@ struct LoopSettings {
 std::string default_loop_config_text();
 
 // Targets from the calibrate tests' curves (one confinement); throws naming the manifest when
-// there is no calibrate test or they are at several confinements.
-TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::string>& properties);
+// there is no calibrate test or they are at several confinements. A property some calibrate
+// curve's sampling cannot resolve (MacroProperties::unresolved) is left out, with a line in
+// `left_out` saying why.
+TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::string>& properties,
+                                std::vector<std::string>* left_out = nullptr);
 
 // Relative density of a void ratio between the limiting ones (1 = densest); not clamped.
 double relative_density(double void_ratio, double e_min, double e_max);
@@ -98,6 +104,9 @@ struct LoopHooks {
   // DEM runs at once: the calibrations' sweep points and the loop's own predictions and
   // diagnoses (runs_side_by_side; 0 = auto)
   std::size_t side_by_side = 0;
+  // Wraps the DEM simulator of the loop's own runs (not the calibrations'): tests plant failures
+  // or stand-in responses with it. Empty: the DEM as it is.
+  std::function<TestSimulator(TestSimulator)> decorate_simulator;
 };
 
 // Runs the loop into DIR (DIR/loop.json, DIR/report/); returns loop.json's document.

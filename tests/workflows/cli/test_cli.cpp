@@ -52,6 +52,15 @@ TEST(Cli, HelpListsTheSubcommands) {
   EXPECT_NE(r.output.find("bench"), std::string::npos) << r.output;
 }
 
+TEST(Cli, NoiseRefusesFewerThanTwoReplicatesNamingTheOption) {
+  const fs::path dir = fs::temp_directory_path() / ("demcal_cli_noise_" + std::to_string(::getpid()));
+  const Result r = run("noise --config " + std::string(DEMCAL_SOURCE_DIR) +
+                       "/data/labenne/calibrate.toml --sizes 100 --replicates 1 --out " + dir.string());
+  EXPECT_NE(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("--replicates"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(dir / "noise.json"));
+}
+
 TEST(Cli, BadInputExitsNonZeroNamingTheProblem) {
   const fs::path dir = fs::temp_directory_path() / ("demcal_cli_bad_" + std::to_string(::getpid()));
   Result r = run("triaxial --set material.mu_deg=95 --out " + dir.string());

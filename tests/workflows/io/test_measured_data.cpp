@@ -528,5 +528,52 @@ TEST(KarlsruheVeryDense, Tmd22PeakAndMacroPropertiesMatchTheDerivedSummary) {
   EXPECT_NEAR(p.q_residual_kPa / 293.6, 1.0, 0.05) << "got " << p.q_residual_kPa;
 }
 
+// A curve digitised from a figure: `points` rows at evenly spaced axial strains from the first to
+// the last, each the measured row nearest that strain (a digitiser clicks on the drawn curve).
+dem::Curve digitised(const dem::Curve& c, std::size_t points) {
+  dem::Curve out;
+  const double from = c.axial_strain.front(), to = c.axial_strain.back();
+  for (std::size_t k = 0; k < points; ++k) {
+    const double at = from + (to - from) * double(k) / double(points - 1);
+    std::size_t best = 0;
+    for (std::size_t i = 1; i < c.size(); ++i)
+      if (std::abs(c.axial_strain[i] - at) < std::abs(c.axial_strain[best] - at)) best = i;
+    out.axial_strain.push_back(c.axial_strain[best]);
+    out.volumetric_strain.push_back(c.volumetric_strain[best]);
+    out.q_kPa.push_back(c.q_kPa[best]);
+  }
+  return out;
+}
+
+// The five very dense Karlsruhe tests digitised at 20 and 40 points: the properties the loop
+// compares must stay within half of the loop's measurement sd of those of the full curves
+// (E50 and q_residual 2.5 %, phi_peak 0.375 deg, psi 0.75 deg), or be marked unresolved. At 20
+// points (1.1 % strain apart) the first row past the start is above q_peak/2 in every test.
+TEST(KarlsruheVeryDense, CoarselyDigitisedCurvesKeepTheirMacroProperties) {
+  const MeasuredSet set = read_manifest(kSource / "data/kfs-very-dense/manifest.toml");
+  ASSERT_EQ(set.tests.size(), 5u);
+  for (const MeasuredTest& t : set.tests) {
+    MacroOptions o;  // as the loop reads a measured curve: at its manifest's confinement
+    o.confinement_kPa = t.confinement_kPa;
+    dem::Curve full = t.curve;
+    full.sigma1_kPa.clear(), full.sigma3_kPa.clear();
+    const MacroProperties f = extract_macro_properties(full, o);
+    for (std::size_t points : {20, 40}) {
+      const MacroProperties d = extract_macro_properties(digitised(full, points), o);
+      const std::string where = t.file + " at " + std::to_string(points) + " points";
+      EXPECT_TRUE(f.unresolved.empty()) << t.file << ": " << f.unresolved.begin()->second;
+      if (points == 20) {
+        EXPECT_EQ(d.unresolved.count("E_MPa"), 1u) << where;
+      }
+      if (d.unresolved.count("E_MPa") == 0) {  // the loop leaves an unresolved E50 out, says so
+        EXPECT_NEAR(d.E_MPa / f.E_MPa, 1, 0.025) << where << ": E50 " << d.E_MPa << " vs " << f.E_MPa;
+      }
+      EXPECT_NEAR(d.phi_peak_deg, f.phi_peak_deg, 0.375) << where;
+      EXPECT_NEAR(d.psi_deg, f.psi_deg, 0.75) << where;
+      EXPECT_NEAR(d.q_residual_kPa / f.q_residual_kPa, 1, 0.025) << where;
+    }
+  }
+}
+
 }  // namespace
 }  // namespace workflows

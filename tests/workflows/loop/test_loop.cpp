@@ -12,6 +12,9 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
+#include <map>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
@@ -114,6 +117,26 @@ fs::path make_measured_set(const fs::path& dir, const std::vector<std::string>& 
   for (const auto& [conf, role] : tests)
     write_measured_test(dir, run, sample, conf, role, salt++, manifest);
   return dir / "manifest.toml";
+}
+
+// Keeps `points` rows of every test_*.csv in `dir`, evenly spaced and the last: a curve digitised
+// coarsely from a figure.
+void coarsen_measured_curves(const fs::path& dir, std::size_t points) {
+  for (const auto& entry : fs::directory_iterator(dir)) {
+    if (entry.path().extension() != ".csv") continue;
+    const dem::Curve full = read_csv_curve(entry.path()).curve;
+    ASSERT_EQ(full.sigma1_kPa.size(), full.size()) << entry.path();  // as write_measured_test wrote
+    dem::Curve coarse;
+    for (std::size_t k = 0; k < points; ++k) {
+      const std::size_t i = k * (full.size() - 1) / (points - 1);
+      coarse.axial_strain.push_back(full.axial_strain[i]);
+      coarse.volumetric_strain.push_back(full.volumetric_strain[i]);
+      coarse.q_kPa.push_back(full.q_kPa[i]);
+      coarse.sigma1_kPa.push_back(full.sigma1_kPa[i]);
+      coarse.sigma3_kPa.push_back(full.sigma3_kPa[i]);
+    }
+    write_curve_csv(entry.path().string(), coarse);
+  }
 }
 
 nlohmann::json loop_on(const std::string& name, const std::vector<std::string>& effect) {
@@ -279,6 +302,78 @@ TEST(Loop, ChoosesNoneOnDataOfTheBaseModel) {
   // Not overfitted: nothing was added, so the prediction stays what the base model gives.
   EXPECT_EQ(doc["predict_error_after"], doc["predict_error_before"]) << describe(doc);
   EXPECT_LT(doc["predict_error_before"].get<double>(), 0.1) << describe(doc);
+}
+
+// A set of the shapes real data come in: curves digitised at 30 points, no void ratios, and one
+// diagnose test of two whose DEM run fails (planted: every run at 400 kPa throws). The loop must
+// record the failure, go on, and say what it could not judge; loop.json is the document returned.
+TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
+  const fs::path dir = fresh_dir("failure");
+  fs::create_directories(dir / "measured");
+  const fs::path manifest = make_measured_set(dir / "measured", {});
+  coarsen_measured_curves(dir / "measured", 30);
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  LoopSettings settings;
+  settings.candidates = {{"platen_friction", "mu_deg", {10.0, 30.0}, {}, {}}};
+  LoopHooks hooks;
+  hooks.quiet = true;
+  hooks.plots = false;
+  hooks.decorate_simulator = [](TestSimulator dem) -> TestSimulator {
+    return [dem](const std::map<std::string, double>& p, const MeasuredTest& t,
+                 const std::vector<std::string>& o) {
+      if (t.confinement_kPa == 400) throw std::runtime_error("planted failure at 400 kPa");
+      return dem(p, t, o);
+    };
+  };
+  const nlohmann::json doc = run_loop(manifest.string(), c, settings, (dir / "loop").string(), hooks);
+  EXPECT_EQ(doc["status"], "ok");
+  for (const char* side : {"before", "after"})
+    for (const auto& t : doc[side]) {
+      const bool planted = t["confinement_kPa"].get<double>() == 400;
+      EXPECT_EQ(t["status"], planted ? "failed" : "ok") << t.dump();
+      if (planted) {
+        EXPECT_NE(t["reason"].get<std::string>().find("planted failure"), std::string::npos);
+      }
+    }
+  EXPECT_EQ(doc["diagnosis"]["chosen"], "none") << describe(doc);  // one diagnose test ran
+  EXPECT_EQ(doc["predict_tests_judged"], 1);
+  EXPECT_TRUE(std::isfinite(doc["predict_error_before"].get<double>())) << describe(doc);
+  const std::string said = doc["not_judged"].dump();
+  for (const char* words : {"test_400.csv (400 kPa, diagnose): the base model's run failed",
+                            "one diagnose test", "the tests' own densities"})
+    EXPECT_NE(said.find(words), std::string::npos) << words << " not in " << said;
+  std::ifstream on_disk(dir / "loop" / "loop.json");
+  EXPECT_EQ(nlohmann::json::parse(on_disk)["not_judged"], doc["not_judged"]);
+  std::ifstream summary(dir / "loop" / "report" / "summary.md");
+  const std::string md((std::istreambuf_iterator<char>(summary)), std::istreambuf_iterator<char>());
+  EXPECT_NE(md.find("## What this run could not judge"), std::string::npos) << md;
+}
+
+// A calibration that cannot run at all (every preparation stops at an overlap bound set far
+// below what any contact carries) ends the loop with an error, and loop.json says why.
+TEST(Loop, ALoopThatCannotCalibrateLeavesLoopJsonSayingWhy) {
+  const fs::path dir = fresh_dir("no_calibration");
+  fs::create_directories(dir / "measured");
+  std::ofstream manifest(dir / "measured" / "manifest.toml");
+  manifest << "name = \"unreachable\"\n";
+  const CalibrationConfig good = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  const std::string sample = (dir / "measured" / "sample.h5").string();
+  ensure_shared_sample(good.run, sample, true);
+  write_measured_test(dir / "measured", hidden_model(good, {}), sample, 100, "calibrate", 0, manifest);
+  manifest.close();
+  CalibrationConfig c = good;
+  c.run.engine.max_overlap_ratio = 1e-7;
+  LoopHooks hooks;
+  hooks.quiet = true;
+  hooks.plots = false;
+  EXPECT_THROW(run_loop((dir / "measured" / "manifest.toml").string(), c, LoopSettings{},
+                        (dir / "loop").string(), hooks),
+               std::exception);
+  std::ifstream on_disk(dir / "loop" / "loop.json");
+  ASSERT_TRUE(on_disk.good()) << "no loop.json";
+  const nlohmann::json doc = nlohmann::json::parse(on_disk);
+  EXPECT_EQ(doc["status"], "failed");
+  EXPECT_NE(doc["reason"].get<std::string>().find("overlap"), std::string::npos) << doc.dump(1);
 }
 
 }  // namespace

@@ -1,0 +1,86 @@
+// One run's scatter between cloud seeds against the sample size (`demcal noise`): the choice of
+// the quiet size on tables of known scatter, and a small DEM measurement end to end.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "workflows/calibration/noise_by_size.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using namespace workflows;
+
+SizeNoise size_with(std::size_t particles, double sd_E, double sd_psi) {
+  SizeNoise s;
+  s.particles = particles;
+  s.replicates.sd = {{"E_MPa", sd_E}, {"psi_deg", sd_psi}};
+  return s;
+}
+
+const std::vector<surrogate::Target> kTargets = {{"E_MPa", 96, 5}, {"psi_deg", 11.4, 1}};
+
+TEST(NoiseBySize, TheQuietSizeIsTheSmallestWhoseScatterIsHalfEveryTargetsSd) {
+  // Half of the targets' sd: 2.5 MPa and 0.5 deg. 4000 meets psi but not E; 6000 meets both.
+  const QuietSize q = smallest_quiet_size(
+      {size_with(1000, 6.9, 1.2), size_with(4000, 2.9, 0.47), size_with(6000, 2.4, 0.4),
+       size_with(8000, 2.0, 0.35)},
+      kTargets);
+  ASSERT_TRUE(q.measured.has_value()) << q.why;
+  EXPECT_EQ(*q.measured, 6000u);
+  EXPECT_FALSE(q.extrapolated.has_value());
+  EXPECT_EQ(q.limiting_property, "E_MPa");
+}
+
+TEST(NoiseBySize, BeyondTheMeasuredSizesTheSizeIsExtrapolatedAndSaidToBe) {
+  // At 4000, E scatters by 2.9 / 2.5 = 1.16 of its allowance: 4000 x 1.16^2 = 5383 -> 5500.
+  const QuietSize q = smallest_quiet_size({size_with(1000, 6.9, 1.2), size_with(4000, 2.9, 0.47)}, kTargets);
+  EXPECT_FALSE(q.measured.has_value());
+  ASSERT_TRUE(q.extrapolated.has_value()) << q.why;
+  EXPECT_EQ(*q.extrapolated, 5500u);
+  EXPECT_EQ(q.limiting_property, "E_MPa");
+  EXPECT_NE(q.why.find("extrapolated, not measured"), std::string::npos) << q.why;
+}
+
+TEST(NoiseBySize, ASizeWithoutTheTargetsPropertyIsNotJudged) {
+  SizeNoise no_psi = size_with(2000, 1.0, 0.1);
+  no_psi.replicates.sd.erase("psi_deg");
+  const QuietSize q = smallest_quiet_size({no_psi}, kTargets);
+  EXPECT_FALSE(q.measured.has_value());
+  EXPECT_FALSE(q.extrapolated.has_value());
+  EXPECT_NE(q.why.find("fewer than 2 ok runs"), std::string::npos) << q.why;
+}
+
+// Two sizes of two seeds each, to 0.5 % strain: every run and the files a user reads.
+TEST(NoiseBySize, MeasuresEachSizeOverItsSeedsAndWritesTheTable) {
+  const fs::path dir = fs::temp_directory_path() / ("demcal_test_noise_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  CalibrationConfig c = load_calibration_config(
+      std::string(DEMCAL_SOURCE_DIR) + "/data/labenne/calibrate.toml",
+      {"triaxial.max_axial_strain=0.005", "engine.threads=1"});
+  NoiseBySizeSettings settings;
+  settings.particles = {200, 100};  // sorted by the measurement
+  settings.replicates = 2;
+  CalibrationHooks hooks;
+  hooks.quiet = true;
+  const nlohmann::json doc = measure_noise_by_size(c, settings, dir.string(), hooks);
+  ASSERT_EQ(doc["sizes"].size(), 2u);
+  EXPECT_EQ(doc["sizes"][0]["particles"], 100);
+  for (const auto& s : doc["sizes"]) {
+    EXPECT_EQ(s["ok"], 2) << s.dump();
+    const double sd = s["properties"]["E_MPa"]["sd"];
+    EXPECT_TRUE(std::isfinite(sd) && sd > 0) << "two clouds give two E50s: " << s.dump();
+  }
+  EXPECT_TRUE(fs::exists(dir / "noise.md"));
+  EXPECT_TRUE(fs::exists(dir / "n100" / "sample-seed2.h5")) << "the second seed's own cloud";
+  std::ifstream on_disk(dir / "noise.json");
+  EXPECT_EQ(nlohmann::json::parse(on_disk)["quiet_size"], doc["quiet_size"]);
+  fs::remove_all(dir);
+}
+
+}  // namespace
