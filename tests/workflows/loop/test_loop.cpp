@@ -103,16 +103,20 @@ RunConfig hidden_model(const CalibrationConfig& c, const std::vector<std::string
   return run;
 }
 
-// Writes the "measured" tests of the hidden model (with `effect` overrides) and their manifest.
-fs::path make_measured_set(const fs::path& dir, const std::vector<std::string>& effect) {
-  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+using TestPlan = std::vector<std::pair<double, const char*>>;  // confinement [kPa], role
+const TestPlan kTwinTests = {{100, "calibrate"}, {50, "diagnose"}, {400, "diagnose"}, {200, "predict"}};
+
+// Writes the "measured" tests of the hidden model (with `effect` overrides) and their manifest;
+// the samples are compacted at the calibrate test's confinement, as the loop's are.
+fs::path make_measured_set(const fs::path& dir, const std::vector<std::string>& effect,
+                           const TestPlan& tests = kTwinTests) {
+  CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  c.run.triaxial.confinement_kPa = tests.front().first;
   const RunConfig run = hidden_model(c, effect);
   const std::string sample = (dir / "sample.h5").string();
   ensure_shared_sample(c.run, sample, true);  // the fabric the loop's calibration will prepare
   std::ofstream manifest(dir / "manifest.toml");
   manifest << "name = \"synthetic\"\n";
-  const std::vector<std::pair<double, const char*>> tests = {
-      {100, "calibrate"}, {50, "diagnose"}, {400, "diagnose"}, {200, "predict"}};
   std::size_t salt = 0;
   for (const auto& [conf, role] : tests)
     write_measured_test(dir, run, sample, conf, role, salt++, manifest);
@@ -347,6 +351,43 @@ TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
   std::ifstream summary(dir / "loop" / "report" / "summary.md");
   const std::string md((std::istreambuf_iterator<char>(summary)), std::istreambuf_iterator<char>());
   EXPECT_NE(md.find("## What this run could not judge"), std::string::npos) << md;
+}
+
+// A set at 0.2-1 MPa (calibrate 200, predict 500, diagnose 400 and 1000 kPa), data of the base
+// model: every run holds, and the loop chooses none.
+TEST(Loop, ASetAtHighConfinementRunsThrough) {
+  const fs::path dir = fresh_dir("high_confinement");
+  fs::create_directories(dir / "measured");
+  const fs::path manifest = make_measured_set(
+      dir / "measured", {}, {{200, "calibrate"}, {400, "diagnose"}, {1000, "diagnose"}, {500, "predict"}});
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  LoopSettings settings;
+  settings.candidates = {{"platen_friction", "mu_deg", {10.0, 30.0}, {}, {}}};
+  LoopHooks hooks;
+  hooks.quiet = true;
+  hooks.plots = false;
+  const nlohmann::json doc = run_loop(manifest.string(), c, settings, (dir / "loop").string(), hooks);
+  for (const char* side : {"before", "after"})
+    for (const auto& t : doc[side]) EXPECT_EQ(t["status"], "ok") << t.dump();
+  EXPECT_EQ(doc["diagnosis"]["chosen"], "none") << describe(doc);
+  EXPECT_LT(doc["predict_error_before"].get<double>(), 0.1) << describe(doc);
+}
+
+// A set without diagnose tests: the loop calibrates and predicts, chooses no effect, and says why.
+TEST(Loop, ASetWithoutDiagnoseTestsChoosesNoneAndSaysWhy) {
+  const fs::path dir = fresh_dir("no_diagnose");
+  fs::create_directories(dir / "measured");
+  const fs::path manifest = make_measured_set(dir / "measured", {}, {{100, "calibrate"}, {200, "predict"}});
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  LoopHooks hooks;
+  hooks.quiet = true;
+  hooks.plots = false;
+  const nlohmann::json doc = run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), hooks);
+  EXPECT_EQ(doc["diagnosis"]["chosen"], "none");
+  EXPECT_TRUE(doc["diagnosis"]["ranking"].empty()) << describe(doc);
+  EXPECT_NE(doc["not_judged"].dump().find("the set has no diagnose test"), std::string::npos)
+      << doc["not_judged"].dump();
+  EXPECT_EQ(doc["predict_tests_judged"], 1);
 }
 
 // A calibration that cannot run at all (every preparation stops at an overlap bound set far
