@@ -8,17 +8,14 @@
 
 #include "viz/files.hpp"
 #include "viz/plot.hpp"
+#include "workflows/io/format.hpp"
 #include "workflows/lab/triaxial_output.hpp"
 
 namespace workflows {
 namespace {
 
-std::string fmt(double x, const char* spec = "%.4g") {
-  if (!std::isfinite(x)) return "–";
-  char buffer[64];
-  std::snprintf(buffer, sizeof buffer, spec, x);
-  return buffer;
-}
+// A table cell: "–" where there is no number.
+std::string fmt(double x, const char* spec = "%.4g") { return std::isfinite(x) ? formatted(x, spec) : "–"; }
 
 std::string value_of(const std::map<std::string, double>& m, const std::string& key,
                      const char* spec = "%.4g") {

@@ -9,6 +9,7 @@
 
 #include "viz/files.hpp"
 #include "workflows/calibration/sweep.hpp"
+#include "workflows/io/format.hpp"
 #include "workflows/io/version.hpp"
 #include "workflows/lab/triaxial_output.hpp"
 
@@ -17,12 +18,6 @@ namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
-
-std::string fmt(double x, const char* spec = "%.3g") {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, spec, x);
-  return buf;
-}
 
 // A property whose scatter is read relative to its mean (a stiffness, a strength).
 bool relative_property(const std::string& p) {
@@ -112,26 +107,26 @@ std::string noise_table(const std::vector<SizeNoise>& sizes, const std::vector<s
   for (const auto& s : sizes) {
     const auto& r = s.replicates;
     o << "| " << s.particles << " | " << r.n_ok << " / " << r.runs.size() << " | "
-      << fmt(r.n_ok ? s.dem_wall_s / double(r.runs.size()) : 0, "%.0f") << " |";
+      << formatted(r.n_ok ? s.dem_wall_s / double(r.runs.size()) : 0, "%.0f") << " |";
     for (const auto& c : cols) {
       if (!r.sd.count(c)) {
         o << " - |";
         continue;
       }
-      o << " " << fmt(r.sd.at(c));
+      o << " " << formatted(r.sd.at(c));
       if (relative_property(c) && r.mean.count(c) && r.mean.at(c) != 0)
-        o << " (" << fmt(100 * r.sd.at(c) / std::abs(r.mean.at(c)), "%.1f") << " %)";
+        o << " (" << formatted(100 * r.sd.at(c) / std::abs(r.mean.at(c)), "%.1f") << " %)";
       o << " |";
     }
-    o << " " << (r.mean.count("E_MPa") ? fmt(r.mean.at("E_MPa"), "%.1f") : "-") << " | "
-      << (r.mean.count("porosity") ? fmt(r.mean.at("porosity"), "%.3f") : "-") << " |\n";
+    o << " " << (r.mean.count("E_MPa") ? formatted(r.mean.at("E_MPa"), "%.1f") : "-") << " | "
+      << (r.mean.count("porosity") ? formatted(r.mean.at("porosity"), "%.3f") : "-") << " |\n";
   }
   if (!targets.empty()) {
-    o << "| " << fmt(share, "%.2g") << " x target sd | | |";
+    o << "| " << formatted(share, "%.2g") << " x target sd | | |";
     for (const auto& c : cols) {
       const auto t = std::find_if(targets.begin(), targets.end(),
                                   [&](const surrogate::Target& x) { return x.property == c; });
-      o << " " << (t == targets.end() ? "" : fmt(share * t->standard_deviation)) << " |";
+      o << " " << (t == targets.end() ? "" : formatted(share * t->standard_deviation)) << " |";
     }
     o << " | |\n";
   }
@@ -156,8 +151,8 @@ QuietSize smallest_quiet_size(const std::vector<SizeNoise>& sizes,
     if (ratios->at(q.limiting_property) <= 1) {
       q.measured = s.particles;
       q.why = std::to_string(s.particles) + " spheres is the smallest measured size whose one-run "
-              "scatter is at most " + fmt(share, "%.2g") + " of every target's sd (" +
-              q.limiting_property + " at " + fmt(ratios->at(q.limiting_property), "%.2f") + " of it)";
+              "scatter is at most " + formatted(share, "%.2g") + " of every target's sd (" +
+              q.limiting_property + " at " + formatted(ratios->at(q.limiting_property), "%.2f") + " of it)";
       return q;
     }
     largest = &s, largest_ratios = *ratios;
@@ -170,8 +165,8 @@ QuietSize smallest_quiet_size(const std::vector<SizeNoise>& sizes,
   const double ratio = largest_ratios.at(q.limiting_property);
   q.extrapolated = std::size_t(std::ceil(double(largest->particles) * ratio * ratio / 500.0) * 500);
   q.why = "no measured size meets every target: at " + std::to_string(largest->particles) +
-          " spheres " + q.limiting_property + " scatters by " + fmt(ratio, "%.2f") + " x " +
-          fmt(share, "%.2g") + " of its target's sd; with sd ~ 1/sqrt(N), about " +
+          " spheres " + q.limiting_property + " scatters by " + formatted(ratio, "%.2f") + " x " +
+          formatted(share, "%.2g") + " of its target's sd; with sd ~ 1/sqrt(N), about " +
           std::to_string(*q.extrapolated) + " spheres would (extrapolated, not measured)";
   return q;
 }
@@ -221,8 +216,8 @@ json measure_noise_by_size(const CalibrationConfig& config, const NoiseBySizeSet
       (dir / "noise.md").string(),
       "# One DEM run's scatter between cloud seeds against the sample size\n\n" +
           std::to_string(settings.replicates) + " cloud seeds per size, the base run's parameters at " +
-          fmt(config.run.triaxial.confinement_kPa, "%g") + " kPa, sheared to " +
-          fmt(100 * config.run.triaxial.max_axial_strain, "%g") + " % (" + config.source + ").\n\n" +
+          formatted(config.run.triaxial.confinement_kPa, "%g") + " kPa, sheared to " +
+          formatted(100 * config.run.triaxial.max_axial_strain, "%g") + " % (" + config.source + ").\n\n" +
           noise_table(sizes, targets, settings.share) + "\n" + q.why + ".\n");
   return doc;
 }

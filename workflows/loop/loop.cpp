@@ -18,6 +18,7 @@
 #include "viz/plot.hpp"
 #include "workflows/calibration/side_by_side.hpp"
 #include "workflows/calibration/sweep.hpp"
+#include "workflows/io/format.hpp"
 #include "workflows/io/state_io.hpp"
 #include "workflows/io/version.hpp"
 #include "workflows/lab/macro_properties.hpp"
@@ -29,12 +30,6 @@ namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
-
-std::string num(double x, const char* spec = "%.4g") {
-  char buf[64];
-  std::snprintf(buf, sizeof buf, spec, x);
-  return buf;
-}
 
 // Relative uncertainty given to each measured target: what one test's curve allows (a repeat
 // test on the same sand scatters by about this much).
@@ -220,7 +215,7 @@ bool changes_like_base(const std::vector<std::map<std::string, double>>& base,
     const double spread = *hi - *lo;
     // Changes below 2 % are noise at these sizes: they say nothing either way.
     const bool differs = size > 0.02 && spread > tol * size;
-    ev << p << " change " << num(*lo, "%+.3f") << ".." << num(*hi, "%+.3f") << "; ";
+    ev << p << " change " << formatted(*lo, "%+.3f") << ".." << formatted(*hi, "%+.3f") << "; ";
     if (differs) alike = false;
   }
   evidence += ev.str();
@@ -269,9 +264,9 @@ CandidateRuns run_candidate_grid(const EffectCandidate& cand, const std::vector<
           r.error = ex.what();
         }
         say("[" + std::to_string(++finished) + "/" + std::to_string(n_values * n_diag) + "] " +
-            cand.name + " " + cand.parameter + " = " + num(cand.values[v]) + " at " +
-            num(t->confinement_kPa) + " kPa: " + (r.error.empty() ? "cost " + num(r.cost, "%.4f") : "failed") +
-            " (" + num(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), "%.0f") + " s)");
+            cand.name + " " + cand.parameter + " = " + formatted(cand.values[v]) + " at " +
+            formatted(t->confinement_kPa) + " kPa: " + (r.error.empty() ? "cost " + formatted(r.cost, "%.4f") : "failed") +
+            " (" + formatted(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), "%.0f") + " s)");
         return r;
       });
   CandidateRuns out;
@@ -281,13 +276,13 @@ CandidateRuns run_candidate_grid(const EffectCandidate& cand, const std::vector<
     for (std::size_t k = 0; k < n_diag; ++k) {
       const Run& r = done[v * n_diag + k];
       if (!r.error.empty())
-        say(cand.name + " " + cand.parameter + "=" + num(cand.values[v]) + " at " +
-            num(diag[k]->confinement_kPa) + " kPa failed: " + r.error);
+        say(cand.name + " " + cand.parameter + "=" + formatted(cand.values[v]) + " at " +
+            formatted(diag[k]->confinement_kPa) + " kPa failed: " + r.error);
       out.cost.back().push_back(r.cost);
       out.macro.back().push_back(r.macro);
     }
-    say(cand.name + " " + cand.parameter + " = " + num(cand.values[v]) + ": diagnose cost " +
-        num(std::accumulate(out.cost.back().begin(), out.cost.back().end(), 0.0)));
+    say(cand.name + " " + cand.parameter + " = " + formatted(cand.values[v]) + ": diagnose cost " +
+        formatted(std::accumulate(out.cost.back().begin(), out.cost.back().end(), 0.0)));
   }
   return out;
 }
@@ -325,7 +320,7 @@ CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<co
     try {
       params = recalibrate(cand.overrides(value));
     } catch (const std::exception& ex) {
-      say(cand.name + " " + cand.parameter + "=" + num(value) + ": recalibration failed: " + ex.what());
+      say(cand.name + " " + cand.parameter + "=" + formatted(value) + ": recalibration failed: " + ex.what());
     }
     s.parameters.push_back(params);
   }
@@ -351,8 +346,8 @@ CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<co
   if (!std::isfinite(s.explained)) s.explained = -1;
   s.best_value = cand.values[*best];
   s.best_parameters = s.parameters[*best];
-  s.evidence = cand.parameter + " = " + num(s.best_value) + " explains " +
-               num(100 * s.explained, "%.0f") + " % of the diagnose tests' error held out (" +
+  s.evidence = cand.parameter + " = " + formatted(s.best_value) + " explains " +
+               formatted(100 * s.explained, "%.0f") + " % of the diagnose tests' error held out (" +
                (n > 1 ? "leave one test out" : "one diagnose test: in sample") + "); ";
   if (n >= 2) {
     s.identifiable = !changes_like_base(base_macro, grid.macro[*best], tol, s.evidence);
@@ -392,9 +387,9 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
   for (std::size_t i = 0; i < before.size(); ++i) {
     const MeasuredTest& t = *before[i].test;
     const dem::Curve m = measured_up_to(t.curve, max_strain);
-    const std::string stem = "test_" + num(t.confinement_kPa, "%.0f") + "kPa_" + std::string(to_string(t.role));
+    const std::string stem = "test_" + formatted(t.confinement_kPa, "%.0f") + "kPa_" + std::string(to_string(t.role));
     const std::string title = fs::path(t.file).filename().string() + ", " +
-                              num(t.confinement_kPa, "%.0f") + " kPa (" +
+                              formatted(t.confinement_kPa, "%.0f") + " kPa (" +
                               std::string(to_string(t.role)) + ")";
     viz::XYPlot q{title, "axial strain [%]", "q [kPa]",
                   {{"measured", percent(m.axial_strain), m.q_kPa, viz::SeriesStyle::lines}}};
@@ -434,7 +429,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
   md << "# demcal loop: " << doc.value("measured_set", std::string()) << "\n\n";
   // A share as a percentage, or "failed" where a run gave none (null in loop.json).
   auto pct = [](const json& j) {
-    return j.is_number() && std::isfinite(j.get<double>()) ? num(100 * j.get<double>(), "%.1f") + " %"
+    return j.is_number() && std::isfinite(j.get<double>()) ? formatted(100 * j.get<double>(), "%.1f") + " %"
                                                            : std::string("failed");
   };
   md << "Chosen effect: **" << doc["diagnosis"]["chosen"].get<std::string>() << "**. Mean NRMSE "
@@ -452,7 +447,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     const auto& b = doc["before"][i];
     const auto& a = doc["after"][i];
     md << "| " << fs::path(b["file"].get<std::string>()).filename().string() << " | "
-       << num(b["confinement_kPa"].get<double>(), "%.0f") << " | " << b["role"].get<std::string>()
+       << formatted(b["confinement_kPa"].get<double>(), "%.0f") << " | " << b["role"].get<std::string>()
        << " | " << a["use"].get<std::string>() << " | " << pct(b["nrmse_q"]) << " | "
        << pct(a["nrmse_q"]) << " | " << pct(b["nrmse_ev"]) << " | " << pct(a["nrmse_ev"]) << " |\n";
   }
@@ -464,7 +459,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     const json& s = density["samples"][i];
     const json& b = doc["before"][i];
     auto cell = [&](const json& j, const char* key, const char* spec) {
-      return j.contains(key) ? num(j[key].get<double>(), spec) : std::string("–");
+      return j.contains(key) ? formatted(j[key].get<double>(), spec) : std::string("–");
     };
     md << "| " << fs::path(s["file"].get<std::string>()).filename().string() << " | "
        << cell(b, "initial_void_ratio", "%.3f") << " | " << cell(s, "relative_density", "%.3f")
@@ -473,7 +468,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
   }
   md << "\n## Diagnosis\n\n| effect | score | identifiable | evidence |\n|---|---|---|---|\n";
   for (const auto& r : doc["diagnosis"]["ranking"])
-    md << "| " << r["effect"].get<std::string>() << " | " << num(r["score"].get<double>(), "%.3f")
+    md << "| " << r["effect"].get<std::string>() << " | " << formatted(r["score"].get<double>(), "%.3f")
        << " | " << (!r["judged"].get<bool>() ? "not judged" : r["identifiable"].get<bool>() ? "yes" : "no") << " | "
        << r["evidence"].get<std::string>() << " |\n";
   md << "\nScore: the share of the diagnose tests' error (NRMSE² of q and of ε_v) that the effect "
@@ -489,8 +484,8 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
 }  // namespace
 
 std::vector<std::string> EffectCandidate::overrides(double value) const {
-  std::vector<std::string> o = {name + ".enabled=true", name + "." + parameter + "=" + num(value, "%.9g")};
-  for (const auto& key : tied) o.push_back(name + "." + key + "=" + num(value, "%.9g"));
+  std::vector<std::string> o = {name + ".enabled=true", name + "." + parameter + "=" + formatted(value, "%.9g")};
+  for (const auto& key : tied) o.push_back(name + "." + key + "=" + formatted(value, "%.9g"));
   o.insert(o.end(), also.begin(), also.end());
   return o;
 }
@@ -502,7 +497,7 @@ std::vector<EffectCandidate> default_candidates(double calibration_confinement_k
   // calibration confinement: the effect leaves that test nearly as calibrated and changes how
   // the stiffness grows with p.
   const std::string reference = "pressure_dependent_stiffness.reference_overlap_ratio=" +
-                                num(reference_overlap_ratio, "%.6g");
+                                formatted(reference_overlap_ratio, "%.6g");
   return {
       // E ~ p^(e/(1+e)): 0.2, 0.33 (Hertz), 0.5.
       {"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {reference}},
@@ -555,7 +550,7 @@ TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::s
   for (const auto* t : cal)
     if (std::abs(t->confinement_kPa - cal[0]->confinement_kPa) > 1e-9)
       throw std::invalid_argument(set.name + ": the calibrate tests must share one confinement (" +
-                                  num(cal[0]->confinement_kPa) + " and " + num(t->confinement_kPa) +
+                                  formatted(cal[0]->confinement_kPa) + " and " + formatted(t->confinement_kPa) +
                                   " kPa given)");
   TargetSet out;
   out.confinement_kPa = cal[0]->confinement_kPa;
@@ -592,8 +587,8 @@ std::vector<double> dem_porosity_targets(const MeasuredSet& set, double densest_
                                          double loosest_porosity, std::string& why_not) {
   why_not = density_map_unavailable(set);
   if (why_not.empty() && !(loosest_porosity > densest_porosity))
-    why_not = "the DEM cloud's loosest packing (" + num(loosest_porosity) +
-              ") is not looser than its densest (" + num(densest_porosity) + ")";
+    why_not = "the DEM cloud's loosest packing (" + formatted(loosest_porosity) +
+              ") is not looser than its densest (" + formatted(densest_porosity) + ")";
   if (!why_not.empty()) return {};
   std::vector<double> out;
   for (const auto& t : set.tests)
@@ -677,7 +672,7 @@ struct LoopRun {
     const auto now = std::chrono::steady_clock::now();
     const double wall = std::chrono::duration<double>(now - lap_start).count();
     stages.push_back({{"stage", stage}, {"wall_s", wall}, {"dem_runs", dem_runs - lap_runs}});
-    say(stage + ": " + num(wall, "%.0f") + " s, " + std::to_string(dem_runs - lap_runs) + " DEM runs");
+    say(stage + ": " + formatted(wall, "%.0f") + " s, " + std::to_string(dem_runs - lap_runs) + " DEM runs");
     lap_start = now, lap_runs = dem_runs;
   }
 };
@@ -729,7 +724,7 @@ InitialDensity map_initial_density(LoopRun& run) {
 
 json calibrate_stage(LoopRun& run, const CalibrationConfig& c, const std::string& sub) {
   run.say("calibrating (" + sub + ") on " + run.targets.source + " at " +
-          num(*run.targets.confinement_kPa) + " kPa");
+          formatted(*run.targets.confinement_kPa) + " kPa");
   const CalibrationOutcome out = calibrate(c, (run.dir / sub).string(), run.calibration_hooks);
   if (out.interrupted)
     throw std::runtime_error("interrupted: rerun the same command to continue (finished DEM "
@@ -815,8 +810,8 @@ json samples_json(const LoopRun& run, const TestSamples& test_samples,
       j["within_tolerance"] = std::abs(dem::porosity(sim) - porosity_targets[i]) <=
                               run.prep.sample.porosity_tolerance;
       run.say(fs::path(test.file).filename().string() + ": I_D " +
-              num(j["relative_density"].get<double>(), "%.3f") + ", DEM porosity " +
-              num(dem::porosity(sim), "%.4f") + " (target " + num(porosity_targets[i], "%.4f") + ")");
+              formatted(j["relative_density"].get<double>(), "%.3f") + ", DEM porosity " +
+              formatted(dem::porosity(sim), "%.4f") + " (target " + formatted(porosity_targets[i], "%.4f") + ")");
     }
     samples.push_back(j);
   }
@@ -842,9 +837,9 @@ std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simu
     }
     const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     run.say("[" + std::to_string(++done) + "/" + std::to_string(n) + "] " +
-            fs::path(t.file).filename().string() + " at " + num(t.confinement_kPa) + " kPa: " +
-            (e.ok() ? "NRMSE q " + num(e.errors.nrmse_q, "%.3f") : "failed: " + e.failure) + " (" +
-            num(wall, "%.0f") + " s)");
+            fs::path(t.file).filename().string() + " at " + formatted(t.confinement_kPa) + " kPa: " +
+            (e.ok() ? "NRMSE q " + formatted(e.errors.nrmse_q, "%.3f") : "failed: " + e.failure) + " (" +
+            formatted(wall, "%.0f") + " s)");
     return e;
   });
 }
@@ -949,7 +944,7 @@ struct LoopOutcome {
 std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o) {
   std::vector<std::string> out = run.targets_left_out;
   auto where = [](const MeasuredTest& t) {
-    return fs::path(t.file).filename().string() + " (" + num(t.confinement_kPa) + " kPa, " +
+    return fs::path(t.file).filename().string() + " (" + formatted(t.confinement_kPa) + " kPa, " +
            std::string(to_string(t.role)) + ")";
   };
   int diagnose_set = 0, diagnose_ran = 0, predict_set = 0;

@@ -143,14 +143,26 @@ void coarsen_measured_curves(const fs::path& dir, std::size_t points) {
   }
 }
 
+LoopHooks quiet_hooks() {
+  LoopHooks hooks;
+  hooks.quiet = true;
+  hooks.plots = false;
+  return hooks;
+}
+
+// Platen friction at two values: the fewest diagnosis runs, for tests of the loop's bookkeeping.
+LoopSettings one_cheap_candidate() {
+  LoopSettings settings;
+  settings.candidates = {{"platen_friction", "mu_deg", {10.0, 30.0}, {}, {}}};
+  return settings;
+}
+
 nlohmann::json loop_on(const std::string& name, const std::vector<std::string>& effect) {
   const fs::path dir = fresh_dir(name);
   fs::create_directories(dir / "measured");
   const fs::path manifest = make_measured_set(dir / "measured", effect);
   const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
-  LoopHooks hooks;
-  hooks.quiet = true;
-  hooks.plots = false;
+  const LoopHooks hooks = quiet_hooks();
   return run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), hooks);
 }
 
@@ -271,9 +283,7 @@ TEST(Loop, GivesEachTestItsMeasuredDensity) {
                         "initial_void_ratio = " + std::to_string(t.e0) + "\n");
   }
   manifest.close();
-  LoopHooks hooks;
-  hooks.quiet = true;
-  hooks.plots = false;
+  const LoopHooks hooks = quiet_hooks();
   const nlohmann::json doc = run_loop((measured / "manifest.toml").string(), c, LoopSettings{},
                                       (dir / "loop").string(), hooks);
   const auto& density = doc["initial_density"];
@@ -317,11 +327,8 @@ TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
   const fs::path manifest = make_measured_set(dir / "measured", {});
   coarsen_measured_curves(dir / "measured", 30);
   const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
-  LoopSettings settings;
-  settings.candidates = {{"platen_friction", "mu_deg", {10.0, 30.0}, {}, {}}};
-  LoopHooks hooks;
-  hooks.quiet = true;
-  hooks.plots = false;
+  const LoopSettings settings = one_cheap_candidate();
+  LoopHooks hooks = quiet_hooks();
   hooks.decorate_simulator = [](TestSimulator dem) -> TestSimulator {
     return [dem](const std::map<std::string, double>& p, const MeasuredTest& t,
                  const std::vector<std::string>& o) {
@@ -361,11 +368,8 @@ TEST(Loop, ASetAtHighConfinementRunsThrough) {
   const fs::path manifest = make_measured_set(
       dir / "measured", {}, {{200, "calibrate"}, {400, "diagnose"}, {1000, "diagnose"}, {500, "predict"}});
   const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
-  LoopSettings settings;
-  settings.candidates = {{"platen_friction", "mu_deg", {10.0, 30.0}, {}, {}}};
-  LoopHooks hooks;
-  hooks.quiet = true;
-  hooks.plots = false;
+  const LoopSettings settings = one_cheap_candidate();
+  LoopHooks hooks = quiet_hooks();
   const nlohmann::json doc = run_loop(manifest.string(), c, settings, (dir / "loop").string(), hooks);
   for (const char* side : {"before", "after"})
     for (const auto& t : doc[side]) EXPECT_EQ(t["status"], "ok") << t.dump();
@@ -379,9 +383,7 @@ TEST(Loop, ASetWithoutDiagnoseTestsChoosesNoneAndSaysWhy) {
   fs::create_directories(dir / "measured");
   const fs::path manifest = make_measured_set(dir / "measured", {}, {{100, "calibrate"}, {200, "predict"}});
   const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
-  LoopHooks hooks;
-  hooks.quiet = true;
-  hooks.plots = false;
+  const LoopHooks hooks = quiet_hooks();
   const nlohmann::json doc = run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), hooks);
   EXPECT_EQ(doc["diagnosis"]["chosen"], "none");
   EXPECT_TRUE(doc["diagnosis"]["ranking"].empty()) << describe(doc);
@@ -404,9 +406,7 @@ TEST(Loop, ALoopThatCannotCalibrateLeavesLoopJsonSayingWhy) {
   manifest.close();
   CalibrationConfig c = good;
   c.run.engine.max_overlap_ratio = 1e-7;
-  LoopHooks hooks;
-  hooks.quiet = true;
-  hooks.plots = false;
+  const LoopHooks hooks = quiet_hooks();
   EXPECT_THROW(run_loop((dir / "measured" / "manifest.toml").string(), c, LoopSettings{},
                         (dir / "loop").string(), hooks),
                std::exception);
