@@ -25,6 +25,9 @@ bool relative_property(const std::string& p) {
 }
 
 // sd / (share x target sd) per target; nullopt when a target's property has no sd at that size.
+// A stiffness or strength scatters in proportion to its value, and the runs measured need not be
+// at the target's value (Table B's E50 is a third of Table A's): it is compared relative, sd /
+// mean against the target's sd / value.
 std::optional<std::map<std::string, double>> target_ratios(const SizeNoise& s,
                                                            const std::vector<surrogate::Target>& targets,
                                                            double share) {
@@ -32,7 +35,12 @@ std::optional<std::map<std::string, double>> target_ratios(const SizeNoise& s,
   for (const auto& t : targets) {
     const auto it = s.replicates.sd.find(t.property);
     if (it == s.replicates.sd.end()) return std::nullopt;
-    out[t.property] = it->second / (share * t.standard_deviation);
+    const auto mean = s.replicates.mean.find(t.property);
+    const bool relative = relative_property(t.property) && t.value != 0 &&
+                          mean != s.replicates.mean.end() && mean->second != 0;
+    out[t.property] = relative ? (it->second / std::abs(mean->second)) /
+                                     (share * t.standard_deviation / std::abs(t.value))
+                               : it->second / (share * t.standard_deviation);
   }
   return out;
 }
@@ -126,7 +134,13 @@ std::string noise_table(const std::vector<SizeNoise>& sizes, const std::vector<s
     for (const auto& c : cols) {
       const auto t = std::find_if(targets.begin(), targets.end(),
                                   [&](const surrogate::Target& x) { return x.property == c; });
-      o << " " << (t == targets.end() ? "" : formatted(share * t->standard_deviation)) << " |";
+      if (t == targets.end()) {
+        o << "  |";
+      } else if (relative_property(c) && t->value != 0) {
+        o << " " << formatted(100 * share * t->standard_deviation / std::abs(t->value), "%.1f") << " % |";
+      } else {
+        o << " " << formatted(share * t->standard_deviation) << " |";
+      }
     }
     o << " | |\n";
   }

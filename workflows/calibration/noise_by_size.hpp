@@ -33,7 +33,8 @@ struct QuietSize {
 };
 
 // `sizes` ordered by particles. A property meets its target at a size when its sd there is at
-// most `share` of the target's standard deviation.
+// most `share` of the target's standard deviation; stiffnesses and strengths (E, q) relative to
+// their values (the runs' mean, the target's value).
 QuietSize smallest_quiet_size(const std::vector<SizeNoise>& sizes,
                               const std::vector<surrogate::Target>& targets, double share = 0.5);
 

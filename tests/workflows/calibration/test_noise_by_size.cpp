@@ -16,10 +16,12 @@ namespace {
 namespace fs = std::filesystem;
 using namespace workflows;
 
-SizeNoise size_with(std::size_t particles, double sd_E, double sd_psi) {
+// A size whose runs have mean E50 96 MPa (the target's value) and these sds.
+SizeNoise size_with(std::size_t particles, double sd_E, double sd_psi, double mean_E = 96) {
   SizeNoise s;
   s.particles = particles;
   s.replicates.sd = {{"E_MPa", sd_E}, {"psi_deg", sd_psi}};
+  s.replicates.mean = {{"E_MPa", mean_E}, {"psi_deg", 20}};
   return s;
 }
 
@@ -45,6 +47,15 @@ TEST(NoiseBySize, BeyondTheMeasuredSizesTheSizeIsExtrapolatedAndSaidToBe) {
   EXPECT_EQ(*q.extrapolated, 5500u);
   EXPECT_EQ(q.limiting_property, "E_MPa");
   EXPECT_NE(q.why.find("extrapolated, not measured"), std::string::npos) << q.why;
+}
+
+// E50 measured at a third of the target's value: 1.0 MPa is 3.3 % of 30 MPa, more than half the
+// target's 5 / 96 = 5.2 %, though less than half its 5 MPa.
+TEST(NoiseBySize, AStiffnessIsJudgedRelativeToItsValue) {
+  const QuietSize q = smallest_quiet_size({size_with(4000, 1.0, 0.3, 30), size_with(6000, 0.75, 0.3, 30)}, kTargets);
+  ASSERT_TRUE(q.measured.has_value()) << q.why;
+  EXPECT_EQ(*q.measured, 6000u) << q.why;  // 2.5 % of 30 MPa: 0.96 of the allowance
+  EXPECT_EQ(q.limiting_property, "E_MPa");
 }
 
 TEST(NoiseBySize, ASizeWithoutTheTargetsPropertyIsNotJudged) {
