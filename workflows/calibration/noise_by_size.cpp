@@ -121,7 +121,7 @@ std::string noise_table(const std::vector<SizeNoise>& sizes, const std::vector<s
         o << " - |";
         continue;
       }
-      o << " " << formatted(r.sd.at(c));
+      o << " " << formatted(r.sd.at(c), "%.3g");
       if (relative_property(c) && r.mean.count(c) && r.mean.at(c) != 0)
         o << " (" << formatted(100 * r.sd.at(c) / std::abs(r.mean.at(c)), "%.1f") << " %)";
       o << " |";

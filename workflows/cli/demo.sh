@@ -25,13 +25,17 @@ PY
 
 # Then the calibration: noise floor -> sweep -> fit -> invert -> DEM verification (replicate
 # mean) at 100 kPa -> DEM predictions at 200 and 300 kPa (data/labenne/calibrate.toml; runs side
-# by side). DEMO_CALIBRATE=0 skips it.
+# by side). DEMO_CALIBRATE=0 skips it. Quick mode: DEMO_CALIBRATE_PARTICLES (1000) spheres, not
+# the config's noise-sized 6000, so that the demo takes minutes, not hours; its verdict is below
+# the noise and says so.
 if [ "${DEMO_CALIBRATE:-1}" != 0 ]; then
+  cal_particles=${DEMO_CALIBRATE_PARTICLES:-1000}
+  echo "calibration in quick mode: $cal_particles spheres (the config's default, sized by the noise, is 6000)"
   "$build/workflows/demcal" calibrate --config data/labenne/calibrate.toml --threads 1 \
-    --out "${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}"
+    --particles "$cal_particles" --out "${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}"
   cal_out=${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}
   echo "report: $cal_out/report/summary.md"
   # The verdict last, as the calibration's own console and summary say it.
-  /usr/bin/env python3 -c 'import json,sys; print("calibration:", json.load(open(sys.argv[1]))["verdict"])' \
-    "$cal_out/calibration.json"
+  /usr/bin/env python3 -c 'import json,sys; print("calibration (quick mode, %s spheres):" % sys.argv[2], json.load(open(sys.argv[1]))["verdict"])' \
+    "$cal_out/calibration.json" "$cal_particles"
 fi
