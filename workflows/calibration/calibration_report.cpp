@@ -212,8 +212,13 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
     md << "| " << d.name << " | " << fmt(chosen.estimate_physical[i]) << " | "
        << (d.is_fixed() ? "fixed" : std::isfinite(sd) ? fmt(sd, "%.3g") : "undetermined")
        << (unidentified ? " (not identifiable)" : "") << " | ";
+    // The chosen round's design space: the config's box, or that box extended past a bound.
+    const auto& now = chosen.space[i];
+    const auto& first = config.space[i];
     if (d.is_fixed()) md << "–";
-    else md << "[" << fmt(config.space[i].low) << ", " << fmt(config.space[i].high) << "]";
+    else md << "[" << fmt(now.low) << ", " << fmt(now.high) << "]";
+    if (!d.is_fixed() && (now.low != first.low || now.high != first.high))
+      md << " (extended from [" << fmt(first.low) << ", " << fmt(first.high) << "])";
     md << " |\n";
   }
 

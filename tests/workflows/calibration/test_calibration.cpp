@@ -8,6 +8,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <string>
@@ -23,8 +24,12 @@ namespace {
 namespace fs = std::filesystem;
 using namespace workflows;
 
+fs::path fresh_dir_path(const std::string& name) {
+  return fs::temp_directory_path() / ("demcal_test_calibration_" + std::to_string(::getpid())) / name;
+}
+
 fs::path fresh_dir(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / ("demcal_test_calibration_" + std::to_string(::getpid())) / name;
+  const fs::path dir = fresh_dir_path(name);
   fs::remove_all(dir);
   fs::create_directories(dir);
   return dir;
@@ -412,6 +417,10 @@ refine_points = 6
     for (const auto& dim : r["space"])
       if (dim["name"] == "mu_deg" && dim["high"].get<double>() > 30) extended = true;
   EXPECT_TRUE(extended) << d["rounds"].dump(1);
+  // The report's parameter table gives the space the estimate came from, and the box it left.
+  std::ifstream summary(fresh_dir_path("box") / "report" / "summary.md");
+  const std::string md((std::istreambuf_iterator<char>(summary)), std::istreambuf_iterator<char>());
+  EXPECT_NE(md.find("(extended from [15, 30])"), std::string::npos) << md;
 }
 
 TEST(CalibrationBox, ATargetBeyondThePhysicalLimitsIsReportedUnattainable) {
