@@ -6,6 +6,8 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "workflows/io/format.hpp"
+
 namespace workflows {
 namespace {
 
@@ -163,7 +165,7 @@ std::string e50_resolution(const std::vector<double>& eps_a, const std::vector<d
   const double from = eps50 - eps_a.front();
   if (cross < 2)
     return "no row between the start and q_peak/2 (the first row past the start, at axial "
-           "strain " + std::to_string(eps_a[1]) + ", is already above it)";
+           "strain " + formatted(eps_a[1]) + ", is already above it)";
   const double q_half = q[cross] - (q[cross] - q[cross - 1]) * (eps_a[cross] - eps50) /
                                        (eps_a[cross] - eps_a[cross - 1]);
   double quadratic = 0.0;  // Lagrange in q through rows cross-2 .. cross
@@ -175,10 +177,10 @@ std::string e50_resolution(const std::vector<double>& eps_a, const std::vector<d
   }
   const double error = 2 * std::abs(quadratic - eps50) / from;
   if (std::isfinite(error) && error <= options.e50_interpolation_tolerance) return "";
-  return "the rows around q_peak/2 (axial strain " + std::to_string(eps_a[cross - 1]) + " to " +
-         std::to_string(eps_a[cross]) + ") leave its strain uncertain by about " +
-         std::to_string(100 * error).substr(0, 5) + " % (twice the gap of linear and quadratic interpolation; tolerance " +
-         std::to_string(100 * options.e50_interpolation_tolerance).substr(0, 4) + " %)";
+  return "the rows around q_peak/2 (axial strain " + formatted(eps_a[cross - 1]) + " to " +
+         formatted(eps_a[cross]) + ") leave its strain uncertain by about " + formatted(100 * error, "%.1f") +
+         " % (twice the gap of linear and quadratic interpolation; tolerance " +
+         formatted(100 * options.e50_interpolation_tolerance, "%.1f") + " %)";
 }
 
 }  // namespace
@@ -325,13 +327,12 @@ MacroProperties extract_macro_properties(const dem::Curve& curve, const MacroOpt
 
   const std::vector<double>& eps_a = curve.axial_strain;
   const double h = median_row_spacing(eps_a);
-  const std::size_t median_window = std::min(
-      options.median_window_samples, rows_within(options.smoothing_max_axial_strain, h, curve.size(), true));
-  const std::size_t quadratic_window = std::min(
-      options.quadratic_window_samples, rows_within(options.smoothing_max_axial_strain, h, curve.size(), true));
+  const std::size_t smoothing_rows = rows_within(options.smoothing_max_axial_strain, h, curve.size(), true);
+  const std::size_t median_window = std::min(options.median_window_samples, smoothing_rows);
+  const std::size_t quadratic_window = std::min(options.quadratic_window_samples, smoothing_rows);
   // The spike test judges a row by the chord through its two neighbours: a 3-row window, kept
   // to the same strain span (on a coarse curve the knee's row is real, not a spike).
-  const bool spikes = rows_within(options.smoothing_max_axial_strain, h, curve.size(), true) >= 3;
+  const bool spikes = smoothing_rows >= 3;
   const auto smooth = [&](const std::vector<double>& values) {
     return local_quadratic_smooth(
         moving_median(spikes ? remove_spikes(values, eps_a, options.spike_threshold_sigmas,

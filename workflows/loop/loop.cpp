@@ -141,18 +141,14 @@ json evaluations_json(const std::vector<TestEvaluation>& evs, bool effect_fitted
 struct PredictError {
   double before = std::numeric_limits<double>::quiet_NaN();
   double after = std::numeric_limits<double>::quiet_NaN();
-  int tests = 0, failed = 0;  // predict tests judged, and left out for a failed run
+  int tests = 0;  // predict tests that ran on both sides
 };
 PredictError predict_error(const std::vector<TestEvaluation>& before,
                            const std::vector<TestEvaluation>& after) {
   PredictError out;
   double sum_before = 0, sum_after = 0;
   for (std::size_t i = 0; i < before.size(); ++i) {
-    if (before[i].test->role != TestRole::kPredict) continue;
-    if (!before[i].ok() || !after[i].ok()) {
-      ++out.failed;
-      continue;
-    }
+    if (before[i].test->role != TestRole::kPredict || !before[i].ok() || !after[i].ok()) continue;
     sum_before += before[i].errors.nrmse_q, sum_after += after[i].errors.nrmse_q, ++out.tests;
   }
   if (out.tests) out.before = sum_before / out.tests, out.after = sum_after / out.tests;
@@ -265,7 +261,7 @@ CandidateRuns run_candidate_grid(const EffectCandidate& cand, const std::vector<
         }
         say("[" + std::to_string(++finished) + "/" + std::to_string(n_values * n_diag) + "] " +
             cand.name + " " + cand.parameter + " = " + formatted(cand.values[v]) + " at " +
-            formatted(t->confinement_kPa) + " kPa: " + (r.error.empty() ? "cost " + formatted(r.cost, "%.4f") : "failed") +
+            formatted(t->confinement_kPa) + " kPa: " + (r.error.empty() ? "cost " + formatted(r.cost, "%.4f") : "failed: " + r.error) +
             " (" + formatted(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), "%.0f") + " s)");
         return r;
       });
@@ -275,9 +271,6 @@ CandidateRuns run_candidate_grid(const EffectCandidate& cand, const std::vector<
     out.macro.emplace_back();
     for (std::size_t k = 0; k < n_diag; ++k) {
       const Run& r = done[v * n_diag + k];
-      if (!r.error.empty())
-        say(cand.name + " " + cand.parameter + "=" + formatted(cand.values[v]) + " at " +
-            formatted(diag[k]->confinement_kPa) + " kPa failed: " + r.error);
       out.cost.back().push_back(r.cost);
       out.macro.back().push_back(r.macro);
     }
@@ -406,24 +399,24 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     plots.xy(stem + "_q.png", q);
     plots.xy(stem + "_ev.png", v);
   }
-  // The residual's structure that the diagnosis reads: simulated / measured against confinement.
-  std::vector<double> p, e_ratio, q_ratio, nq;
+  // The residual's structure that the diagnosis reads: simulated / measured against confinement,
+  // each series over the tests that ran and whose measured curve resolves it.
   std::vector<std::pair<double, std::size_t>> order;
   for (std::size_t i = 0; i < before.size(); ++i)
     if (before[i].ok()) order.push_back({before[i].test->confinement_kPa, i});
   std::sort(order.begin(), order.end());
-  for (const auto& [conf, i] : order) {
-    p.push_back(conf);
-    e_ratio.push_back(1 + before[i].macro_error.at("E_MPa"));
-    q_ratio.push_back(1 + before[i].macro_error.at("q_peak_kPa"));
-    nq.push_back(before[i].errors.nrmse_q);
-  }
+  auto ratio_series = [&](const char* name, const char* property) {
+    viz::Series s{name, {}, {}, viz::SeriesStyle::linespoints};
+    for (const auto& [conf, i] : order)
+      if (before[i].macro_error.count(property))
+        s.x.push_back(conf), s.y.push_back(1 + before[i].macro_error.at(property));
+    return s;
+  };
+  viz::Series nq{"NRMSE of q", {}, {}, viz::SeriesStyle::linespoints};
+  for (const auto& [conf, i] : order) nq.x.push_back(conf), nq.y.push_back(before[i].errors.nrmse_q);
   plots.xy("residual_vs_confinement.png",
            {"Base model (before): simulated / measured", "confinement [kPa]", "ratio [-]",
-            {{"E50", p, e_ratio, viz::SeriesStyle::linespoints},
-             {"q_peak", p, q_ratio, viz::SeriesStyle::linespoints},
-             {"NRMSE of q", p, nq, viz::SeriesStyle::linespoints}},
-            true, false, false});
+            {ratio_series("E50", "E_MPa"), ratio_series("q_peak", "q_peak_kPa"), nq}, true, false, false});
 
   std::ostringstream md;
   md << "# demcal loop: " << doc.value("measured_set", std::string()) << "\n\n";
@@ -941,7 +934,7 @@ struct LoopOutcome {
 };
 
 // What this run could not judge, in words: failed runs, missing roles, unjudged candidates.
-std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o) {
+std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o, const PredictError& predict) {
   std::vector<std::string> out = run.targets_left_out;
   auto where = [](const MeasuredTest& t) {
     return fs::path(t.file).filename().string() + " (" + formatted(t.confinement_kPa) + " kPa, " +
@@ -973,7 +966,7 @@ std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o) {
     if (!sc.judged) out.push_back(sc.effect + ": " + sc.evidence);
   if (predict_set == 0)
     out.push_back("the prediction error: the set has no predict test");
-  else if (!std::isfinite(predict_error(o.before, o.after).before))
+  else if (predict.tests == 0)
     out.push_back("the prediction error: no predict test ran both before and after");
   return out;
 }
@@ -1004,7 +997,7 @@ json loop_document(const LoopRun& run, const std::string& manifest_path, const L
   doc["predict_error_before"] = predict.before;
   doc["predict_error_after"] = predict.after;
   doc["predict_tests_judged"] = predict.tests;
-  doc["not_judged"] = not_judged(run, o);
+  doc["not_judged"] = not_judged(run, o, predict);
   doc["dem_runs"] = run.dem_runs;
   doc["provenance"] = {{"demcal_version", demcal_version()},
                        {"seed", run.cal.run.sample.seed},

@@ -395,18 +395,18 @@ tolerance_sd = 2.0
   EXPECT_NEAR(twice.document["checks"][0]["dem"]["phi_peak_deg"].get<double>(), 34.0, 2.0);
 }
 
+// The sand map with mu's box `mu_box`, a phi_peak target and `rounds` refinement rounds, no noise
+// stage: the box tests' config.
+std::string phi_target_config(const std::string& mu_box, double phi, double sd, int rounds) {
+  return sand_config(mu_box, "[targets.phi_peak_deg]\nvalue = " + std::to_string(phi) +
+                                 "\nstandard_deviation = " + std::to_string(sd) +
+                                 "\n[noise]\nreplicates = 0\n[verification]\nmax_rounds = " +
+                                 std::to_string(rounds) + "\nrefine_points = 6\n");
+}
+
 TEST(CalibrationBox, ATargetOutsideTheBoxIsReachedAfterTheBoxExtends) {
   // phi = 15 + 0.5 mu + 4 eta_r: 39 needs mu = 40, beyond the box's 30.
-  const std::string toml = sand_config("low = 15\nhigh = 30", R"(
-[targets.phi_peak_deg]
-value = 39.0
-standard_deviation = 0.3
-[noise]
-replicates = 0
-[verification]
-max_rounds = 4
-refine_points = 6
-)");
+  const std::string toml = phi_target_config("low = 15\nhigh = 30", 39.0, 0.3, 4);
   const auto out = calibrate_with(toml, "box", sand);
   const auto& d = out.document;
   EXPECT_TRUE(out.verified) << d["rounds"].dump(1);
@@ -425,16 +425,7 @@ refine_points = 6
 
 TEST(CalibrationBox, ATargetBeyondThePhysicalLimitsIsReportedUnattainable) {
   // phi = 15 + 0.5 mu + 4: 70 needs mu = 102 deg, beyond mu < 89.
-  const std::string toml = sand_config("low = 60\nhigh = 85", R"(
-[targets.phi_peak_deg]
-value = 70.0
-standard_deviation = 0.5
-[noise]
-replicates = 0
-[verification]
-max_rounds = 3
-refine_points = 6
-)");
+  const std::string toml = phi_target_config("low = 60\nhigh = 85", 70.0, 0.5, 3);
   const auto out = calibrate_with(toml, "unattainable", sand);
   const auto& d = out.document;
   EXPECT_FALSE(out.verified);

@@ -123,16 +123,22 @@ fs::path make_measured_set(const fs::path& dir, const std::vector<std::string>& 
   return dir / "manifest.toml";
 }
 
-// Keeps `points` rows of every test_*.csv in `dir`, evenly spaced and the last: a curve digitised
-// coarsely from a figure.
-void coarsen_measured_curves(const fs::path& dir, std::size_t points) {
+// Keeps `points` rows of every test_*.csv in `dir`, the first and the last: evenly spaced in
+// rows, or (`even_in_strain`) the first row at or past each of evenly spaced axial strains, as a
+// figure digitised at fixed strain steps.
+void coarsen_measured_curves(const fs::path& dir, std::size_t points, bool even_in_strain = false) {
   for (const auto& entry : fs::directory_iterator(dir)) {
     if (entry.path().extension() != ".csv") continue;
     const dem::Curve full = read_csv_curve(entry.path()).curve;
     ASSERT_EQ(full.sigma1_kPa.size(), full.size()) << entry.path();  // as write_measured_test wrote
     dem::Curve coarse;
     for (std::size_t k = 0; k < points; ++k) {
-      const std::size_t i = k * (full.size() - 1) / (points - 1);
+      std::size_t i = k * (full.size() - 1) / (points - 1);
+      if (even_in_strain) {
+        const double at = full.axial_strain.back() * double(k) / double(points - 1);
+        for (i = 0; i + 1 < full.size() && full.axial_strain[i] < at; ++i) {
+        }
+      }
       coarse.axial_strain.push_back(full.axial_strain[i]);
       coarse.volumetric_strain.push_back(full.volumetric_strain[i]);
       coarse.q_kPa.push_back(full.q_kPa[i]);
@@ -390,6 +396,27 @@ TEST(Loop, ASetWithoutDiagnoseTestsChoosesNoneAndSaysWhy) {
   EXPECT_NE(doc["not_judged"].dump().find("the set has no diagnose test"), std::string::npos)
       << doc["not_judged"].dump();
   EXPECT_EQ(doc["predict_tests_judged"], 1);
+}
+
+// Curves of 10 points 0.55 % of strain apart cannot resolve E50: it is no target, no test's
+// macro error uses it, the loop says so, and the report is still written.
+TEST(Loop, AnUnresolvedE50IsLeftOutAndSaid) {
+  const fs::path dir = fresh_dir("unresolved");
+  fs::create_directories(dir / "measured");
+  const fs::path manifest = make_measured_set(dir / "measured", {}, {{100, "calibrate"}, {200, "predict"}});
+  coarsen_measured_curves(dir / "measured", 10, /*even_in_strain=*/true);
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  const nlohmann::json doc = run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), quiet_hooks());
+  EXPECT_EQ(doc["status"], "ok");
+  ASSERT_EQ(doc["targets"].size(), 1u) << doc["targets"].dump();
+  EXPECT_EQ(doc["targets"][0]["property"], "phi_peak_deg");
+  EXPECT_NE(doc["not_judged"].dump().find("E_MPa is not a target"), std::string::npos)
+      << doc["not_judged"].dump();
+  for (const auto& t : doc["before"]) {
+    EXPECT_FALSE(t["macro_errors"].contains("E_MPa")) << t.dump();
+    EXPECT_TRUE(t["macro_errors"].contains("phi_peak_deg")) << t.dump();
+  }
+  EXPECT_TRUE(fs::exists(dir / "loop" / "report" / "summary.md"));
 }
 
 // A calibration that cannot run at all (every preparation stops at an overlap bound set far
