@@ -3,7 +3,7 @@ BUILD ?= build
 JOBS  ?= $(shell nproc)
 CMAKE_FLAGS ?=
 
-.PHONY: all deps configure build test demo bench bench-scaling clean
+.PHONY: all deps configure build test demo bench bench-scaling loop-twins clean
 
 all: build
 
@@ -82,3 +82,11 @@ fuzz-build: deps
 # Runs each fuzzer for FUZZ_SECONDS; fails on the first crash, leak or UB report.
 fuzz: fuzz-build
 	@$(SANITIZER_ENV) bash tests/fuzz/run.sh $(FUZZ_BUILD) $(FUZZ_SECONDS)
+
+# The loop's twins at a size of choice (tests/workflows/loop/test_loop.cpp, LoopTwins): data of a
+# hidden effect made on a cloud of twice the loop's size and another seed; each planted effect must
+# be chosen with after <= 0.7 base_refit, the base law must give none. Hours at 1000 spheres.
+TWIN_SPHERES ?= 1000
+loop-twins: build
+	@DEMCAL_TWIN_SPHERES=$(TWIN_SPHERES) OMP_WAIT_POLICY=passive $(BUILD)/tests/test_workflows \
+	  --gtest_also_run_disabled_tests --gtest_filter='LoopTwins.*'

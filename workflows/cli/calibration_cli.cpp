@@ -231,6 +231,7 @@ int noise_command(const NoiseOptions& o) {
 struct LoopOptions {
   RunOptions run;
   std::string manifest;
+  LoopSettings settings;
 };
 
 int loop_command(const LoopOptions& o) {
@@ -250,18 +251,17 @@ int loop_command(const LoopOptions& o) {
   nlohmann::json doc;
   {
     InterruptGuard guard;
-    doc = run_loop(o.manifest, c, LoopSettings{}, o.run.out, hooks);
+    doc = run_loop(o.manifest, c, o.settings, o.run.out, hooks);
   }
   std::printf("chosen effect: %s\n", doc["diagnosis"]["chosen"].get<std::string>().c_str());
+  auto number = [](const nlohmann::json& j) { return j.is_number() ? j.get<double>() : NAN; };
   for (const auto& r : doc["diagnosis"]["ranking"])
-    std::printf("  %-30s score %+.3f %s\n", r["effect"].get<std::string>().c_str(),
-                r["score"].get<double>(),
-                !r["judged"].get<bool>()        ? "(not judged)"
-                : r["identifiable"].get<bool>() ? ""
-                                                : "(not identifiable)");
-  std::printf("mean NRMSE of q over the predict tests: before %.4f, after %.4f (%d DEM runs, %.0f s)\n",
-              doc.value("predict_error_before", NAN), doc.value("predict_error_after", NAN),
-              doc["dem_runs"].get<int>(), doc["wall_s"].get<double>());
+    std::printf("  %-30s held-out gain over base_refit %+.2f +- %.2f%s\n", r["effect"].get<std::string>().c_str(),
+                number(r["score"]), number(r["se"]), r["confirmed"].get<bool>() ? " (confirmed)" : "");
+  std::printf("mean NRMSE of q over the predict tests: before %.4f, base_refit %.4f, after %.4f "
+              "(%d DEM runs, %.0f s)\n",
+              number(doc["predict_error_before"]), number(doc["predict_error_base_refit"]),
+              number(doc["predict_error_after"]), doc["dem_runs"].get<int>(), doc["wall_s"].get<double>());
   for (const auto& line : doc["not_judged"]) std::printf("not judged: %s\n", line.get<std::string>().c_str());
   std::printf("outputs: %s/{loop.json, report/summary.md}\n", o.run.out.c_str());
   return 0;
@@ -386,6 +386,12 @@ void add_calibration_commands(CLI::App& app) {
   loop->add_option("--threads", loop_options->run.threads, "OpenMP threads per DEM run");
   loop->add_option("--set", loop_options->run.overrides, "override a run config value (repeatable)");
   loop->add_flag("--no-plots", loop_options->run.no_plots, "skip the PNG plots of the report");
+  loop->add_option("--joint-points", loop_options->settings.joint_points,
+                   "design points of base_refit and of each effect's joint fit (0: a quadratic's terms + 2)")
+      ->check(CLI::Range(0, 10000));
+  loop->add_option("--seeds", loop_options->settings.noise_replicates,
+                   "cloud seeds of each held-out run (the standard error of a gain needs 2 or more)")
+      ->check(CLI::Range(2, 100));
   loop->callback([loop_options] { guarded([&] { return loop_command(*loop_options); }); });
 }
 

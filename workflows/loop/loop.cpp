@@ -24,6 +24,7 @@
 #include "workflows/lab/macro_properties.hpp"
 #include "workflows/lab/triaxial.hpp"
 #include "workflows/lab/triaxial_output.hpp"
+#include "workflows/loop/joint_fit.hpp"
 
 namespace workflows {
 namespace {
@@ -104,17 +105,19 @@ TestEvaluation evaluate_test(const MeasuredTest& t, const SimulatedTest& s, doub
   return e;
 }
 
-std::string role_use(TestRole role, bool effect_fitted) {
+// What a test was used for by a model: `refit` for base_refit and after (calibrated on the
+// calibrate and diagnose tests together).
+std::string role_use(TestRole role, bool refit) {
   switch (role) {
     case TestRole::kCalibrate: return "fitted: the base parameters' targets";
     case TestRole::kDiagnose:
-      return effect_fitted ? "fitted: chose the effect and its parameter" : "diagnosis";
+      return refit ? "fitted: the joint calibration's targets" : "diagnosis: not fitted by this model";
     case TestRole::kPredict: return "held out: fitted to nothing";
   }
   return "";
 }
 
-json evaluations_json(const std::vector<TestEvaluation>& evs, bool effect_fitted) {
+json evaluations_json(const std::vector<TestEvaluation>& evs, bool refit) {
   json out = json::array();
   for (const auto& e : evs) {
     json m = json::object();
@@ -122,7 +125,7 @@ json evaluations_json(const std::vector<TestEvaluation>& evs, bool effect_fitted
     json j = {{"file", e.test->file},
               {"confinement_kPa", e.test->confinement_kPa},
               {"role", std::string(to_string(e.test->role))},
-              {"use", role_use(e.test->role, effect_fitted)},
+              {"use", role_use(e.test->role, refit)},
               {"status", e.ok() ? "ok" : "failed"},
               {"nrmse_q", e.errors.nrmse_q},
               {"nrmse_ev", e.errors.nrmse_ev},
@@ -136,22 +139,22 @@ json evaluations_json(const std::vector<TestEvaluation>& evs, bool effect_fitted
   return out;
 }
 
-// The mean NRMSE of q before and after over the predict tests that ran on both sides (the same
-// tests on both, so a failed run cannot make either side look better); NaN when none did.
+// The mean NRMSE of q of each model (before, base_refit, after) over the predict tests that ran
+// for every model (the same tests for all, so a failed run cannot make one look better); NaN
+// when none did.
 struct PredictError {
-  double before = std::numeric_limits<double>::quiet_NaN();
-  double after = std::numeric_limits<double>::quiet_NaN();
-  int tests = 0;  // predict tests that ran on both sides
+  std::vector<double> mean;  // per model, in the order given
+  int tests = 0;             // predict tests that ran for every model
 };
-PredictError predict_error(const std::vector<TestEvaluation>& before,
-                           const std::vector<TestEvaluation>& after) {
-  PredictError out;
-  double sum_before = 0, sum_after = 0;
-  for (std::size_t i = 0; i < before.size(); ++i) {
-    if (before[i].test->role != TestRole::kPredict || !before[i].ok() || !after[i].ok()) continue;
-    sum_before += before[i].errors.nrmse_q, sum_after += after[i].errors.nrmse_q, ++out.tests;
+PredictError predict_error(const std::vector<const std::vector<TestEvaluation>*>& models) {
+  PredictError out{std::vector<double>(models.size(), 0.0), 0};
+  for (std::size_t i = 0; i < models[0]->size(); ++i) {
+    if ((*models[0])[i].test->role != TestRole::kPredict) continue;
+    if (!std::all_of(models.begin(), models.end(), [i](auto* m) { return (*m)[i].ok(); })) continue;
+    for (std::size_t k = 0; k < models.size(); ++k) out.mean[k] += (*models[k])[i].errors.nrmse_q;
+    ++out.tests;
   }
-  if (out.tests) out.before = sum_before / out.tests, out.after = sum_after / out.tests;
+  for (double& m : out.mean) m = out.tests ? m / out.tests : std::numeric_limits<double>::quiet_NaN();
   return out;
 }
 
@@ -179,180 +182,11 @@ double calibration_overlap_ratio(const std::vector<TestEvaluation>& evs) {
   return n ? sum / n : 1e-3;
 }
 
-// One candidate's search on the diagnose tests.
-struct CandidateScore {
-  std::string effect;
-  double best_value = 0;
-  double explained = 0;  // 1 - held-out cost / base cost
-  bool judged = true;    // some value ran on every diagnose test
-  bool identifiable = true;
-  std::string evidence;
-  std::vector<std::vector<double>> cost;  // [value][diagnose test]
-  std::vector<std::map<std::string, double>> parameters;  // [value]: the base, recalibrated
-  std::map<std::string, double> best_parameters;
-};
-
-// How the effect at `value` changes the response at each diagnose test: ln of the E and q_peak
-// ratios, and the psi shift in radians. Equal changes at every confinement are what the base
-// parameters can also produce (E ~ K^n, strength ~ mu, beta_r, eta_r, all at every p alike).
-bool changes_like_base(const std::vector<std::map<std::string, double>>& base,
-                       const std::vector<std::map<std::string, double>>& with_effect, double tol,
-                       std::string& evidence) {
-  std::ostringstream ev;
-  bool alike = true;
-  for (const char* p : {"E_MPa", "q_peak_kPa", "psi_deg"}) {
-    std::vector<double> change;
-    for (std::size_t i = 0; i < base.size(); ++i) {
-      const double b = base[i].at(p), w = with_effect[i].at(p);
-      change.push_back(std::string(p) == "psi_deg" ? (w - b) * std::numbers::pi / 180 : std::log(w / b));
-    }
-    const auto [lo, hi] = std::minmax_element(change.begin(), change.end());
-    const double size = std::max(std::abs(*lo), std::abs(*hi));
-    const double spread = *hi - *lo;
-    // Changes below 2 % are noise at these sizes: they say nothing either way.
-    const bool differs = size > 0.02 && spread > tol * size;
-    ev << p << " change " << formatted(*lo, "%+.3f") << ".." << formatted(*hi, "%+.3f") << "; ";
-    if (differs) alike = false;
-  }
-  evidence += ev.str();
-  return alike;
-}
-
-using Recalibration =
-    std::function<std::map<std::string, double>(const std::vector<std::string>& overrides)>;
-
 // Where independent DEM runs of the loop go: how many at once, with how many threads each.
 struct RunsSideBySide {
   std::size_t at_once = 1;
   int omp_threads = 1;
 };
-
-// Every (value, diagnose test) run of a candidate, side by side: cost [value][test] (infinite
-// for a failed run, said) and the macro properties (empty for a failed run).
-struct CandidateRuns {
-  std::vector<std::vector<double>> cost;
-  std::vector<std::vector<std::map<std::string, double>>> macro;
-};
-CandidateRuns run_candidate_grid(const EffectCandidate& cand, const std::vector<const MeasuredTest*>& diag,
-                                 const std::vector<std::map<std::string, double>>& parameters,
-                                 const TestSimulator& simulate, double max_strain,
-                                 const RunsSideBySide& runs,
-                                 const std::function<void(const std::string&)>& say) {
-  struct Run {
-    double cost = std::numeric_limits<double>::infinity();
-    std::map<std::string, double> macro;
-    std::string error;
-  };
-  const std::size_t n_values = cand.values.size(), n_diag = diag.size();
-  std::atomic<std::size_t> finished{0};
-  const std::vector<Run> done = map_side_by_side<Run>(
-      n_values * n_diag, runs.at_once, runs.omp_threads, [&](std::size_t job) {
-        const std::size_t v = job / n_diag;
-        const MeasuredTest* t = diag[job % n_diag];
-        const auto t0 = std::chrono::steady_clock::now();
-        Run r;
-        try {
-          if (parameters[v].empty()) throw std::runtime_error("its recalibration failed");
-          const SimulatedTest sim = simulate(parameters[v], *t, cand.overrides(cand.values[v]));
-          r.cost = evaluate_test(*t, sim, max_strain).cost();
-          r.macro = sim.macro;
-        } catch (const std::exception& ex) {
-          r.error = ex.what();
-        }
-        say("[" + std::to_string(++finished) + "/" + std::to_string(n_values * n_diag) + "] " +
-            cand.name + " " + cand.parameter + " = " + formatted(cand.values[v]) + " at " +
-            formatted(t->confinement_kPa) + " kPa: " + (r.error.empty() ? "cost " + formatted(r.cost, "%.4f") : "failed: " + r.error) +
-            " (" + formatted(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), "%.0f") + " s)");
-        return r;
-      });
-  CandidateRuns out;
-  for (std::size_t v = 0; v < n_values; ++v) {
-    out.cost.emplace_back();
-    out.macro.emplace_back();
-    for (std::size_t k = 0; k < n_diag; ++k) {
-      const Run& r = done[v * n_diag + k];
-      out.cost.back().push_back(r.cost);
-      out.macro.back().push_back(r.macro);
-    }
-    say(cand.name + " " + cand.parameter + " = " + formatted(cand.values[v]) + ": diagnose cost " +
-        formatted(std::accumulate(out.cost.back().begin(), out.cost.back().end(), 0.0)));
-  }
-  return out;
-}
-
-bool all_finite(const std::vector<double>& v) {
-  return std::all_of(v.begin(), v.end(), [](double x) { return std::isfinite(x); });
-}
-
-// The value with the least cost summed over the diagnose tests but `left_out` (none: all), among
-// the values that ran on every diagnose test; nullopt when none did.
-std::optional<std::size_t> best_value_index(const std::vector<std::vector<double>>& cost,
-                                            std::optional<std::size_t> left_out) {
-  std::optional<std::size_t> best;
-  double best_fit = std::numeric_limits<double>::infinity();
-  for (std::size_t v = 0; v < cost.size(); ++v) {
-    if (!all_finite(cost[v])) continue;
-    double fit = 0;
-    for (std::size_t k = 0; k < cost[v].size(); ++k)
-      if (k != left_out || cost[v].size() == 1) fit += cost[v][k];
-    if (!best || fit < best_fit) best_fit = fit, best = v;
-  }
-  return best;
-}
-
-CandidateScore score_candidate(const EffectCandidate& cand, const std::vector<const MeasuredTest*>& diag,
-                               const std::vector<TestEvaluation>& base_evs,
-                               const Recalibration& recalibrate,
-                               const TestSimulator& simulate, double max_strain, double tol,
-                               const RunsSideBySide& runs,
-                               const std::function<void(const std::string&)>& say) {
-  CandidateScore s;
-  s.effect = cand.name;
-  for (double value : cand.values) {
-    std::map<std::string, double> params;
-    try {
-      params = recalibrate(cand.overrides(value));
-    } catch (const std::exception& ex) {
-      say(cand.name + " " + cand.parameter + "=" + formatted(value) + ": recalibration failed: " + ex.what());
-    }
-    s.parameters.push_back(params);
-  }
-  const CandidateRuns grid = run_candidate_grid(cand, diag, s.parameters, simulate, max_strain, runs, say);
-  s.cost = grid.cost;
-  const std::size_t n = diag.size();
-  std::vector<std::map<std::string, double>> base_macro;
-  double base_cost = 0;
-  for (const MeasuredTest* t : diag)
-    for (const auto& e : base_evs)
-      if (e.test == t) base_cost += e.cost(), base_macro.push_back(e.simulated.macro);
-  const std::optional<std::size_t> best = best_value_index(s.cost, std::nullopt);
-  if (!best) {
-    s.judged = false;
-    s.identifiable = false;
-    s.evidence = "not judged: no value of " + cand.parameter + " ran on every diagnose test";
-    return s;
-  }
-  // Held out: the value chosen on the other diagnose tests, the error on this one.
-  double held_out = 0;
-  for (std::size_t i = 0; i < n; ++i) held_out += s.cost[*best_value_index(s.cost, i)][i];
-  s.explained = base_cost > 0 ? 1 - held_out / base_cost : 0;
-  if (!std::isfinite(s.explained)) s.explained = -1;
-  s.best_value = cand.values[*best];
-  s.best_parameters = s.parameters[*best];
-  s.evidence = cand.parameter + " = " + formatted(s.best_value) + " explains " +
-               formatted(100 * s.explained, "%.0f") + " % of the diagnose tests' error held out (" +
-               (n > 1 ? "leave one test out" : "one diagnose test: in sample") + "); ";
-  if (n >= 2) {
-    s.identifiable = !changes_like_base(base_macro, grid.macro[*best], tol, s.evidence);
-    if (!s.identifiable)
-      s.evidence += "the same change at every confinement: not identifiable from these tests "
-                    "(a recalibration of the base parameters gives it too)";
-  } else {
-    s.identifiable = false;
-    s.evidence += "one confinement cannot tell it from a recalibration";
-  }
-  return s;
-}
 
 struct Plots {
   std::string dir;
@@ -366,6 +200,34 @@ struct Plots {
   }
 };
 
+// A number of loop.json, or "–" where it is null.
+std::string cell(const json& j, const char* spec) {
+  return j.is_number() ? formatted(j.get<double>(), spec) : std::string("–");
+}
+
+// The confirmation's table: each model's held-out cost (DEM, per seed), the gain over
+// base_refit with its standard error, the surrogates' degree.
+std::string confirmation_markdown(const json& c) {
+  std::ostringstream md;
+  md << "\n## Confirmation: joint calibrations on the same tests\n\n" << c["method"].get<std::string>()
+     << ".\n\n";
+  if (c["base_refit"].is_null()) return md.str() + "No base_refit: " + c["why_none"].get<std::string>() + "\n";
+  md << "| model | surrogate degree | points | held-out cost per seed (sd units²) | gain over base_refit ± se | confirmed |\n"
+        "|---|---|---|---|---|---|\n";
+  auto row = [&md](const json& f, const std::string& gain, const std::string& confirmed) {
+    std::string totals;
+    for (const auto& s : f["held_out_dem"]) totals += (totals.empty() ? "" : ", ") + cell(s["total"], "%.2f");
+    md << "| " << f["model"].get<std::string>() << " | " << f["surrogate_degree"].get<int>() << " | "
+       << f["points"].get<std::size_t>() << " | " << totals << " | " << gain << " | " << confirmed << " |\n";
+  };
+  row(c["base_refit"], "–", "–");
+  for (const auto& e : c["effects"])
+    row(e, cell(e["held_out_gain"], "%.2f") + " ± " + cell(e["held_out_gain_se"], "%.2f"),
+        e["confirmed"].get<bool>() ? "yes" : "no");
+  if (!c["why_none"].get<std::string>().empty()) md << "\nNone chosen: " << c["why_none"].get<std::string>() << ".\n";
+  return md.str();
+}
+
 std::vector<double> percent(const std::vector<double>& v) {
   std::vector<double> out(v);
   for (double& x : out) x *= 100;
@@ -373,6 +235,7 @@ std::vector<double> percent(const std::vector<double>& v) {
 }
 
 void write_report(const std::string& dir, const json& doc, const std::vector<TestEvaluation>& before,
+                  const std::vector<TestEvaluation>& base_refit,
                   const std::vector<TestEvaluation>& after, double max_strain, bool plots_on) {
   const std::string report = dir + "/report";
   ensure_output_dir(report);
@@ -389,7 +252,8 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     viz::XYPlot v{title, "axial strain [%]", "volumetric strain [%] (contraction +)",
                   {{"measured", percent(m.axial_strain), percent(m.volumetric_strain),
                     viz::SeriesStyle::lines}}};
-    for (const auto& [name, e] : {std::pair{"before", &before[i]}, std::pair{"after", &after[i]}}) {
+    for (const auto& [name, e] : {std::pair{"before", &before[i]}, std::pair{"base_refit", &base_refit[i]},
+                                  std::pair{"after", &after[i]}}) {
       if (!e->ok()) continue;  // a failed run has no curve
       const dem::Curve& c = e->simulated.curve;
       q.series.push_back({name, percent(c.axial_strain), c.q_kPa, viz::SeriesStyle::lines});
@@ -427,22 +291,25 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
   };
   md << "Chosen effect: **" << doc["diagnosis"]["chosen"].get<std::string>() << "**. Mean NRMSE "
      << "of q over the predict tests that ran (" << doc["predict_tests_judged"].get<int>() << "): **"
-     << pct(doc["predict_error_before"]) << "** before, **" << pct(doc["predict_error_after"])
-     << "** after.\n\n";
+     << pct(doc["predict_error_before"]) << "** before, **" << pct(doc["predict_error_base_refit"])
+     << "** with the base model refitted on the same tests as the effect, **"
+     << pct(doc["predict_error_after"]) << "** after.\n\n";
   if (!doc["not_judged"].empty()) {
     md << "## What this run could not judge\n\n";
     for (const auto& line : doc["not_judged"]) md << "- " << line.get<std::string>() << "\n";
     md << "\n";
   }
-  md << "| test | kPa | role | use | NRMSE q before | after | NRMSE ev before | after |\n"
-        "|---|---|---|---|---|---|---|---|\n";
+  md << "| test | kPa | role | use | NRMSE q before | base_refit | after | NRMSE ev before | "
+        "base_refit | after |\n|---|---|---|---|---|---|---|---|---|---|\n";
   for (std::size_t i = 0; i < before.size(); ++i) {
     const auto& b = doc["before"][i];
+    const auto& r = doc["base_refit"][i];
     const auto& a = doc["after"][i];
     md << "| " << fs::path(b["file"].get<std::string>()).filename().string() << " | "
        << formatted(b["confinement_kPa"].get<double>(), "%.0f") << " | " << b["role"].get<std::string>()
        << " | " << a["use"].get<std::string>() << " | " << pct(b["nrmse_q"]) << " | "
-       << pct(a["nrmse_q"]) << " | " << pct(b["nrmse_ev"]) << " | " << pct(a["nrmse_ev"]) << " |\n";
+       << pct(r["nrmse_q"]) << " | " << pct(a["nrmse_q"]) << " | " << pct(b["nrmse_ev"]) << " | "
+       << pct(r["nrmse_ev"]) << " | " << pct(a["nrmse_ev"]) << " |\n";
   }
   const json& density = doc["initial_density"];
   md << "\n## Initial densities\n\n" << density["method"].get<std::string>() << ".\n\n"
@@ -451,21 +318,15 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
   for (std::size_t i = 0; i < density["samples"].size(); ++i) {
     const json& s = density["samples"][i];
     const json& b = doc["before"][i];
-    auto cell = [&](const json& j, const char* key, const char* spec) {
+    auto field = [&](const json& j, const char* key, const char* spec) {
       return j.contains(key) ? formatted(j[key].get<double>(), spec) : std::string("–");
     };
     md << "| " << fs::path(s["file"].get<std::string>()).filename().string() << " | "
-       << cell(b, "initial_void_ratio", "%.3f") << " | " << cell(s, "relative_density", "%.3f")
-       << " | " << cell(s, "target_porosity", "%.4f") << " | " << cell(s, "porosity", "%.4f")
-       << " | " << cell(s, "preparation_mu_deg", "%.2f") << " |\n";
+       << field(b, "initial_void_ratio", "%.3f") << " | " << field(s, "relative_density", "%.3f")
+       << " | " << field(s, "target_porosity", "%.4f") << " | " << field(s, "porosity", "%.4f")
+       << " | " << field(s, "preparation_mu_deg", "%.2f") << " |\n";
   }
-  md << "\n## Diagnosis\n\n| effect | score | identifiable | evidence |\n|---|---|---|---|\n";
-  for (const auto& r : doc["diagnosis"]["ranking"])
-    md << "| " << r["effect"].get<std::string>() << " | " << formatted(r["score"].get<double>(), "%.3f")
-       << " | " << (!r["judged"].get<bool>() ? "not judged" : r["identifiable"].get<bool>() ? "yes" : "no") << " | "
-       << r["evidence"].get<std::string>() << " |\n";
-  md << "\nScore: the share of the diagnose tests' error (NRMSE² of q and of ε_v) that the effect "
-        "removes on a test its parameter was not chosen on (leave one test out).\n";
+  md << confirmation_markdown(doc["confirmation"]);
   if (!plots.made.empty()) {
     md << "\n## Plots\n\n";
     for (const auto& f : plots.made) md << "- [" << f << "](" << f << ")\n";
@@ -732,49 +593,70 @@ struct TestSamples {
   std::vector<std::string> failures;  // "" where prepared
 };
 
+// Samples of the loop's cloud(s), prepared side by side where missing (kept for a rerun; an
+// existing file is checked against its config): `failures[j]` says why job j's could not be
+// prepared, "" where it was.
+struct SampleJob {
+  std::string path;
+  RunConfig config;
+};
+std::vector<std::string> prepare_samples(LoopRun& run, const std::vector<SampleJob>& jobs) {
+  std::vector<std::string> failures(jobs.size());
+  std::vector<std::size_t> missing;
+  for (std::size_t j = 0; j < jobs.size(); ++j)
+    if (fs::exists(jobs[j].path)) ensure_shared_sample(jobs[j].config, jobs[j].path, true);
+    else missing.push_back(j);
+  if (missing.empty()) return failures;
+  run.say("preparing " + std::to_string(missing.size()) + " samples at the tests' densities");
+  // Prepared side by side, saved by this thread only (as every file of the loop).
+  using Prepared = std::shared_ptr<dem::Simulation>;
+  run_side_by_side<Prepared>(
+      missing, run.runs.at_once, run.runs.omp_threads, nullptr,
+      [&](std::size_t j) -> Prepared {
+        try {
+          PreparationReport report;
+          return std::make_shared<dem::Simulation>(prepare_sample(jobs[j].config, report, true));
+        } catch (const std::exception& e) {
+          failures[j] = std::string("its sample could not be prepared: ") + e.what();
+          return nullptr;
+        }
+      },
+      [&](std::size_t j, Prepared sim) {
+        if (!sim) return;
+        ensure_output_dir(fs::path(jobs[j].path).parent_path().string());
+        save_sample(jobs[j].path, *sim, jobs[j].config);
+      });
+  return failures;
+}
+
+// The preparation of test i on the cloud of the loop's seed + `seed_offset`: at the test's
+// target porosity where densities map, else at the calibration's.
+RunConfig test_preparation(const LoopRun& run, const std::vector<double>& porosity_targets,
+                           std::size_t i, std::uint64_t seed_offset) {
+  RunConfig c = run.prep;
+  c.sample.seed += seed_offset;
+  if (i < porosity_targets.size()) c.sample.target_porosity = porosity_targets[i];
+  else c.sample.target_porosity = run.cal.run.sample.target_porosity;
+  return c;
+}
+
 // Each test's sample: the calibration's where the density is the calibration's, else the same
-// cloud prepared at the test's target porosity (side by side; kept for a rerun). A preparation
-// that fails is recorded for its test; the others go on.
+// cloud prepared at the test's target porosity. A preparation that fails is recorded for its
+// test; the others go on.
 TestSamples prepare_test_samples(LoopRun& run, const std::vector<double>& porosity_targets) {
   const std::string calibration_sample = (run.dir / "calibrate-before" / "sample.h5").string();
   TestSamples out{std::vector<std::string>(run.set.tests.size(), calibration_sample),
                   std::vector<std::string>(run.set.tests.size())};
-  std::vector<std::string>& sample_paths = out.paths;
   std::vector<std::size_t> to_prepare;
+  std::vector<SampleJob> jobs;
   for (std::size_t i = 0; i < porosity_targets.size(); ++i)
     if (std::abs(porosity_targets[i] - run.cal.run.sample.target_porosity) > 1e-12) {
-      sample_paths[i] = (run.dir / "samples" / ("test" + std::to_string(i) + ".h5")).string();
+      out.paths[i] = (run.dir / "samples" / ("test" + std::to_string(i) + ".h5")).string();
       to_prepare.push_back(i);
+      jobs.push_back({out.paths[i], test_preparation(run, porosity_targets, i, 0)});
     }
-  auto prep_at = [&](std::size_t i) {
-    RunConfig c = run.prep;
-    c.sample.target_porosity = porosity_targets[i];
-    return c;
-  };
-  std::vector<std::size_t> missing;  // a rerun checks and keeps the samples already made
-  for (std::size_t i : to_prepare)
-    if (fs::exists(sample_paths[i])) ensure_shared_sample(prep_at(i), sample_paths[i], true);
-    else missing.push_back(i);
-  if (!missing.empty()) {
-    ensure_output_dir((run.dir / "samples").string());
-    run.say("preparing " + std::to_string(missing.size()) + " samples at the tests' densities");
-    // Prepared side by side, saved by this thread only (as every file of the loop).
-    using Prepared = std::shared_ptr<dem::Simulation>;
-    run_side_by_side<Prepared>(
-        missing, run.runs.at_once, run.runs.omp_threads, nullptr,
-        [&](std::size_t i) -> Prepared {
-          try {
-            PreparationReport report;
-            return std::make_shared<dem::Simulation>(prepare_sample(prep_at(i), report, true));
-          } catch (const std::exception& e) {
-            out.failures[i] = std::string("its sample could not be prepared: ") + e.what();
-            return nullptr;
-          }
-        },
-        [&](std::size_t i, Prepared sim) {
-          if (sim) save_sample(sample_paths[i], *sim, prep_at(i));
-        });
-  }
+  const std::vector<std::string> failures = prepare_samples(run, jobs);
+  for (std::size_t j = 0; j < jobs.size(); ++j) out.failures[to_prepare[j]] = failures[j];
   for (std::size_t i = 0; i < out.failures.size(); ++i)
     if (!out.failures[i].empty()) run.say(run.set.tests[i].file + ": " + out.failures[i]);
   return out;
@@ -837,100 +719,331 @@ std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simu
   });
 }
 
-// Each candidate value comes with the base parameters recalibrated for it: the effect's shift
-// of the calibrate tests' properties (DEM with minus without, at the base estimate) is taken off
-// the targets and the base surrogates are inverted again. One DEM run per value, and the
-// candidate is judged as "effect + recalibration", not as the effect on top of parameters that
-// already absorbed part of it.
-Recalibration shifted_target_recalibration(LoopRun& run, const TestSimulator& simulate,
-                                           const std::map<std::string, double>& params_before,
-                                           const std::vector<TestEvaluation>& before) {
-  auto base_surrogates = std::make_shared<SurrogateSet>(
-      load_surrogates((run.dir / "calibrate-before" / "surrogates.json").string()));
-  const TestEvaluation* calibrate_eval = nullptr;
-  for (const auto& e : before)
-    if (e.test->role == TestRole::kCalibrate && e.ok()) calibrate_eval = &e;
-  return [&run, simulate, params_before, calibrate_eval,
-          base_surrogates](const std::vector<std::string>& overrides) {
-    if (!calibrate_eval)
-      throw std::runtime_error("every calibrate test's base run failed: nothing to shift the targets by");
-    const SimulatedTest with_effect = simulate(params_before, *calibrate_eval->test, overrides);
-    ++run.dem_runs;
-    std::vector<surrogate::Target> shifted = run.targets.targets;
-    for (auto& t : shifted)
-      t.value -= with_effect.macro.at(t.property) - calibrate_eval->simulated.macro.at(t.property);
-    const InversionReport inv = invert_targets(*base_surrogates, shifted, run.cal.inversion_starts);
-    std::map<std::string, double> p = params_before;
-    for (std::size_t i = 0; i < inv.space.size(); ++i)
-      p[inv.space[i].name] = inv.result.parameters_physical[i];
-    return p;
-  };
+// ---- confirmation: base_refit and every candidate effect, calibrated jointly ----
+
+// The calibrate and diagnose tests whose base run ran, with the calibration's target properties
+// their curves resolve (sds as the targets', target_sd).
+std::vector<FittingTest> fitting_tests(const LoopRun& run, const std::vector<TestEvaluation>& before) {
+  std::vector<FittingTest> out;
+  for (const auto& e : before) {
+    if (e.test->role == TestRole::kPredict || !e.ok()) continue;
+    const MacroProperties m = measured_macro(*e.test);
+    FittingTest f{e.test, {}};
+    for (const auto& t : run.targets.targets) {
+      if (m.unresolved.count(t.property)) continue;
+      const double v = macro_value(m, t.property);
+      f.targets.push_back({t.property, v, target_sd(t.property, v)});
+    }
+    if (!f.targets.empty()) out.push_back(f);
+  }
+  return out;
 }
 
-struct Diagnosis {
-  std::vector<EffectCandidate> candidates;
-  std::vector<CandidateScore> scores;  // identifiable first, then by score
-  const CandidateScore* chosen = nullptr;
-  const EffectCandidate& candidate(const std::string& name) const {
-    return *std::find_if(candidates.begin(), candidates.end(),
-                         [&](const EffectCandidate& c) { return c.name == name; });
+// The fitting tests' samples on the clouds of the loop's seed + s, s = 0..R-1: s = 0 is the
+// loop's own, the others are prepared at each test's density. [s][k]: the path, or why not.
+struct SeedSamples {
+  std::vector<std::uint64_t> seed;
+  std::vector<std::vector<std::string>> path, failure;
+};
+SeedSamples seed_samples(LoopRun& run, const std::vector<FittingTest>& fit,
+                         const std::vector<double>& porosity_targets, const TestSamples& own,
+                         std::size_t replicates) {
+  SeedSamples out;
+  std::vector<SampleJob> jobs;
+  for (std::uint64_t s = 0; s < std::max<std::size_t>(replicates, 1); ++s) {
+    out.seed.push_back(run.prep.sample.seed + s);
+    out.path.emplace_back(), out.failure.emplace_back();
+    for (const auto& f : fit) {
+      const std::size_t i = std::size_t(f.test - run.set.tests.data());
+      if (s == 0) {
+        out.path[0].push_back(own.paths[i]), out.failure[0].push_back(own.failures[i]);
+        continue;
+      }
+      const RunConfig c = test_preparation(run, porosity_targets, i, s);
+      out.path[s].push_back((run.dir / "samples" / ("seed" + std::to_string(c.sample.seed)) /
+                             ("test" + std::to_string(i) + ".h5")).string());
+      jobs.push_back({out.path[s].back(), c});
+    }
   }
+  const std::vector<std::string> failures = prepare_samples(run, jobs);
+  for (std::size_t j = 0; j < jobs.size(); ++j) out.failure[1 + j / fit.size()].push_back(failures[j]);
+  return out;
+}
+
+// One model run by DEM at each fitting test's held-out estimate, on the cloud of every seed:
+// cost[s][k] (target_cost; NaN for a failed run) and the outputs (empty for a failed run).
+struct HeldOutRuns {
+  std::vector<std::vector<double>> cost;
+  std::vector<std::vector<std::map<std::string, double>>> outputs;
+};
+HeldOutRuns held_out_runs(LoopRun& run, const JointFit& model, const std::vector<FittingTest>& fit,
+                          const SeedSamples& seeds) {
+  using Outputs = std::map<std::string, double>;
+  const std::size_t n_seeds = seeds.seed.size(), n = fit.size();
+  HeldOutRuns out{std::vector<std::vector<double>>(n_seeds, std::vector<double>(n, std::nan(""))),
+                  std::vector<std::vector<Outputs>>(n_seeds, std::vector<Outputs>(n))};
+  if (model.held_out_parameters.size() != n) return out;  // fewer than 2 fitting tests
+  std::atomic<std::size_t> done{0};
+  const auto runs = map_side_by_side<Outputs>(
+      n_seeds * n, run.runs.at_once, run.runs.omp_threads, [&](std::size_t j) {
+        const std::size_t s = j / n, k = j % n;
+        std::string outcome = seeds.failure[s][k];
+        Outputs macro;
+        if (outcome.empty()) try {
+            const std::string path = seeds.path[s][k];
+            TestSimulator sim = dem_test_simulator(run.cal.run, [path](const MeasuredTest&) { return path; });
+            if (run.hooks.decorate_simulator) sim = run.hooks.decorate_simulator(sim);
+            macro = sim(model.held_out_parameters[k], *fit[k].test, model.held_out_overrides[k]).macro;
+            outcome = "cost " + formatted(target_cost(fit[k], macro), "%.2f");
+          } catch (const std::exception& e) {
+            outcome = std::string("failed: ") + e.what();
+          }
+        run.say("[" + std::to_string(++done) + "/" + std::to_string(n_seeds * n) + "] " + model.model +
+                " held out on " + fs::path(fit[k].test->file).filename().string() + ", seed " +
+                std::to_string(seeds.seed[s]) + ": " + outcome);
+        return macro;
+      });
+  run.dem_runs += int(runs.size());
+  for (std::size_t j = 0; j < runs.size(); ++j) {
+    out.outputs[j / n][j % n] = runs[j];
+    if (!runs[j].empty()) out.cost[j / n][j % n] = target_cost(fit[j % n], runs[j]);
+  }
+  return out;
+}
+
+// Held-out cost summed over the fitting tests, per seed (NaN where a test's run failed).
+std::vector<double> held_out_totals(const HeldOutRuns& h) {
+  std::vector<double> out;
+  for (const auto& row : h.cost) out.push_back(std::accumulate(row.begin(), row.end(), 0.0));
+  return out;
+}
+
+// The mean over seeds of base minus effect held-out totals, paired by seed (both on the same
+// clouds), and its standard error: sd / sqrt(n) over the seeds where both ran, NaN below 2.
+std::pair<double, double> paired_gain(const HeldOutRuns& base, const HeldOutRuns& effect) {
+  const std::vector<double> b = held_out_totals(base), e = held_out_totals(effect);
+  std::vector<double> d;
+  for (std::size_t s = 0; s < b.size() && s < e.size(); ++s)
+    if (std::isfinite(b[s]) && std::isfinite(e[s])) d.push_back(b[s] - e[s]);
+  if (d.empty()) return {std::nan(""), std::nan("")};
+  const double mean = std::accumulate(d.begin(), d.end(), 0.0) / double(d.size());
+  if (d.size() < 2) return {mean, std::nan("")};
+  double ss = 0;
+  for (double x : d) ss += (x - mean) * (x - mean);
+  return {mean, std::sqrt(ss / double(d.size() - 1) / double(d.size()))};
+}
+
+// The outputs of each model at each held-out estimate over the seeds: the DEM's scatter
+// between clouds, in target sd units.
+NoiseInSdUnits held_out_noise(const std::vector<const HeldOutRuns*>& models,
+                              const std::vector<FittingTest>& fit) {
+  std::vector<ReplicatesOfTest> sets;
+  for (const HeldOutRuns* h : models)
+    for (std::size_t k = 0; k < fit.size(); ++k) {
+      ReplicatesOfTest r{&fit[k], {}};
+      for (const auto& row : h->outputs)
+        if (!row[k].empty()) r.runs.push_back(row[k]);
+      sets.push_back(r);
+    }
+  return noise_in_sd_units(sets);
+}
+
+// One effect's joint fit against base_refit: its held-out gain and that gain's standard error.
+struct Confirmed {
+  JointFit fit;
+  HeldOutRuns held_out;
+  double gain = 0, se = std::numeric_limits<double>::quiet_NaN();
+  bool confirmed = false;
 };
 
-// Step 3: every candidate scored on the diagnose tests; the best identifiable one that
-// explains enough is chosen.
-void diagnose(LoopRun& run, const LoopSettings& settings, const std::vector<TestEvaluation>& before,
-              const Recalibration& recalibrate, const TestSimulator& simulate, Diagnosis& d) {
-  std::vector<const MeasuredTest*> diag;  // those whose base run ran: the others give no baseline
-  for (const auto& e : before)
-    if (e.test->role == TestRole::kDiagnose && e.ok()) diag.push_back(e.test);
-  d.candidates = settings.candidates.empty()
-                     ? default_candidates(*run.targets.confinement_kPa,
-                                          calibration_overlap_ratio(before))
-                     : settings.candidates;
-  const auto say = [&run](const std::string& text) { run.say(text); };
-  if (!diag.empty())
-    for (const auto& cand : d.candidates) {
-      d.scores.push_back(score_candidate(cand, diag, before, recalibrate, simulate, run.max_strain,
-                                         settings.identifiability_tol, run.runs, say));
-      run.dem_runs += int(cand.values.size() * diag.size());
-    }
-  std::sort(d.scores.begin(), d.scores.end(), [](const CandidateScore& a, const CandidateScore& b) {
-    // Judged and identifiable effects first: the others cannot be told from a recalibration.
-    if (a.judged != b.judged) return a.judged;
-    if (a.identifiable != b.identifiable) return a.identifiable;
-    return a.explained > b.explained;
-  });
-  for (const auto& s : d.scores)
-    if (s.judged && s.identifiable && s.explained >= settings.choose_min_explained) {
-      d.chosen = &s;
-      break;
-    }
-  run.say("chosen: " + std::string(d.chosen ? d.chosen->effect : "none"));
+struct Confirmation {
+  std::vector<FittingTest> tests;
+  SeedSamples seeds;
+  std::optional<JointFit> base_refit;
+  HeldOutRuns base_held_out;
+  std::vector<TestEvaluation> base_refit_evs;  // every test by DEM at base_refit's estimate
+  NoiseInSdUnits noise;
+  std::vector<Confirmed> effects;
+  std::optional<std::size_t> chosen;  // in effects
+  std::string why_none;               // when nothing was confirmed
+};
+
+JointFitSettings joint_settings(const LoopRun& run, const LoopSettings& settings, std::size_t free_base) {
+  JointFitSettings js;
+  const std::size_t d = free_base + 1;  // the effect's parameter too: both models get this many
+  js.points = settings.joint_points ? settings.joint_points : (d + 1) * (d + 2) / 2 + 2;
+  js.seed = run.cal.design.seed;
+  js.degree = run.cal.fit.degree;
+  for (const auto& t : run.targets.targets) js.properties.push_back(t.property);
+  js.inversion_starts = run.cal.inversion_starts;
+  js.at_once = run.runs.at_once;
+  js.omp_threads = run.runs.omp_threads;
+  return js;
 }
 
-json ranking_json(const Diagnosis& d) {
+// Where the confirmation's joint fits start from: the fitting tests, the base box around the
+// calibrated estimate, and the settings both models get.
+struct JointSetup {
+  surrogate::ParameterSpace box;
+  JointFitSettings settings;
+};
+
+// base_refit: the base model on the fitting tests, every test predicted at its estimate, and
+// its held-out runs on every seed's clouds. False (with why_none) when it could not be fitted.
+bool refit_base(LoopRun& run, const JointSetup& setup, const TestSimulator& simulate, Confirmation& c) {
+  run.say("base_refit: the base model on " + std::to_string(c.tests.size()) + " fitting tests, " +
+          std::to_string(setup.settings.points) + " points each");
+  try {
+    c.base_refit = joint_fit("base_refit", setup.box, std::nullopt, c.tests, setup.settings, simulate,
+                             [&run](const std::string& text) { run.say(text); }, run.dem_runs);
+  } catch (const std::exception& e) {
+    c.why_none = std::string("the base model's refit failed, so no effect can be credited: ") + e.what();
+    run.say(c.why_none);
+    return false;
+  }
+  c.base_refit_evs = evaluate_all(run, simulate, c.base_refit->parameters, {});
+  c.base_held_out = held_out_runs(run, *c.base_refit, c.tests, c.seeds);
+  return true;
+}
+
+// One effect calibrated jointly with the base parameters and judged against base_refit on the
+// same held-out runs (same tests, same clouds); nullopt when its fit failed.
+std::optional<Confirmed> confirm_effect(LoopRun& run, const JointSetup& setup, const EffectCandidate& cand,
+                                        const TestSimulator& simulate, const Confirmation& c,
+                                        double min_se) {
+  run.say("confirming " + cand.name + ": calibrated jointly with the base parameters");
+  Confirmed e;
+  try {
+    e.fit = joint_fit(cand.name, setup.box, joint_effect(cand), c.tests, setup.settings, simulate,
+                      [&run](const std::string& text) { run.say(text); }, run.dem_runs);
+  } catch (const std::exception& ex) {
+    run.say(cand.name + ": its joint fit failed: " + ex.what());
+    return std::nullopt;
+  }
+  e.held_out = held_out_runs(run, e.fit, c.tests, c.seeds);
+  std::tie(e.gain, e.se) = paired_gain(c.base_held_out, e.held_out);
+  e.confirmed = std::isfinite(e.se) && e.gain > min_se * e.se;
+  run.say(cand.name + ": held-out gain over base_refit " + formatted(e.gain, "%.2f") + " +- " +
+          formatted(e.se, "%.2f") + " (sd units squared; " +
+          (e.confirmed ? "confirmed)" : "not above the noise)"));
+  return e;
+}
+
+// Step 3: base_refit and every candidate effect calibrated jointly on the calibrate and
+// diagnose tests; the effect with the largest held-out gain above `confirm_min_se` standard
+// errors is chosen.
+void confirm(LoopRun& run, const LoopSettings& settings, const std::vector<TestEvaluation>& before,
+             const std::vector<double>& porosity_targets, const TestSamples& samples,
+             const std::map<std::string, double>& params_before, const TestSimulator& simulate,
+             Confirmation& c) {
+  c.tests = fitting_tests(run, before);
+  if (c.tests.empty()) {
+    c.why_none = "no calibrate or diagnose test ran: nothing to refit on";
+    return;
+  }
+  JointSetup setup{box_around(run.cal.space, params_before, settings.joint_half_width), {}};
+  setup.settings = joint_settings(run, settings, setup.box.free_count());
+  if (c.tests.size() >= 2)
+    c.seeds = seed_samples(run, c.tests, porosity_targets, samples, settings.noise_replicates);
+  if (!refit_base(run, setup, simulate, c)) return;
+  std::vector<const HeldOutRuns*> all_runs = {&c.base_held_out};
+  const std::vector<EffectCandidate> candidates =
+      settings.candidates.empty()
+          ? default_candidates(*run.targets.confinement_kPa, calibration_overlap_ratio(before))
+          : settings.candidates;
+  if (c.tests.size() >= 2)
+    for (const auto& cand : candidates)
+      if (auto e = confirm_effect(run, setup, cand, simulate, c, settings.confirm_min_se))
+        c.effects.push_back(std::move(*e));
+  std::stable_sort(c.effects.begin(), c.effects.end(), [](const Confirmed& a, const Confirmed& b) {
+    return std::isfinite(a.gain) && (!std::isfinite(b.gain) || a.gain > b.gain);
+  });
+  for (const auto& e : c.effects) all_runs.push_back(&e.held_out);
+  c.noise = held_out_noise(all_runs, c.tests);
+  for (std::size_t k = 0; k < c.effects.size(); ++k)
+    if (c.effects[k].confirmed && (!c.chosen || c.effects[k].gain > c.effects[*c.chosen].gain)) c.chosen = k;
+  if (c.chosen) return;
+  c.why_none = c.tests.size() < 2 ? "one fitting test: no held-out evidence"
+               : c.effects.empty() ? "no candidate's joint fit could be made"
+                                   : "no effect's held-out gain over base_refit exceeds " +
+                                         formatted(settings.confirm_min_se, "%g") + " standard errors";
+}
+
+json held_out_json(const HeldOutRuns& h, const SeedSamples& seeds) {
+  json per_seed = json::array();
+  const std::vector<double> totals = held_out_totals(h);
+  for (std::size_t s = 0; s < h.cost.size(); ++s) {
+    json costs = json::array();
+    for (double x : h.cost[s]) costs.push_back(std::isfinite(x) ? json(x) : json(nullptr));
+    per_seed.push_back({{"seed", seeds.seed[s]},
+                        {"cost_per_test", costs},
+                        {"total", std::isfinite(totals[s]) ? json(totals[s]) : json(nullptr)}});
+  }
+  return per_seed;
+}
+
+// The candidates by held-out gain over base_refit, each with its standard error.
+json ranking_json(const Confirmation& c) {
   json ranking = json::array();
-  for (const auto& s : d.scores)
-    ranking.push_back({{"effect", s.effect},
-                       {"overrides", d.candidate(s.effect).overrides(s.best_value)},
-                       {"score", s.explained},
-                       {"judged", s.judged},
-                       {"identifiable", s.identifiable},
-                       {"value", s.best_value},
-                       {"evidence", s.evidence}});
+  auto number = [](double x) { return std::isfinite(x) ? json(x) : json(nullptr); };
+  for (const auto& e : c.effects)
+    ranking.push_back({{"effect", e.fit.model},
+                       {"value", e.fit.effect_value ? json(*e.fit.effect_value) : json(nullptr)},
+                       {"overrides", e.fit.effect_overrides},
+                       {"score", number(e.gain)},
+                       {"se", number(e.se)},
+                       {"confirmed", e.confirmed}});
   return ranking;
+}
+
+json confirmation_json(const Confirmation& c, const LoopSettings& settings) {
+  json tests = json::array();
+  for (const auto& f : c.tests) {
+    json targets = json::object();
+    for (const auto& t : f.targets) targets[t.property] = {{"value", t.value}, {"sd", t.standard_deviation}};
+    tests.push_back({{"file", f.test->file}, {"confinement_kPa", f.test->confinement_kPa}, {"targets", targets}});
+  }
+  json base = c.base_refit ? to_json(*c.base_refit) : json(nullptr);
+  if (c.base_refit) base["held_out_dem"] = held_out_json(c.base_held_out, c.seeds);
+  json effects = json::array();
+  for (const auto& e : c.effects) {
+    json j = to_json(e.fit);
+    j["held_out_dem"] = held_out_json(e.held_out, c.seeds);
+    j["held_out_gain"] = std::isfinite(e.gain) ? json(e.gain) : json(nullptr);
+    j["held_out_gain_se"] = std::isfinite(e.se) ? json(e.se) : json(nullptr);
+    j["confirmed"] = e.confirmed;
+    effects.push_back(j);
+  }
+  return {{"method",
+           "base_refit and each candidate effect calibrated on the same fitting tests (calibrate + "
+           "diagnose), the same design points and seed; each fitting test left out of the "
+           "inversion in turn and run by DEM at that estimate on the clouds of " +
+               std::to_string(c.seeds.seed.size()) +
+               " seeds; held-out cost: the squared residuals of its targets in sd units, summed "
+               "over the fitting tests; gain: base_refit minus the effect, paired by seed, mean "
+               "and standard error over the seeds; confirmed when the gain exceeds " +
+               formatted(settings.confirm_min_se, "%g") + " standard errors"},
+          {"fitting_tests", tests},
+          {"seeds", c.seeds.seed},
+          {"noise_sd_units", c.noise.sd_units},
+          {"noise_dof", c.noise.dof},
+          {"base_refit", base},
+          {"effects", effects},
+          {"chosen", c.chosen ? c.effects[*c.chosen].fit.model : "none"},
+          {"why_none", c.why_none}};
 }
 
 // What loop.json reports, gathered from the stages of run_loop.
 struct LoopOutcome {
   const InitialDensity& density;
-  const Diagnosis& diagnosis;
+  const Confirmation& confirmation;
   const std::vector<TestEvaluation>& before;
+  const std::vector<TestEvaluation>& base_refit;
   const std::vector<TestEvaluation>& after;
   const std::map<std::string, double>& params_before;
   const std::map<std::string, double>& params_after;
   const std::vector<std::string>& effect_overrides;
+  const LoopSettings& settings;
 };
 
 // What this run could not judge, in words: failed runs, missing roles, unjudged candidates.
@@ -950,7 +1063,9 @@ std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o, co
       continue;
     }
     diagnose_ran += t.role == TestRole::kDiagnose;
-    if (!o.after[i].ok())
+    if (!o.base_refit[i].ok())
+      out.push_back(where(t) + ": the refitted base model's run failed (" + o.base_refit[i].failure + ")");
+    if (o.confirmation.chosen && !o.after[i].ok())
       out.push_back(where(t) + ": the run with the effect failed (" + o.after[i].failure + ")");
   }
   if (!o.density.document["used"].get<bool>())
@@ -960,19 +1075,25 @@ std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o, co
   else if (diagnose_ran == 0)
     out.push_back("which effect is missing: no diagnose test's base run ran, so none is chosen");
   else if (diagnose_ran == 1)
-    out.push_back("whether an effect differs from a recalibration: one diagnose test is one "
-                  "confinement, so its score is in sample and no effect is chosen (two are needed)");
-  for (const auto& sc : o.diagnosis.scores)
-    if (!sc.judged) out.push_back(sc.effect + ": " + sc.evidence);
+    out.push_back("the effects' evidence rests on one diagnose test and the calibrate tests: "
+                  "each is left out in turn, so each held-out prediction spans one confinement "
+                  "gap");
+  if (o.confirmation.tests.size() == 1)
+    out.push_back("which effect is missing: one fitting test leaves none out, so none is chosen");
+  for (const auto& e : o.confirmation.effects)
+    if (!std::isfinite(e.se))
+      out.push_back(e.fit.model + ": its held-out gain has no standard error (fewer than 2 seeds "
+                    "ran for both it and base_refit)");
   if (predict_set == 0)
     out.push_back("the prediction error: the set has no predict test");
   else if (predict.tests == 0)
-    out.push_back("the prediction error: no predict test ran both before and after");
+    out.push_back("the prediction error: no predict test ran before, refitted and after");
   return out;
 }
 
 json loop_document(const LoopRun& run, const std::string& manifest_path, const LoopOutcome& o) {
-  const CandidateScore* chosen = o.diagnosis.chosen;
+  const Confirmation& c = o.confirmation;
+  const std::string chosen = c.chosen ? c.effects[*c.chosen].fit.model : "none";
   json doc;
   doc["format"] = "demcal.loop";
   doc["version"] = 1;
@@ -983,19 +1104,23 @@ json loop_document(const LoopRun& run, const std::string& manifest_path, const L
     doc["targets"].push_back({{"property", t.property}, {"value", t.value}, {"sd", t.standard_deviation}});
   doc["initial_density"] = o.density.document;
   doc["before"] = evaluations_json(o.before, false);
-  doc["after"] = evaluations_json(o.after, chosen != nullptr);
-  doc["diagnosis"] = {{"ranking", ranking_json(o.diagnosis)},
-                      {"chosen", chosen ? chosen->effect : "none"},
-                      {"method", "held-out (leave one diagnose test out) share of NRMSE^2 "
-                                 "removed; effects changing E, q_peak and psi alike at every "
-                                 "confinement marked not identifiable"}};
+  doc["base_refit"] = evaluations_json(o.base_refit, c.base_refit.has_value());
+  doc["after"] = evaluations_json(o.after, c.base_refit.has_value());
+  doc["diagnosis"] = {{"ranking", ranking_json(c)},
+                      {"chosen", chosen},
+                      {"method", "every candidate calibrated jointly with the base parameters; "
+                                 "score: held-out gain over base_refit (confirmation)"}};
+  doc["confirmation"] = confirmation_json(c, o.settings);
   doc["effect_overrides"] = o.effect_overrides;
   doc["parameters_before"] = o.params_before;
+  doc["parameters_base_refit"] =
+      c.base_refit ? json(c.base_refit->parameters) : json(nullptr);
   doc["parameters_after"] = o.params_after;
-  const PredictError predict = predict_error(o.before, o.after);
+  const PredictError predict = predict_error({&o.before, &o.base_refit, &o.after});
   doc["status"] = "ok";
-  doc["predict_error_before"] = predict.before;
-  doc["predict_error_after"] = predict.after;
+  doc["predict_error_before"] = predict.mean[0];
+  doc["predict_error_base_refit"] = predict.mean[1];
+  doc["predict_error_after"] = predict.mean[2];
   doc["predict_tests_judged"] = predict.tests;
   doc["not_judged"] = not_judged(run, o, predict);
   doc["dem_runs"] = run.dem_runs;
@@ -1048,33 +1173,32 @@ json loop_stages(LoopRun& run, const std::string& manifest_path, const LoopSetti
   run.completed["before"] = evaluations_json(before, false);
   run.lap("every test (before)");
 
-  // ---- 3: diagnosis on the diagnose tests ----
-  Diagnosis diagnosis;
-  diagnose(run, settings, before,
-           shifted_target_recalibration(run, simulate_before, params_before, before),
-           simulate_before, diagnosis);
-  run.lap("diagnosis");
-  const CandidateScore* chosen = diagnosis.chosen;
+  // ---- 3: base_refit and every candidate calibrated jointly on the fitting tests ----
+  Confirmation confirmation;
+  confirm(run, settings, before, density.porosity_targets, samples, params_before, simulate_before,
+          confirmation);
+  run.lap("confirmation (joint fits)");
+  const std::vector<TestEvaluation>& base_refit =
+      confirmation.base_refit ? confirmation.base_refit_evs : before;
 
-  // ---- 4: the chosen effect added, recalibrated, predicting again ----
-  std::vector<TestEvaluation> after = before;
-  std::map<std::string, double> params_after = params_before;
+  // ---- 4: the chosen effect's joint estimate predicting every test ----
+  std::vector<TestEvaluation> after = base_refit;
+  std::map<std::string, double> params_after =
+      confirmation.base_refit ? confirmation.base_refit->parameters : params_before;
   std::vector<std::string> effect_overrides;
-  if (chosen) {
-    // The base parameters as recalibrated for the chosen value (see `recalibrate`), the effect's
-    // parameter as chosen on the diagnose tests; every test is predicted again, the calibrate
-    // tests included, so their error says whether the recalibration holds in the DEM.
-    effect_overrides = diagnosis.candidate(chosen->effect).overrides(chosen->best_value);
-    params_after = chosen->best_parameters;
+  if (confirmation.chosen) {
+    const JointFit& fit = confirmation.effects[*confirmation.chosen].fit;
+    effect_overrides = fit.effect_overrides;
+    params_after = fit.parameters;
     after = evaluate_all(run, simulate_before, params_after, effect_overrides);
     run.lap("every test (after)");
   }
 
   // ---- 5: loop.json and the report ----
-  const LoopOutcome outcome{density,       diagnosis,    before,          after,
-                            params_before, params_after, effect_overrides};
+  const LoopOutcome outcome{density,       confirmation, before,           base_refit, after,
+                            params_before, params_after, effect_overrides, settings};
   json doc = loop_document(run, manifest_path, outcome);
-  write_report(run.dir.string(), doc, before, after, run.max_strain, hooks.plots);
+  write_report(run.dir.string(), doc, before, base_refit, after, run.max_strain, hooks.plots);
   run.lap("report");
   doc["stages"] = run.stages;
   doc["wall_s"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

@@ -1,8 +1,9 @@
 #pragma once
 // The loop with measured data (`demcal loop`): calibrate the paper's model on the `calibrate`
-// tests of a measured set, predict every test by DEM, diagnose the residual against candidate
-// effects (nested extensions of the law, off by default), add the chosen one, recalibrate and
-// predict again; report the errors before and after.
+// tests of a measured set, predict every test by DEM, refit the base model and each candidate
+// effect (nested extensions of the law, off by default) on the calibrate and diagnose tests,
+// choose an effect by held-out evidence above the noise, and predict again; report the errors
+// before, refitted without the effect, and after.
 //
 // Choices (see README):
 // - Targets come from the measured curves' macro properties (E50, nu, phi_peak, psi,
@@ -17,12 +18,11 @@
 //   friction that gives n is searched (prepare_sample). The calibration runs on the calibrate
 //   tests' density. Without e_min/e_max every test runs on the calibration's sample (densest)
 //   and loop.json says why.
-// - A candidate is scored by its held-out error on the `diagnose` tests: its parameter is chosen
-//   on all diagnose tests but one and the error is measured on that one, in turn (leave one test
-//   out), as a fraction of the base model's error explained. An effect whose change of the
-//   response is the same at every diagnose confinement (the same factor on E and q_peak, the
-//   same shift of psi) is what a recalibration of the base parameters would also give: it is
-//   ranked but marked "not identifiable from these tests" and never chosen.
+// - An effect is credited only with what it gains over `base_refit`, the base model refitted on
+//   the same tests (calibrate + diagnose) with the same design effort: each candidate's parameter
+//   is calibrated jointly with the base parameters (joint_fit.hpp), each fitting test is left
+//   out in turn and run by DEM at that estimate on clouds of several seeds, and the effect is
+//   chosen only when its gain in held-out cost exceeds twice its standard error over the seeds.
 // - A failed DEM run is recorded with its reason and the loop goes on; what it leaves unjudged
 //   is listed in loop.json's `not_judged`. A loop that cannot finish writes loop.json with
 //   `status: "failed"` and its reason before the error leaves (README beside this).
@@ -57,9 +57,16 @@ std::vector<EffectCandidate> default_candidates(double calibration_confinement_k
                                                double reference_overlap_ratio);
 
 struct LoopSettings {
-  double choose_min_explained = 0.2;  // an effect must explain this share of held-out error
-  double identifiability_tol = 0.25;  // relative spread of the effect's change across tests
   std::vector<EffectCandidate> candidates;  // empty: default_candidates()
+  // The joint fits (workflows/loop/joint_fit.hpp): design points per model (0: the terms of a
+  // quadratic in the base's free parameters and the effect's, plus 2), the base box's
+  // half-width around the calibrated estimate (unit coordinates), the cloud seeds of the
+  // held-out runs (the loop's own and R - 1 more), and the held-out gain over base_refit an
+  // effect needs, in standard errors.
+  std::size_t joint_points = 0;
+  double joint_half_width = 0.25;
+  std::size_t noise_replicates = 3;
+  double confirm_min_se = 2.0;
 };
 
 // The calibrate config the loop uses when none is given (sizes for this machine).

@@ -1,11 +1,14 @@
 // `demcal loop` on "measured" data made by the DEM with one effect switched on (and noise), that
-// the loop is not told about: it must rank that effect first and at least halve the mean
-// prediction error; on data of the base model itself it must choose none.
+// the loop is not told about: it must choose that effect, with a predict error at most 0.7 of the
+// base model refitted on the same tests (LoopTwins, `make loop-twins`: hours); on data of the base
+// model itself it must choose none (here, in CI).
 //
-// Sizes for CI: 150 spheres to 5 % axial strain, K^n and mu calibrated (the rest at Table B),
-// confinements 50 (diagnose), 100 (calibrate), 200 (predict) and 400 kPa (diagnose). The hidden
-// parameters differ from the centre of the calibration box; the noise is 1 % of q_peak on q and
-// 2 % of the range on eps_v, deterministic.
+// Sizes for CI: the loop at 150 spheres (seed 3) to 5 % axial strain, K^n and mu calibrated (the
+// rest at Table B), confinements 50 (diagnose), 100 (calibrate), 200 (predict) and 400 kPa
+// (diagnose). The twins' data come from another cloud (300 spheres, seed 11) at the default
+// loading, so the loop cannot rebuild their sample; the bookkeeping tests use the loop's own
+// cloud. The hidden parameters differ from the centre of the calibration box; the noise is 1 %
+// of q_peak on q and 2 % of the range on eps_v, deterministic.
 #include <gtest/gtest.h>
 #include <unistd.h>
 
@@ -57,6 +60,15 @@ refine_points = 4
 shrink = 0.2
 )";
 
+// The twins' loop config: kLoopConfig at the default start of loading.
+const std::string kTwinConfigText = [] {
+  std::string text = kLoopConfig;
+  const std::string sudden = ", \"triaxial.loading_ramp_strain=0\"";
+  text.erase(text.find(sudden), sudden.size());
+  return text;
+}();
+const char* const kTwinConfig = kTwinConfigText.c_str();
+
 fs::path fresh_dir(const std::string& name) {
   const fs::path dir =
       fs::temp_directory_path() / ("demcal_test_loop_" + std::to_string(::getpid())) / name;
@@ -106,11 +118,18 @@ RunConfig hidden_model(const CalibrationConfig& c, const std::vector<std::string
 using TestPlan = std::vector<std::pair<double, const char*>>;  // confinement [kPa], role
 const TestPlan kTwinTests = {{100, "calibrate"}, {50, "diagnose"}, {400, "diagnose"}, {200, "predict"}};
 
+// The cloud the "measured" data come from: empty, the loop's own (its seed, size and sample
+// file: the loop's bookkeeping tests); else overrides of the loop's config, e.g. another seed
+// and size, so the loop cannot reproduce the data by rebuilding their sample.
+using TwinCloud = std::vector<std::string>;
+
 // Writes the "measured" tests of the hidden model (with `effect` overrides) and their manifest;
 // the samples are compacted at the calibrate test's confinement, as the loop's are.
 fs::path make_measured_set(const fs::path& dir, const std::vector<std::string>& effect,
-                           const TestPlan& tests = kTwinTests) {
-  CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+                           const TestPlan& tests = kTwinTests, const char* config = kLoopConfig,
+                           const TwinCloud& cloud = {}) {
+  CalibrationConfig c = parse_calibration_config(config, "loop.toml", "");
+  c.run = with_overrides(c.run, cloud);
   c.run.triaxial.confinement_kPa = tests.front().first;
   const RunConfig run = hidden_model(c, effect);
   const std::string sample = (dir / "sample.h5").string();
@@ -156,33 +175,54 @@ LoopHooks quiet_hooks() {
   return hooks;
 }
 
-// Platen friction at two values: the fewest diagnosis runs, for tests of the loop's bookkeeping.
-LoopSettings one_cheap_candidate() {
+// CI's joint fits: 8 design points per model, so linear surfaces (4 terms in K^n, mu and the
+// effect's parameter; a quadratic would need 12), said in loop.json.
+LoopSettings ci_settings() {
   LoopSettings settings;
+  settings.joint_points = 8;
+  return settings;
+}
+
+// Platen friction alone: the fewest joint fits, for tests of the loop's bookkeeping.
+LoopSettings one_cheap_candidate() {
+  LoopSettings settings = ci_settings();
   settings.candidates = {{"platen_friction", "mu_deg", {10.0, 30.0}, {}, {}}};
   return settings;
 }
 
-nlohmann::json loop_on(const std::string& name, const std::vector<std::string>& effect) {
+// The loop on a twin: data of the hidden model with `effect`, made on another cloud (seed 11,
+// twice the loop's size) than the loop's (seed 3), both at the default loading. `spheres`: the
+// loop's size (CI: 150).
+nlohmann::json loop_on(const std::string& name, const std::vector<std::string>& effect,
+                       std::size_t spheres = 150, const LoopSettings& settings = ci_settings()) {
   const fs::path dir = fresh_dir(name);
   fs::create_directories(dir / "measured");
-  const fs::path manifest = make_measured_set(dir / "measured", effect);
-  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  std::string config = kTwinConfigText;
+  const std::string ci_size = "sample.particles=150";
+  config.replace(config.find(ci_size), ci_size.size(), "sample.particles=" + std::to_string(spheres));
+  const TwinCloud cloud = {"sample.particles=" + std::to_string(2 * spheres), "sample.seed=11"};
+  const fs::path manifest = make_measured_set(dir / "measured", effect, kTwinTests, config.c_str(), cloud);
+  const CalibrationConfig c = parse_calibration_config(config, "loop.toml", "");
   const LoopHooks hooks = quiet_hooks();
-  return run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), hooks);
+  return run_loop(manifest.string(), c, settings, (dir / "loop").string(), hooks);
 }
 
 std::string describe(const nlohmann::json& doc) {
-  return doc["diagnosis"].dump(1) + "\npredict error before " +
-         doc["predict_error_before"].dump() + ", after " + doc["predict_error_after"].dump();
+  nlohmann::json confirmation = doc.value("confirmation", nlohmann::json::object());
+  for (auto* f : {&confirmation["base_refit"]})
+    if (f->is_object()) f->erase("held_out_residual_sd_units");
+  return doc["diagnosis"].dump(1) + "\nconfirmation " + confirmation.dump(1) +
+         "\npredict error before " + doc["predict_error_before"].dump() + ", base_refit " +
+         doc.value("predict_error_base_refit", nlohmann::json()).dump() + ", after " +
+         doc["predict_error_after"].dump();
 }
 
+// The planted effect chosen, and the predict error with it at most 0.7 of the base model's
+// refitted on the same tests.
 void expect_found(const nlohmann::json& doc, const std::string& effect) {
-  ASSERT_FALSE(doc["diagnosis"]["ranking"].empty()) << describe(doc);
-  EXPECT_EQ(doc["diagnosis"]["ranking"][0]["effect"], effect) << describe(doc);
   EXPECT_EQ(doc["diagnosis"]["chosen"], effect) << describe(doc);
-  const double before = doc["predict_error_before"], after = doc["predict_error_after"];
-  EXPECT_LE(after, 0.5 * before) << describe(doc);
+  const double base_refit = doc["predict_error_base_refit"], after = doc["predict_error_after"];
+  EXPECT_LE(after, 0.7 * base_refit) << describe(doc);
 }
 
 MeasuredSet set_of_void_ratios(const std::vector<double>& e0) {
@@ -233,25 +273,6 @@ TEST(LoopDensity, WithoutLimitingVoidRatiosOrAVoidRatioTheMapIsNotUsedAndSaysWhy
   EXPECT_NE(why_not.find("not looser"), std::string::npos) << why_not;
 }
 
-TEST(Loop, FindsUndeclaredPressureDependentStiffness) {
-  expect_found(loop_on("hertz", {"pressure_dependent_stiffness.enabled=true",
-                                 "pressure_dependent_stiffness.exponent=1.0",
-                                 "pressure_dependent_stiffness.reference_overlap_ratio=5e-4"}),
-               "pressure_dependent_stiffness");
-}
-
-// A cemented sand: bonds of 6e5 Pa r^2 (0.6 N at r = 1 mm, about 1.5 times the mean contact force
-// at 100 kPa) hold in tension and shear until they break. Weaker bonds (2e5 Pa r^2) the base
-// calibration at 100 kPa absorbs into K^n and mu: they explained 7 % of the held-out error, below
-// the 20 % needed to choose an effect. Measured here: cohesion ranked first (53 %, value 8e5),
-// twisting second (30 %); predict error 0.138 -> 0.064.
-TEST(Loop, FindsUndeclaredContactCohesion) {
-  expect_found(loop_on("cohesion", {"contact_cohesion.enabled=true",
-                                    "contact_cohesion.normal_strength_Pa=6e5",
-                                    "contact_cohesion.shear_strength_Pa=6e5"}),
-               "contact_cohesion");
-}
-
 // Data of the base model on samples of four densities (void ratios 0.70, 0.72, 0.68 and 0.62
 // between e_min = 0.6 and e_max = 1.0, placed on the cloud as the loop places them): the loop
 // must give each test its density, and the denser predict test is then predicted as well as
@@ -290,7 +311,7 @@ TEST(Loop, GivesEachTestItsMeasuredDensity) {
   }
   manifest.close();
   const LoopHooks hooks = quiet_hooks();
-  const nlohmann::json doc = run_loop((measured / "manifest.toml").string(), c, LoopSettings{},
+  const nlohmann::json doc = run_loop((measured / "manifest.toml").string(), c, one_cheap_candidate(),
                                       (dir / "loop").string(), hooks);
   const auto& density = doc["initial_density"];
   ASSERT_TRUE(density["used"].get<bool>()) << density.dump(1);
@@ -319,8 +340,8 @@ TEST(Loop, GivesEachTestItsMeasuredDensity) {
 TEST(Loop, ChoosesNoneOnDataOfTheBaseModel) {
   const nlohmann::json doc = loop_on("null", {});
   EXPECT_EQ(doc["diagnosis"]["chosen"], "none") << describe(doc);
-  // Not overfitted: nothing was added, so the prediction stays what the base model gives.
-  EXPECT_EQ(doc["predict_error_after"], doc["predict_error_before"]) << describe(doc);
+  // Nothing was added: "after" is the base model refitted on the same tests.
+  EXPECT_EQ(doc["predict_error_after"], doc["predict_error_base_refit"]) << describe(doc);
   EXPECT_LT(doc["predict_error_before"].get<double>(), 0.1) << describe(doc);
 }
 
@@ -357,7 +378,7 @@ TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
   EXPECT_TRUE(std::isfinite(doc["predict_error_before"].get<double>())) << describe(doc);
   const std::string said = doc["not_judged"].dump();
   for (const char* words : {"test_400.csv (400 kPa, diagnose): the base model's run failed",
-                            "one diagnose test", "the tests' own densities"})
+                            "rests on one diagnose test", "the tests' own densities"})
     EXPECT_NE(said.find(words), std::string::npos) << words << " not in " << said;
   std::ifstream on_disk(dir / "loop" / "loop.json");
   EXPECT_EQ(nlohmann::json::parse(on_disk)["not_judged"], doc["not_judged"]);
@@ -390,7 +411,7 @@ TEST(Loop, ASetWithoutDiagnoseTestsChoosesNoneAndSaysWhy) {
   const fs::path manifest = make_measured_set(dir / "measured", {}, {{100, "calibrate"}, {200, "predict"}});
   const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
   const LoopHooks hooks = quiet_hooks();
-  const nlohmann::json doc = run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), hooks);
+  const nlohmann::json doc = run_loop(manifest.string(), c, one_cheap_candidate(), (dir / "loop").string(), hooks);
   EXPECT_EQ(doc["diagnosis"]["chosen"], "none");
   EXPECT_TRUE(doc["diagnosis"]["ranking"].empty()) << describe(doc);
   EXPECT_NE(doc["not_judged"].dump().find("the set has no diagnose test"), std::string::npos)
@@ -406,7 +427,7 @@ TEST(Loop, AnUnresolvedE50IsLeftOutAndSaid) {
   const fs::path manifest = make_measured_set(dir / "measured", {}, {{100, "calibrate"}, {200, "predict"}});
   coarsen_measured_curves(dir / "measured", 10, /*even_in_strain=*/true);
   const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
-  const nlohmann::json doc = run_loop(manifest.string(), c, LoopSettings{}, (dir / "loop").string(), quiet_hooks());
+  const nlohmann::json doc = run_loop(manifest.string(), c, one_cheap_candidate(), (dir / "loop").string(), quiet_hooks());
   EXPECT_EQ(doc["status"], "ok");
   ASSERT_EQ(doc["targets"].size(), 1u) << doc["targets"].dump();
   EXPECT_EQ(doc["targets"][0]["property"], "phi_peak_deg");
@@ -442,6 +463,51 @@ TEST(Loop, ALoopThatCannotCalibrateLeavesLoopJsonSayingWhy) {
   const nlohmann::json doc = nlohmann::json::parse(on_disk);
   EXPECT_EQ(doc["status"], "failed");
   EXPECT_NE(doc["reason"].get<std::string>().find("overlap"), std::string::npos) << doc.dump(1);
+}
+
+// ---- The twins at a size of the user's choice: a workflow, not a CI test (`make loop-twins`,
+// DEMCAL_TWIN_SPHERES, default 1000); DISABLED_ keeps them out of ctest. Each planted effect must
+// be chosen with an after/base_refit predict error of at most 0.7; the base law must give none.
+
+std::size_t twin_spheres() {
+  const char* text = std::getenv("DEMCAL_TWIN_SPHERES");
+  return text ? std::stoul(text) : 1000;
+}
+
+TEST(LoopTwins, DISABLED_PressureDependentStiffness) {
+  expect_found(loop_on("twin_hertz", {"pressure_dependent_stiffness.enabled=true",
+                                      "pressure_dependent_stiffness.exponent=1.0",
+                                      "pressure_dependent_stiffness.reference_overlap_ratio=5e-4"},
+                       twin_spheres(), LoopSettings{}),
+               "pressure_dependent_stiffness");
+}
+
+// A cemented sand: bonds of 6e5 Pa r^2 (0.6 N at r = 1 mm, about 1.5 times the mean contact force
+// at 100 kPa) hold in tension and shear until they break.
+TEST(LoopTwins, DISABLED_ContactCohesion) {
+  expect_found(loop_on("twin_cohesion", {"contact_cohesion.enabled=true",
+                                         "contact_cohesion.normal_strength_Pa=6e5",
+                                         "contact_cohesion.shear_strength_Pa=6e5"},
+                       twin_spheres(), LoopSettings{}),
+               "contact_cohesion");
+}
+
+TEST(LoopTwins, DISABLED_PlatenFriction) {
+  expect_found(loop_on("twin_platen", {"platen_friction.enabled=true", "platen_friction.mu_deg=20"},
+                       twin_spheres(), LoopSettings{}),
+               "platen_friction");
+}
+
+TEST(LoopTwins, DISABLED_TwistingResistance) {
+  expect_found(loop_on("twin_twisting", {"twisting_resistance.enabled=true", "twisting_resistance.beta_t=1",
+                                         "twisting_resistance.eta_t=1"},
+                       twin_spheres(), LoopSettings{}),
+               "twisting_resistance");
+}
+
+TEST(LoopTwins, DISABLED_BaseModel) {
+  const nlohmann::json doc = loop_on("twin_null", {}, twin_spheres(), LoopSettings{});
+  EXPECT_EQ(doc["diagnosis"]["chosen"], "none") << describe(doc);
 }
 
 }  // namespace

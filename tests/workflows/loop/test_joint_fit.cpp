@@ -1,0 +1,119 @@
+// The joint fit's pieces on closed-form responses (no DEM): the base box, the effect's range,
+// the cost in sd units, the noise between seeds, and a joint fit that must recover a planted
+// stiffness exponent and the base parameters, where the base model alone cannot.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "workflows/loop/joint_fit.hpp"
+
+namespace {
+
+using namespace workflows;
+
+surrogate::ParameterSpace base_space() {
+  surrogate::ParameterSpace s;
+  s.dimensions = {{"kn_Pa", 4e8, 4e9, surrogate::Scale::kLog, std::nullopt},
+                  {"mu_deg", 15, 40, surrogate::Scale::kLinear, std::nullopt},
+                  {"alpha", 0.02, 0.08, surrogate::Scale::kLinear, 0.04}};
+  return s;
+}
+
+TEST(JointFit, TheBaseBoxIsAWindowAroundTheEstimateInsideTheSpace) {
+  const auto box = box_around(base_space(), {{"kn_Pa", 1.2649e9}, {"mu_deg", 40.0}}, 0.25);
+  // kn at u = 0.5 (the geometric mean of 4e8 and 4e9): u in [0.25, 0.75].
+  EXPECT_NEAR(base_space()[0].to_unit(box[0].low), 0.25, 1e-3);
+  EXPECT_NEAR(base_space()[0].to_unit(box[0].high), 0.75, 1e-3);
+  EXPECT_EQ(box[0].scale, surrogate::Scale::kLog);
+  // mu on its upper bound: the window moves inside, [0.5, 1] -> [27.5, 40].
+  EXPECT_NEAR(box[1].low, 27.5, 1e-9);
+  EXPECT_NEAR(box[1].high, 40.0, 1e-9);
+  ASSERT_TRUE(box[2].is_fixed());
+  EXPECT_EQ(*box[2].fixed_value, 0.04);
+  EXPECT_THROW(box_around(base_space(), {}, 0.6), std::invalid_argument);
+  EXPECT_THROW(box_around(base_space(), {}, 0), std::invalid_argument);
+}
+
+TEST(JointFit, AnEffectSearchesItsGridsRangeOnALogScaleWhenItSpansAFactorFour) {
+  const auto hertz = joint_effect({"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {}});
+  EXPECT_EQ(hertz.dimension.name, "pressure_dependent_stiffness.exponent");
+  EXPECT_EQ(hertz.dimension.low, 0.25);
+  EXPECT_EQ(hertz.dimension.high, 1.0);
+  EXPECT_EQ(hertz.dimension.scale, surrogate::Scale::kLog);
+  const auto platen = joint_effect({"platen_friction", "mu_deg", {10.0, 20.0, 30.0}, {}, {}});
+  EXPECT_EQ(platen.dimension.scale, surrogate::Scale::kLinear);
+  EXPECT_THROW(joint_effect({"x", "y", {}, {}, {}}), std::invalid_argument);
+}
+
+TEST(JointFit, TheCostIsTheSquaredResidualsInSdUnitsAndNanWhenAnOutputIsMissing) {
+  MeasuredTest t;
+  const FittingTest f{&t, {{"E_MPa", 40, 2}, {"phi_peak_deg", 35, 0.75}}};
+  EXPECT_NEAR(target_cost(f, {{"E_MPa", 44}, {"phi_peak_deg", 35.75}}), 4 + 1, 1e-12);
+  EXPECT_TRUE(std::isnan(target_cost(f, {{"E_MPa", 44}})));
+  EXPECT_TRUE(std::isnan(target_cost(f, {{"E_MPa", 44}, {"phi_peak_deg", NAN}})));
+}
+
+TEST(JointFit, TheNoiseBetweenSeedsIsPooledOverSetsInSdUnits) {
+  MeasuredTest t;
+  const FittingTest f{&t, {{"E_MPa", 40, 2}}};
+  // Set 1: 38, 40, 42 (s^2 = 4, 2 dof); set 2: 41, 43 (s^2 = 2, 1 dof): pooled (8 + 2) / 3.
+  const NoiseInSdUnits n = noise_in_sd_units({{&f, {{{"E_MPa", 38}}, {{"E_MPa", 40}}, {{"E_MPa", 42}}}},
+                                              {&f, {{{"E_MPa", 41}}, {{"E_MPa", 43}}}}});
+  EXPECT_EQ(n.dof, 3u);
+  EXPECT_NEAR(n.sd_units.at("E_MPa"), std::sqrt(10.0 / 3) / 2, 1e-12);
+}
+
+// E = 30 MPa (K^n / 1e9 Pa) (p / 100 kPa)^b with b the effect's exponent (0 without it), and
+// phi = mu / 2 + 20: the data have K^n 1.5e9, mu 26, b 0.5.
+SimulatedTest closed_form(const std::map<std::string, double>& p, const MeasuredTest& t,
+                          const std::vector<std::string>& overrides) {
+  double b = 0;
+  for (const auto& o : overrides)
+    if (o.rfind("pressure_dependent_stiffness.exponent=", 0) == 0) b = std::stod(o.substr(o.find('=') + 1));
+  SimulatedTest s;
+  s.macro["E_MPa"] = 30 * p.at("kn_Pa") / 1e9 * std::pow(t.confinement_kPa / 100, b);
+  s.macro["phi_peak_deg"] = p.at("mu_deg") / 2 + 20;
+  return s;
+}
+
+TEST(JointFit, AJointFitRecoversAPlantedExponentWhereTheBaseModelCannot) {
+  std::vector<MeasuredTest> tests(3);
+  std::vector<FittingTest> fit;
+  const double conf[] = {100, 50, 400};
+  for (std::size_t k = 0; k < 3; ++k) {
+    tests[k].confinement_kPa = conf[k];
+    tests[k].file = "test_" + std::to_string(int(conf[k])) + ".csv";
+    const double e = 45 * std::sqrt(conf[k] / 100);
+    fit.push_back({&tests[k], {{"E_MPa", e, 0.05 * e}, {"phi_peak_deg", 33, 0.75}}});
+  }
+  const auto box = box_around(base_space(), {{"kn_Pa", 1.2e9}, {"mu_deg", 25.0}}, 0.25);
+  JointFitSettings settings;
+  settings.points = 20;
+  settings.properties = {"E_MPa", "phi_peak_deg"};
+  int runs = 0;
+  const auto quiet = [](const std::string&) {};
+  const JointFit base = joint_fit("base_refit", box, std::nullopt, fit, settings, closed_form, quiet, runs);
+  const JointFit hertz =
+      joint_fit("pressure_dependent_stiffness", box,
+                joint_effect({"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {}}), fit,
+                settings, closed_form, quiet, runs);
+  EXPECT_EQ(runs, 2 * 20 * 3);
+  EXPECT_EQ(hertz.degree, 2);
+  ASSERT_TRUE(hertz.effect_value.has_value());
+  EXPECT_NEAR(*hertz.effect_value, 0.5, 0.03);
+  EXPECT_NEAR(hertz.parameters.at("kn_Pa"), 1.5e9, 0.03 * 1.5e9);
+  EXPECT_NEAR(hertz.parameters.at("mu_deg"), 26, 0.1);
+  EXPECT_EQ(hertz.parameters.at("alpha"), 0.04);
+  EXPECT_LT(hertz.cost, 0.1);
+  // Without the exponent E cannot follow 0.71-2x across the tests: sd units in the tens.
+  EXPECT_GT(base.cost, 30);
+  ASSERT_EQ(hertz.held_out_parameters.size(), 3u);
+  ASSERT_EQ(hertz.held_out_overrides.size(), 3u);
+  // Left out, the 400 kPa test is predicted from 50 and 100 kPa: the exponent carries it.
+  EXPECT_LT(std::abs(hertz.held_out_residual_surrogate[2].at("E_MPa")), 1.0);
+  EXPECT_GT(std::abs(base.held_out_residual_surrogate[2].at("E_MPa")), 5.0);
+}
+
+}  // namespace

@@ -1,0 +1,271 @@
+#include "workflows/loop/joint_fit.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <stdexcept>
+
+#include "surrogate/design.hpp"
+#include "workflows/calibration/calibration.hpp"
+#include "workflows/calibration/side_by_side.hpp"
+#include "workflows/io/format.hpp"
+
+namespace workflows {
+namespace {
+
+using nlohmann::json;
+
+std::string surface_name(const std::string& property, std::size_t test) {
+  return property + "@" + std::to_string(test);
+}
+
+std::string file_name(const MeasuredTest& t) {
+  return std::filesystem::path(t.file).filename().string();
+}
+
+// The base parameters and the effect's overrides of one full-length physical point.
+struct PointInputs {
+  std::map<std::string, double> parameters;
+  std::vector<std::string> overrides;
+};
+PointInputs inputs_of(const surrogate::ParameterSpace& space, const std::vector<double>& physical,
+                      const std::optional<JointEffect>& effect,
+                      const std::map<std::string, double>& base) {
+  PointInputs in{base, {}};
+  for (std::size_t d = 0; d < space.size(); ++d) {
+    if (effect && space[d].name == effect->dimension.name)
+      in.overrides = effect->candidate.overrides(physical[d]);
+    else
+      in.parameters[space[d].name] = physical[d];
+  }
+  return in;
+}
+
+// Every (point, test) run side by side: per test, the points as a sweep stores them.
+std::vector<std::vector<StoredPoint>> run_design(
+    const surrogate::ParameterSpace& space, const std::vector<std::vector<double>>& physical,
+    const std::optional<JointEffect>& effect, const std::vector<FittingTest>& tests,
+    const JointFitSettings& settings, const TestSimulator& simulate,
+    const std::map<std::string, double>& base, const std::string& model,
+    const std::function<void(const std::string&)>& say) {
+  const std::size_t n_points = physical.size(), n_tests = tests.size();
+  std::atomic<std::size_t> finished{0};
+  const std::vector<StoredPoint> runs = map_side_by_side<StoredPoint>(
+      n_points * n_tests, settings.at_once, settings.omp_threads, [&](std::size_t job) {
+        const std::size_t i = job / n_tests, k = job % n_tests;
+        StoredPoint p;
+        p.index = i;
+        p.physical = physical[i];
+        p.unit = space.to_unit(physical[i]);
+        p.confinement_kPa = tests[k].test->confinement_kPa;
+        const auto t0 = std::chrono::steady_clock::now();
+        try {
+          const PointInputs in = inputs_of(space, physical[i], effect, base);
+          p.outputs = simulate(in.parameters, *tests[k].test, in.overrides).macro;
+          p.status = PointStatus::kOk;
+        } catch (const std::exception& e) {
+          p.status = PointStatus::kFailed;
+          p.reason = e.what();
+        }
+        p.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+        say("[" + std::to_string(++finished) + "/" + std::to_string(n_points * n_tests) + "] " +
+            model + " point " + std::to_string(i) + " on " + file_name(*tests[k].test) + ": " +
+            (p.status == PointStatus::kOk ? "ok" : "failed: " + p.reason) + " (" +
+            formatted(p.wall_s, "%.0f") + " s)");
+        return p;
+      });
+  std::vector<std::vector<StoredPoint>> by_test(n_tests);
+  for (std::size_t job = 0; job < runs.size(); ++job) by_test[job % n_tests].push_back(runs[job]);
+  return by_test;
+}
+
+// The surfaces of every test, named "<property>@<k>", in one set.
+SurrogateSet fit_every_test(const surrogate::ParameterSpace& space,
+                            const std::vector<std::vector<StoredPoint>>& by_test,
+                            const JointFitSettings& settings, JointFit& out,
+                            const std::vector<FittingTest>& tests) {
+  SurrogateSet all;
+  all.space = space;
+  FitSettings fs;
+  fs.properties = settings.properties;
+  fs.degree = settings.degree;
+  out.degree = settings.degree;
+  for (std::size_t k = 0; k < by_test.size(); ++k) {
+    SurrogateSet one = fit_surrogates(space, by_test[k], fs);
+    for (const auto& w : one.warnings) out.warnings.push_back(file_name(*tests[k].test) + ": " + w);
+    for (auto& s : one.surfaces) {
+      out.degree = std::min(out.degree, s.basis.degree);
+      out.q2[s.property.name + "@" + file_name(*tests[k].test)] = s.fit.q2_loo;
+      s.property.name = surface_name(s.property.name, k);
+      all.surfaces.push_back(std::move(s));
+    }
+  }
+  return all;
+}
+
+std::vector<surrogate::Target> targets_of(const std::vector<FittingTest>& tests,
+                                          std::optional<std::size_t> left_out) {
+  std::vector<surrogate::Target> out;
+  for (std::size_t k = 0; k < tests.size(); ++k)
+    if (k != left_out)
+      for (surrogate::Target t : tests[k].targets) {
+        t.property = surface_name(t.property, k);
+        out.push_back(t);
+      }
+  return out;
+}
+
+const surrogate::ResponseSurface& surface_of(const SurrogateSet& set, const std::string& name) {
+  for (const auto& s : set.surfaces)
+    if (s.property.name == name) return s;
+  throw std::invalid_argument("no surface '" + name + "'");
+}
+
+// Held out: the inversion on every test but k, where test k's surfaces predict it.
+void held_out_estimates(const SurrogateSet& surfaces, const std::vector<FittingTest>& tests,
+                        const JointFitSettings& settings, const std::optional<JointEffect>& effect,
+                        const std::map<std::string, double>& base, JointFit& out) {
+  if (tests.size() < 2) return;
+  for (std::size_t k = 0; k < tests.size(); ++k) {
+    const InversionReport inv = invert_targets(surfaces, targets_of(tests, k),
+                                               settings.inversion_starts, &surfaces.space);
+    const auto& x = inv.result.parameters_physical;
+    const PointInputs in = inputs_of(surfaces.space, x, effect, base);
+    std::map<std::string, double> r;
+    for (const auto& t : tests[k].targets)
+      r[t.property] = (surface_of(surfaces, surface_name(t.property, k)).predict(x) - t.value) / t.standard_deviation;
+    out.held_out_parameters.push_back(in.parameters);
+    out.held_out_overrides.push_back(in.overrides);
+    out.held_out_residual_surrogate.push_back(r);
+  }
+}
+
+}  // namespace
+
+JointEffect joint_effect(const EffectCandidate& candidate) {
+  if (candidate.values.empty())
+    throw std::invalid_argument("effect '" + candidate.name + "' has no values to search");
+  const auto [lo, hi] = std::minmax_element(candidate.values.begin(), candidate.values.end());
+  JointEffect e{candidate, {}};
+  e.dimension.name = candidate.name + "." + candidate.parameter;
+  e.dimension.low = *lo;
+  e.dimension.high = *hi > *lo ? *hi : *lo * 2 + 1;
+  e.dimension.scale = *lo > 0 && *hi >= 4 * *lo ? surrogate::Scale::kLog : surrogate::Scale::kLinear;
+  return e;
+}
+
+surrogate::ParameterSpace box_around(const surrogate::ParameterSpace& space,
+                                     const std::map<std::string, double>& estimate,
+                                     double half_width) {
+  if (!(half_width > 0 && half_width <= 0.5))
+    throw std::invalid_argument("the joint fits' box half-width must be in (0, 0.5] (unit coordinates), not " +
+                                formatted(half_width, "%g"));
+  surrogate::ParameterSpace box = space;
+  for (auto& d : box.dimensions) {
+    if (d.is_fixed()) continue;
+    const auto it = estimate.find(d.name);
+    const double centre = it == estimate.end() ? 0.5 : std::clamp(d.to_unit(it->second), 0.0, 1.0);
+    const double lo = std::clamp(centre - half_width, 0.0, 1.0 - 2 * half_width);
+    const double low = d.to_physical(lo), high = d.to_physical(lo + 2 * half_width);
+    d.low = low, d.high = high;
+  }
+  return box;
+}
+
+double target_cost(const FittingTest& test, const std::map<std::string, double>& outputs) {
+  double cost = 0;
+  for (const auto& t : test.targets) {
+    const auto it = outputs.find(t.property);
+    if (it == outputs.end() || !std::isfinite(it->second)) return std::nan("");
+    const double r = (it->second - t.value) / t.standard_deviation;
+    cost += r * r;
+  }
+  return cost;
+}
+
+JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& base_box,
+                   const std::optional<JointEffect>& effect, const std::vector<FittingTest>& tests,
+                   const JointFitSettings& settings, const TestSimulator& simulate,
+                   const std::function<void(const std::string&)>& say, int& dem_runs) {
+  if (tests.empty()) throw std::invalid_argument("a joint fit needs at least one fitting test");
+  JointFit out;
+  out.model = model;
+  out.space = base_box;
+  if (effect) out.space.dimensions.push_back(effect->dimension);
+  out.points = settings.points;
+  std::map<std::string, double> base;  // fixed dimensions at their values
+  for (const auto& d : out.space.dimensions)
+    if (d.is_fixed()) base[d.name] = *d.fixed_value;
+  surrogate::LatinHypercubeOptions lhs;
+  lhs.n_points = settings.points;
+  lhs.seed = settings.seed;
+  const auto physical = surrogate::to_physical(out.space, surrogate::latin_hypercube(out.space, lhs));
+  const auto by_test = run_design(out.space, physical, effect, tests, settings, simulate, base, model, say);
+  dem_runs += int(physical.size() * tests.size());
+  for (const auto& runs : by_test)
+    for (const auto& p : runs) out.failed_runs += p.status != PointStatus::kOk;
+  const SurrogateSet surfaces = fit_every_test(out.space, by_test, settings, out, tests);
+  const InversionReport inv =
+      invert_targets(surfaces, targets_of(tests, std::nullopt), settings.inversion_starts, &out.space);
+  out.cost = 2 * inv.result.cost;
+  const PointInputs estimate = inputs_of(out.space, inv.result.parameters_physical, effect, base);
+  out.parameters = estimate.parameters;
+  if (effect) {
+    out.effect_value = inv.result.parameters_physical.back();
+    out.effect_overrides = estimate.overrides;
+  }
+  for (const auto& w : inv.result.warnings) out.warnings.push_back("inversion: " + w);
+  held_out_estimates(surfaces, tests, settings, effect, base, out);
+  return out;
+}
+
+NoiseInSdUnits noise_in_sd_units(const std::vector<ReplicatesOfTest>& sets) {
+  NoiseInSdUnits out;
+  std::map<std::string, std::pair<double, std::size_t>> sum;  // sum (n-1) s^2 and sum (n-1)
+  for (const auto& set : sets) {
+    if (set.runs.size() >= 2) out.dof += set.runs.size() - 1;
+    for (const auto& t : set.test->targets) {
+      std::vector<double> v;
+      for (const auto& r : set.runs)
+        if (r.count(t.property) && std::isfinite(r.at(t.property))) v.push_back(r.at(t.property) / t.standard_deviation);
+      if (v.size() < 2) continue;
+      double mean = 0, ss = 0;
+      for (double x : v) mean += x / double(v.size());
+      for (double x : v) ss += (x - mean) * (x - mean);
+      sum[t.property].first += ss;
+      sum[t.property].second += v.size() - 1;
+    }
+  }
+  for (const auto& [property, s] : sum) out.sd_units[property] = std::sqrt(s.first / double(s.second));
+  return out;
+}
+
+json to_json(const JointFit& fit) {
+  json space = json::array();
+  for (const auto& d : fit.space.dimensions)
+    space.push_back(d.is_fixed() ? json{{"name", d.name}, {"fixed", *d.fixed_value}}
+                                 : json{{"name", d.name},
+                                        {"low", d.low},
+                                        {"high", d.high},
+                                        {"scale", std::string(surrogate::to_string(d.scale))}});
+  json q2 = json::object();
+  for (const auto& [k, v] : fit.q2) q2[k] = std::isfinite(v) ? json(v) : json(nullptr);
+  return {{"model", fit.model},
+          {"parameters", fit.parameters},
+          {"effect_value", fit.effect_value ? json(*fit.effect_value) : json(nullptr)},
+          {"effect_overrides", fit.effect_overrides},
+          {"design_space", space},
+          {"points", fit.points},
+          {"failed_runs", fit.failed_runs},
+          {"surrogate_degree", fit.degree},
+          {"q2_loo", q2},
+          {"cost_in_sample", fit.cost},
+          {"held_out_parameters", fit.held_out_parameters},
+          {"held_out_overrides", fit.held_out_overrides},
+          {"held_out_residual_sd_units_surrogate", fit.held_out_residual_surrogate},
+          {"warnings", fit.warnings}};
+}
+
+}  // namespace workflows

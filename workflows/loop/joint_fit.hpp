@@ -1,0 +1,100 @@
+#pragma once
+// A model calibrated on several tests at once (the loop's `base_refit` and each confirmed
+// effect): one design over the base parameters, in a box around an estimate, and optionally one
+// effect parameter; every design point run by DEM on every fitting test; a response surface per
+// (property, test); one inversion on all the fitting tests' targets; and, for each fitting test,
+// the estimate of the inversion without that test's targets (leave one test out), where the
+// loop runs that test by DEM on clouds of several seeds. Two models given the same tests, the
+// same number of points and the same design seed have had the same data and the same effort,
+// so their held-out costs compare fairly.
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "surrogate/inversion.hpp"
+#include "surrogate/parameter_space.hpp"
+#include "workflows/loop/loop.hpp"
+
+namespace workflows {
+
+// A test the model is fitted to: its measured macro properties with their sds (property units).
+struct FittingTest {
+  const MeasuredTest* test = nullptr;
+  std::vector<surrogate::Target> targets;
+};
+
+// The effect a model adds: its candidate and the parameter's search range (from the grid).
+struct JointEffect {
+  EffectCandidate candidate;
+  surrogate::Dimension dimension;  // name "<section>.<parameter>"
+};
+// The range of the candidate's grid: log scale when it spans a factor of 4 or more.
+JointEffect joint_effect(const EffectCandidate& candidate);
+
+// The base box: each free dimension of `space` cut to a window of half-width `half_width`
+// (unit coordinates) around `estimate`, moved inside [0, 1] at the bounds; fixed ones kept.
+// Throws std::invalid_argument unless 0 < half_width <= 0.5.
+surrogate::ParameterSpace box_around(const surrogate::ParameterSpace& space,
+                                     const std::map<std::string, double>& estimate,
+                                     double half_width);
+
+struct JointFitSettings {
+  std::size_t points = 0;  // design points (LHS); every model of one loop gets the same number
+  std::uint64_t seed = 1;  // LHS seed, shared by the models
+  int degree = 2;          // lowered to 1 (said in `warnings`) when the points cannot carry it
+  std::vector<std::string> properties;  // fitted and inverted, e.g. E_MPa, phi_peak_deg
+  std::size_t inversion_starts = 16;
+  std::size_t at_once = 1;  // DEM runs side by side, one OpenMP thread count each
+  int omp_threads = 1;
+};
+
+struct JointFit {
+  std::string model;  // "base_refit" or the effect's name
+  surrogate::ParameterSpace space;
+  std::map<std::string, double> parameters;  // the estimate of the base parameters
+  std::optional<double> effect_value;         // the estimate of the effect's parameter
+  std::vector<std::string> effect_overrides;  // empty for the base model
+  int degree = 0;                             // the lowest degree among the surfaces
+  std::map<std::string, double> q2;           // "<property>@<test file>" -> leave-one-out Q2
+  std::size_t points = 0, failed_runs = 0;
+  double cost = 0;  // in sample: sum of squared residuals in sd units, every fitting test
+  // Per fitting test (order of the tests given), left out of the inversion: the estimate
+  // (base parameters, effect overrides) and the surfaces' residuals there in sd units. Empty
+  // with fewer than 2 tests.
+  std::vector<std::map<std::string, double>> held_out_parameters;
+  std::vector<std::vector<std::string>> held_out_overrides;
+  std::vector<std::map<std::string, double>> held_out_residual_surrogate;
+  std::vector<std::string> warnings;
+};
+
+// Sum of squared residuals in sd units of one test's targets given its outputs (property
+// units); NaN when an output is missing or not finite.
+double target_cost(const FittingTest& test, const std::map<std::string, double>& outputs);
+
+// DEM runs: `settings.points` x tests.size(), side by side; `say` gets a line per run. Throws
+// when the surfaces cannot be fitted (too many failed runs) or the inversion fails.
+JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& base_box,
+                   const std::optional<JointEffect>& effect, const std::vector<FittingTest>& tests,
+                   const JointFitSettings& settings, const TestSimulator& simulate,
+                   const std::function<void(const std::string&)>& say, int& dem_runs);
+
+// One DEM run's scatter between cloud seeds in sd units of each target property, pooled over
+// replicate sets: each holds one test's outputs at one parameter point, one map per seed.
+struct ReplicatesOfTest {
+  const FittingTest* test = nullptr;
+  std::vector<std::map<std::string, double>> runs;
+};
+struct NoiseInSdUnits {
+  std::map<std::string, double> sd_units;  // property -> pooled sd / target sd
+  std::size_t dof = 0;                      // sum over sets of (runs - 1)
+};
+NoiseInSdUnits noise_in_sd_units(const std::vector<ReplicatesOfTest>& sets);
+
+nlohmann::json to_json(const JointFit& fit);
+
+}  // namespace workflows
