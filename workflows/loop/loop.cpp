@@ -8,7 +8,6 @@
 #include <filesystem>
 #include <limits>
 #include <memory>
-#include <numbers>
 #include <numeric>
 #include <optional>
 #include <sstream>
@@ -62,10 +61,6 @@ struct TestEvaluation {
   std::map<std::string, double> macro_error;  // relative (E, q) or absolute (deg, nu)
   std::string failure;                        // why the DEM run failed; empty when it ran
   bool ok() const { return failure.empty(); }
-  double cost() const {
-    return ok() ? errors.nrmse_q * errors.nrmse_q + errors.nrmse_ev * errors.nrmse_ev
-                : std::numeric_limits<double>::quiet_NaN();
-  }
 };
 
 // A test whose DEM run failed: recorded with its reason, its errors not a number.
