@@ -326,6 +326,37 @@ TestRole parse_role(const std::string& name, const fs::path& manifest, const std
                 "key 'role': expected calibrate, diagnose or predict, got '" + name + "'");
 }
 
+// The optional [repeatability] table, each key in its range.
+Repeatability parse_repeatability(const toml::value& root, const fs::path& manifest) {
+  Repeatability r;
+  if (!root.contains("repeatability")) return r;
+  const toml::value& table = toml::find(root, "repeatability");
+  const std::string where = "[repeatability]: ";
+  if (!table.is_table()) fail_manifest(manifest, where, "expected a table, got " + type_name(table));
+  struct Key {
+    const char* name;
+    double* value;
+    double max;
+  };
+  const Key keys[] = {{"E_relative", &r.E_relative, 1},       {"q_peak_relative", &r.q_peak_relative, 1},
+                      {"q_residual_relative", &r.q_residual_relative, 1}, {"nu", &r.nu, 0.5},
+                      {"phi_peak_deg", &r.phi_peak_deg, 20},   {"psi_deg", &r.psi_deg, 20}};
+  std::vector<std::string> allowed;
+  for (const Key& k : keys) allowed.push_back(k.name);
+  check_keys(table, allowed, {}, manifest, where);
+  for (const Key& k : keys) {
+    if (!table.contains(k.name)) continue;
+    const double v = get_number(table, k.name, manifest, where);
+    if (!(v > 0) || !(v <= k.max)) {
+      std::ostringstream msg;
+      msg << "key '" << k.name << "': expected a repeatability sd in (0, " << k.max << "], got " << v;
+      fail_manifest(manifest, where, msg.str());
+    }
+    *k.value = v;
+  }
+  return r;
+}
+
 }  // namespace
 
 DataFormat parse_data_format(std::string_view name) {
@@ -491,6 +522,17 @@ MeasuredCurve read_measured_curve(const fs::path& file, DataFormat format) {
   return format == DataFormat::kKfs ? read_kfs(file) : read_csv_curve(file);
 }
 
+double Repeatability::sd(const std::string& property, double value) const {
+  if (property == "E_MPa") return E_relative * std::abs(value);
+  if (property == "q_peak_kPa") return q_peak_relative * std::abs(value);
+  if (property == "q_residual_kPa") return q_residual_relative * std::abs(value);
+  if (property == "nu") return nu;
+  if (property == "phi_peak_deg") return phi_peak_deg;
+  if (property == "psi_deg") return psi_deg;
+  throw std::invalid_argument("'" + property + "' has no repeatability (expected E_MPa, nu, "
+                              "phi_peak_deg, psi_deg, q_peak_kPa or q_residual_kPa)");
+}
+
 MeasuredSet read_manifest(const fs::path& manifest) {
   toml::value root;
   try {
@@ -498,8 +540,9 @@ MeasuredSet read_manifest(const fs::path& manifest) {
   } catch (const std::exception& e) {
     throw std::runtime_error(manifest.string() + ": cannot parse the TOML manifest: " + e.what());
   }
-  check_keys(root, {"name", "e_min", "e_max", "test"}, {"name", "test"}, manifest, "");
+  check_keys(root, {"name", "e_min", "e_max", "repeatability", "test"}, {"name", "test"}, manifest, "");
   MeasuredSet set;
+  set.repeatability = parse_repeatability(root, manifest);
   set.name = get_string(root, "name", manifest, "");
   if (set.name.empty()) fail_manifest(manifest, "", "key 'name': expected a non-empty string");
   if (root.contains("e_min") != root.contains("e_max"))

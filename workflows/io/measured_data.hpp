@@ -67,6 +67,8 @@ MeasuredCurve read_measured_curve(const std::filesystem::path& file,
 //   confinement_kPa = 100       # > 0
 //   role = "calibrate"          # calibrate | diagnose | predict
 //   initial_void_ratio = 0.735  # optional, > 0
+//   [repeatability]             # optional: one test's sd for a repeat on the same sand
+//   E_relative = 0.05           #   (Repeatability below: keys, defaults and ranges)
 // Unknown keys, missing keys, a bad role or format and a non-positive confinement throw
 // std::runtime_error naming the manifest, the test index (0-based, in file order) and the key.
 
@@ -85,9 +87,27 @@ struct MeasuredTest {
   dem::Curve curve;
 };
 
+// The lab's repeatability: the sd of a macro property between repeat tests on the same sand, the
+// unit the loop measures its residuals and costs in. Defaults: what one drained test on a
+// reconstituted sand allows (E50 and strengths about 5 %, the angles about 1 degree).
+// Manifest keys [repeatability]: E_relative, q_peak_relative, q_residual_relative (fractions of
+// the measured value, in (0, 1]); nu (in (0, 0.5]); phi_peak_deg, psi_deg (in (0, 20]).
+struct Repeatability {
+  double E_relative = 0.05;
+  double q_peak_relative = 0.05;
+  double q_residual_relative = 0.05;
+  double nu = 0.03;
+  double phi_peak_deg = 0.75;
+  double psi_deg = 1.5;
+  // The sd of `property` (a MacroProperties key) at the measured `value`, in its own unit;
+  // throws std::invalid_argument for a property without a repeatability.
+  double sd(const std::string& property, double value) const;
+};
+
 struct MeasuredSet {
   std::string name;
   std::optional<double> e_min, e_max;  // the sand's limiting void ratios, both or neither
+  Repeatability repeatability;
   std::vector<MeasuredTest> tests;
 };
 

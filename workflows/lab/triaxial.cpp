@@ -20,6 +20,7 @@ namespace {
 constexpr int kLateral[2] = {0, 1};  // x and y walls hold sigma3; z is the axial direction
 constexpr int kAxial = 2;
 constexpr double kStressTolerance = 0.01;  // servo stresses within 1 % count as reached
+constexpr double kQuasiStaticUnbalanced = 0.05;  // below it, the shear is near equilibrium
 
 double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -64,15 +65,23 @@ double mean_wall_stress_Pa(const dem::Simulation& sim) {
 }
 
 // What the sample carried when the shear stopped: a static overlap (the load on a contact too
-// soft for it) shows as a low unbalanced-force ratio, a shock as a high one.
+// soft for it) shows as a low unbalanced-force ratio, a shock as a high one. Static, the linear
+// law's force-weighted mean overlap is about 8 sigma1/K^n and the largest 3-4.5 times that
+// (tests/workflows/lab/test_overlap_bound.cpp), so the bound 0.1 is met near sigma1 = 3e-3 K^n.
 std::string load_at_failure(const dem::Simulation& sim, double eps_a) {
   const double sigma1_Pa = sim.walls().stress_Pa(kAxial);
-  char text[320];
-  std::snprintf(text, sizeof text,
-                "during the shear at axial strain %.4f: sigma1 %.4g kPa = %.3g K^n, "
-                "force-weighted mean overlap %.3g of the radius, unbalanced-force ratio %.3g",
-                eps_a, sigma1_Pa / 1e3, sigma1_Pa / sim.law().material().kn_Pa,
-                dem::loaded_overlap_ratio(sim), dem::unbalanced_force_ratio(sim));
+  const double kn_Pa = sim.law().material().kn_Pa, unbalanced = dem::unbalanced_force_ratio(sim);
+  char text[480];
+  int n = std::snprintf(text, sizeof text,
+                        "during the shear at axial strain %.4f: sigma1 %.4g kPa = %.3g K^n, "
+                        "force-weighted mean overlap %.3g of the radius, unbalanced-force ratio %.3g",
+                        eps_a, sigma1_Pa / 1e3, sigma1_Pa / kn_Pa, dem::loaded_overlap_ratio(sim),
+                        unbalanced);
+  if (unbalanced < kQuasiStaticUnbalanced && n > 0 && n < int(sizeof text))
+    std::snprintf(text + n, sizeof text - n,
+                  " (quasi-static: the linear law's overlap under this load, not a shock; "
+                  "K^n/sigma1 = %.0f, and the overlap scales as sigma1/K^n)",
+                  kn_Pa / sigma1_Pa);
   return text;
 }
 
@@ -421,6 +430,9 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
   const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
   for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, confinement_Pa);
   set_servo_speed(sim, 20 * strain_rate_per_s(config));
+  // A sample prepared at a lower stress (another confinement, a stiffer material) is brought up
+  // to this one gradually: a jump in the target sends the walls into it at their speed cap.
+  prep.steps += ramp_servo_targets(sim, confinement_Pa);
   prep.steps += equilibrate(sim, config, 4'000'000);
   prep.coordination = dem::coordination_number(sim);
   run.result = shear(sim, config, hooks, quiet);

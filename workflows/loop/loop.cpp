@@ -24,21 +24,13 @@
 #include "workflows/lab/triaxial.hpp"
 #include "workflows/lab/triaxial_output.hpp"
 #include "workflows/loop/joint_fit.hpp"
+#include "workflows/loop/residual.hpp"
 
 namespace workflows {
 namespace {
 
 namespace fs = std::filesystem;
 using nlohmann::json;
-
-// Relative uncertainty given to each measured target: what one test's curve allows (a repeat
-// test on the same sand scatters by about this much).
-double target_sd(const std::string& property, double value) {
-  if (property == "nu") return 0.03;
-  if (property == "phi_peak_deg") return 0.75;
-  if (property == "psi_deg") return 1.5;
-  return 0.05 * std::abs(value);  // E_MPa, q_peak_kPa, q_residual_kPa
-}
 
 double macro_value(const MacroProperties& m, const std::string& property) {
   const json all = to_json(m);  // the one list of macro properties
@@ -58,7 +50,9 @@ struct TestEvaluation {
   const MeasuredTest* test = nullptr;
   SimulatedTest simulated;
   CurveErrors errors;
+  MacroProperties measured;                   // of the measured curve
   std::map<std::string, double> macro_error;  // relative (E, q) or absolute (deg, nu)
+  std::map<std::string, double> macro_error_sd;  // (simulated - measured) / repeatability sd
   std::string failure;                        // why the DEM run failed; empty when it ran
   bool ok() const { return failure.empty(); }
 };
@@ -86,17 +80,21 @@ dem::Curve measured_up_to(const dem::Curve& c, double max_strain) {
   return out;
 }
 
-TestEvaluation evaluate_test(const MeasuredTest& t, const SimulatedTest& s, double max_strain) {
+TestEvaluation evaluate_test(const MeasuredTest& t, const SimulatedTest& s, double max_strain,
+                             const Repeatability& repeatability) {
   TestEvaluation e;
   e.test = &t;
   e.simulated = s;
   e.errors = compare_curves(s.curve, measured_up_to(t.curve, max_strain));
-  const MacroProperties m = measured_macro(t);
+  e.measured = measured_macro(t);
   // Errors of properties the measured curve resolves only (MacroProperties::unresolved).
-  for (const char* p : {"E_MPa", "q_peak_kPa", "q_residual_kPa"})
-    if (s.macro.count(p) && !m.unresolved.count(p)) e.macro_error[p] = s.macro.at(p) / macro_value(m, p) - 1;
-  for (const char* p : {"nu", "phi_peak_deg", "psi_deg"})
-    if (s.macro.count(p) && !m.unresolved.count(p)) e.macro_error[p] = s.macro.at(p) - macro_value(m, p);
+  for (const char* p : {"E_MPa", "nu", "phi_peak_deg", "psi_deg", "q_peak_kPa", "q_residual_kPa"}) {
+    if (!s.macro.count(p) || e.measured.unresolved.count(p)) continue;
+    const double measured = macro_value(e.measured, p), simulated = s.macro.at(p);
+    const bool relative = p[0] == 'E' || p[0] == 'q';
+    e.macro_error[p] = relative ? simulated / measured - 1 : simulated - measured;
+    e.macro_error_sd[p] = error_in_sd_units(repeatability, p, simulated, measured);
+  }
   return e;
 }
 
@@ -115,8 +113,9 @@ std::string role_use(TestRole role, bool refit) {
 json evaluations_json(const std::vector<TestEvaluation>& evs, bool refit) {
   json out = json::array();
   for (const auto& e : evs) {
-    json m = json::object();
+    json m = json::object(), m_sd = json::object();
     for (const auto& [k, v] : e.macro_error) m[k] = v;
+    for (const auto& [k, v] : e.macro_error_sd) m_sd[k] = v;
     json j = {{"file", e.test->file},
               {"confinement_kPa", e.test->confinement_kPa},
               {"role", std::string(to_string(e.test->role))},
@@ -126,9 +125,45 @@ json evaluations_json(const std::vector<TestEvaluation>& evs, bool refit) {
               {"nrmse_ev", e.errors.nrmse_ev},
               {"axial_strain_range", {e.errors.axial_strain_from, e.errors.axial_strain_to}},
               {"macro_errors", m},
+              {"macro_errors_sd_units", m_sd},
               {"simulated_macro", e.simulated.macro}};
     if (e.test->initial_void_ratio) j["initial_void_ratio"] = *e.test->initial_void_ratio;
     if (!e.ok()) j["reason"] = e.failure;
+    out.push_back(j);
+  }
+  return out;
+}
+
+// A model's evaluations, named as loop.json names them.
+struct NamedModel {
+  const char* name;
+  const std::vector<TestEvaluation>* evaluations;
+};
+
+// Each trend feature (residual.hpp), measured and per model, over the same tests: those every
+// model ran and whose measured curve resolves the property.
+json trends_json(const std::vector<NamedModel>& models) {
+  json out = json::array();
+  const std::vector<TestEvaluation>& first = *models.front().evaluations;
+  for (const TrendFeature& f : kTrendFeatures) {
+    std::vector<std::size_t> tests;
+    for (std::size_t i = 0; i < first.size(); ++i)
+      if (std::all_of(models.begin(), models.end(), [&](const NamedModel& m) {
+            return (*m.evaluations)[i].macro_error.count(f.property) > 0;
+          }))
+        tests.push_back(i);
+    std::vector<double> confinement, measured;
+    for (std::size_t i : tests)
+      confinement.push_back(first[i].test->confinement_kPa),
+          measured.push_back(macro_value(first[i].measured, f.property));
+    auto value = [](const std::optional<double>& v) { return v ? json(*v) : json(nullptr); };
+    json j = {{"feature", f.name}, {"property", f.property}, {"unit", f.unit},
+              {"confinements_kPa", confinement}, {"measured", value(trend_slope(confinement, measured, f.log_value))}};
+    for (const NamedModel& m : models) {
+      std::vector<double> simulated;
+      for (std::size_t i : tests) simulated.push_back((*m.evaluations)[i].simulated.macro.at(f.property));
+      j[m.name] = value(trend_slope(confinement, simulated, f.log_value));
+    }
     out.push_back(j);
   }
   return out;
@@ -229,6 +264,64 @@ std::vector<double> percent(const std::vector<double>& v) {
   return out;
 }
 
+// The residual in the units the choice is made in: each model's macro errors over the lab's
+// repeatability sd against confinement, one series per property, over the tests that ran.
+void residual_plots(Plots& plots, const std::vector<NamedModel>& models) {
+  for (const NamedModel& m : models) {
+    std::vector<std::pair<double, std::size_t>> order;
+    for (std::size_t i = 0; i < m.evaluations->size(); ++i)
+      if ((*m.evaluations)[i].ok()) order.push_back({(*m.evaluations)[i].test->confinement_kPa, i});
+    std::sort(order.begin(), order.end());
+    viz::XYPlot plot{std::string("Macro errors of ") + m.name + " in repeatability sds",
+                     "confinement [kPa]", "(simulated - measured) / sd [-]", {}, true, false, false};
+    for (const char* property : {"E_MPa", "phi_peak_deg", "psi_deg", "q_residual_kPa"}) {
+      viz::Series s{property, {}, {}, viz::SeriesStyle::linespoints};
+      for (const auto& [conf, i] : order)
+        if ((*m.evaluations)[i].macro_error_sd.count(property))
+          s.x.push_back(conf), s.y.push_back((*m.evaluations)[i].macro_error_sd.at(property));
+      if (!s.x.empty()) plot.series.push_back(s);
+    }
+    plots.xy(std::string("residual_") + m.name + ".png", plot);
+  }
+}
+
+// Per test, each model's macro errors in repeatability sds; then the trends with confinement.
+std::string residual_markdown(const json& doc) {
+  std::ostringstream md;
+  const json& rep = doc["repeatability"];
+  md << "\n## Macro errors in repeatability sds\n\n(simulated - measured) / sd, sd from the "
+        "manifest's [repeatability]: E50 " << cell(rep["E_relative"], "%.3g") << " and q_residual "
+     << cell(rep["q_residual_relative"], "%.3g") << " of the measured value, phi_peak "
+     << cell(rep["phi_peak_deg"], "%.3g") << " deg, psi " << cell(rep["psi_deg"], "%.3g")
+     << " deg. Each cell: before / base_refit / after.\n\n"
+        "| test | kPa | role | E50 | nu | phi_peak | psi | q_residual |\n|---|---|---|---|---|---|---|---|\n";
+  for (std::size_t i = 0; i < doc["before"].size(); ++i) {
+    const json& b = doc["before"][i];
+    md << "| " << fs::path(b["file"].get<std::string>()).filename().string() << " | "
+       << formatted(b["confinement_kPa"].get<double>(), "%.0f") << " | " << b["role"].get<std::string>();
+    for (const char* p : {"E_MPa", "nu", "phi_peak_deg", "psi_deg", "q_residual_kPa"}) {
+      const char* separator = " | ";
+      for (const char* model : {"before", "base_refit", "after"}) {
+        const json& errors = doc[model][i]["macro_errors_sd_units"];
+        md << separator << (errors.contains(p) ? cell(errors[p], "%+.1f") : std::string("–"));
+        separator = " / ";
+      }
+    }
+    md << " |\n";
+  }
+  md << "\n## Trends with confinement\n\nLeast-squares slopes against log10(sigma3) over the tests "
+        "every model ran: the exponent of E50 ~ sigma3^n, and the angles' change per decade.\n\n"
+        "| feature | tests [kPa] | measured | before | base_refit | after |\n|---|---|---|---|---|---|\n";
+  for (const json& t : doc["trends"]) {
+    std::string tests;
+    for (const auto& c : t["confinements_kPa"]) tests += (tests.empty() ? "" : ", ") + formatted(c.get<double>(), "%.0f");
+    md << "| " << t["feature"].get<std::string>() << " | " << tests << " | " << cell(t["measured"], "%.3f")
+       << " | " << cell(t["before"], "%.3f") << " | " << cell(t["base_refit"], "%.3f") << " | "
+       << cell(t["after"], "%.3f") << " |\n";
+  }
+  return md.str();
+}
+
 void write_report(const std::string& dir, const json& doc, const std::vector<TestEvaluation>& before,
                   const std::vector<TestEvaluation>& base_refit,
                   const std::vector<TestEvaluation>& after, double max_strain, bool plots_on) {
@@ -258,24 +351,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     plots.xy(stem + "_q.png", q);
     plots.xy(stem + "_ev.png", v);
   }
-  // The residual's structure that the diagnosis reads: simulated / measured against confinement,
-  // each series over the tests that ran and whose measured curve resolves it.
-  std::vector<std::pair<double, std::size_t>> order;
-  for (std::size_t i = 0; i < before.size(); ++i)
-    if (before[i].ok()) order.push_back({before[i].test->confinement_kPa, i});
-  std::sort(order.begin(), order.end());
-  auto ratio_series = [&](const char* name, const char* property) {
-    viz::Series s{name, {}, {}, viz::SeriesStyle::linespoints};
-    for (const auto& [conf, i] : order)
-      if (before[i].macro_error.count(property))
-        s.x.push_back(conf), s.y.push_back(1 + before[i].macro_error.at(property));
-    return s;
-  };
-  viz::Series nq{"NRMSE of q", {}, {}, viz::SeriesStyle::linespoints};
-  for (const auto& [conf, i] : order) nq.x.push_back(conf), nq.y.push_back(before[i].errors.nrmse_q);
-  plots.xy("residual_vs_confinement.png",
-           {"Base model (before): simulated / measured", "confinement [kPa]", "ratio [-]",
-            {ratio_series("E50", "E_MPa"), ratio_series("q_peak", "q_peak_kPa"), nq}, true, false, false});
+  residual_plots(plots, {{"before", &before}, {"base_refit", &base_refit}, {"after", &after}});
 
   std::ostringstream md;
   md << "# demcal loop: " << doc.value("measured_set", std::string()) << "\n\n";
@@ -321,6 +397,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
        << " | " << field(s, "target_porosity", "%.4f") << " | " << field(s, "porosity", "%.4f")
        << " | " << field(s, "preparation_mu_deg", "%.2f") << " |\n";
   }
+  md << residual_markdown(doc);
   md << confirmation_markdown(doc["confirmation"]);
   if (!plots.made.empty()) {
     md << "\n## Plots\n\n";
@@ -417,7 +494,7 @@ TargetSet targets_from_measured(const MeasuredSet& set, const std::vector<std::s
     }
     double v = 0;
     for (const auto& m : macros) v += macro_value(m, p) / double(macros.size());
-    out.targets.push_back({p, v, target_sd(p, v)});
+    out.targets.push_back({p, v, set.repeatability.sd(p, v)});
   }
   return out;
 }
@@ -526,6 +603,13 @@ struct LoopRun {
   }
 };
 
+// The loop's DEM simulator of a test on the sample `sample_of` gives, as the tests' hook
+// decorates it.
+TestSimulator loop_simulator(const LoopRun& run, SampleOf sample_of) {
+  TestSimulator sim = dem_test_simulator(run.cal.run, std::move(sample_of));
+  return run.hooks.decorate_simulator ? run.hooks.decorate_simulator(sim) : sim;
+}
+
 struct InitialDensity {
   std::vector<double> porosity_targets;  // per test; empty: every test on the calibration's sample
   json document = json::object();
@@ -624,8 +708,10 @@ std::vector<std::string> prepare_samples(LoopRun& run, const std::vector<SampleJ
   return failures;
 }
 
-// The preparation of test i on the cloud of the loop's seed + `seed_offset`: at the test's
-// target porosity where densities map, else at the calibration's.
+// The preparation of test i on the cloud of the loop's seed + `seed_offset`: compacted at the
+// calibration's confinement (where the density map's ends are measured), to the test's target
+// porosity where densities map, else to the calibration's; run_triaxial then ramps it to the
+// test's confinement.
 RunConfig test_preparation(const LoopRun& run, const std::vector<double>& porosity_targets,
                            std::size_t i, std::uint64_t seed_offset) {
   RunConfig c = run.prep;
@@ -701,7 +787,7 @@ std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simu
     const auto t0 = std::chrono::steady_clock::now();
     TestEvaluation e;
     try {
-      e = evaluate_test(t, simulate(params, t, overrides), run.max_strain);
+      e = evaluate_test(t, simulate(params, t, overrides), run.max_strain, run.set.repeatability);
     } catch (const std::exception& ex) {
       e = failed_test(t, ex.what());
     }
@@ -717,17 +803,16 @@ std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simu
 // ---- confirmation: base_refit and every candidate effect, calibrated jointly ----
 
 // The calibrate and diagnose tests whose base run ran, with the calibration's target properties
-// their curves resolve (sds as the targets', target_sd).
+// their curves resolve (sds: the manifest's repeatability).
 std::vector<FittingTest> fitting_tests(const LoopRun& run, const std::vector<TestEvaluation>& before) {
   std::vector<FittingTest> out;
   for (const auto& e : before) {
     if (e.test->role == TestRole::kPredict || !e.ok()) continue;
-    const MacroProperties m = measured_macro(*e.test);
     FittingTest f{e.test, {}};
     for (const auto& t : run.targets.targets) {
-      if (m.unresolved.count(t.property)) continue;
-      const double v = macro_value(m, t.property);
-      f.targets.push_back({t.property, v, target_sd(t.property, v)});
+      if (e.measured.unresolved.count(t.property)) continue;
+      const double v = macro_value(e.measured, t.property);
+      f.targets.push_back({t.property, v, run.set.repeatability.sd(t.property, v)});
     }
     if (!f.targets.empty()) out.push_back(f);
   }
@@ -786,8 +871,7 @@ HeldOutRuns held_out_runs(LoopRun& run, const JointFit& model, const std::vector
         Outputs macro;
         if (outcome.empty()) try {
             const std::string path = seeds.path[s][k];
-            TestSimulator sim = dem_test_simulator(run.cal.run, [path](const MeasuredTest&) { return path; });
-            if (run.hooks.decorate_simulator) sim = run.hooks.decorate_simulator(sim);
+            const TestSimulator sim = loop_simulator(run, [path](const MeasuredTest&) { return path; });
             macro = sim(model.held_out_parameters[k], *fit[k].test, model.held_out_overrides[k]).macro;
             outcome = "cost " + formatted(target_cost(fit[k], macro), "%.2f");
           } catch (const std::exception& e) {
@@ -897,7 +981,6 @@ bool refit_base(LoopRun& run, const JointSetup& setup, const TestSimulator& simu
     return false;
   }
   c.base_refit_evs = evaluate_all(run, simulate, c.base_refit->parameters, {});
-  c.base_held_out = held_out_runs(run, *c.base_refit, c.tests, c.seeds);
   return true;
 }
 
@@ -938,9 +1021,11 @@ void confirm(LoopRun& run, const LoopSettings& settings, const std::vector<TestE
   }
   JointSetup setup{box_around(run.cal.space, params_before, settings.joint_half_width), {}};
   setup.settings = joint_settings(run, settings, setup.box.free_count());
+  if (!refit_base(run, setup, simulate, c)) return;
+  // The other seeds' samples only once there is a base_refit to credit effects against.
   if (c.tests.size() >= 2)
     c.seeds = seed_samples(run, c.tests, porosity_targets, samples, settings.noise_replicates);
-  if (!refit_base(run, setup, simulate, c)) return;
+  c.base_held_out = held_out_runs(run, *c.base_refit, c.tests, c.seeds);
   std::vector<const HeldOutRuns*> all_runs = {&c.base_held_out};
   const std::vector<EffectCandidate> candidates =
       settings.candidates.empty()
@@ -1101,6 +1186,13 @@ json loop_document(const LoopRun& run, const std::string& manifest_path, const L
   doc["before"] = evaluations_json(o.before, false);
   doc["base_refit"] = evaluations_json(o.base_refit, c.base_refit.has_value());
   doc["after"] = evaluations_json(o.after, c.base_refit.has_value());
+  doc["repeatability"] = {{"E_relative", run.set.repeatability.E_relative},
+                          {"q_peak_relative", run.set.repeatability.q_peak_relative},
+                          {"q_residual_relative", run.set.repeatability.q_residual_relative},
+                          {"nu", run.set.repeatability.nu},
+                          {"phi_peak_deg", run.set.repeatability.phi_peak_deg},
+                          {"psi_deg", run.set.repeatability.psi_deg}};
+  doc["trends"] = trends_json({{"before", &o.before}, {"base_refit", &o.base_refit}, {"after", &o.after}});
   doc["diagnosis"] = {{"ranking", ranking_json(c)},
                       {"chosen", chosen},
                       {"method", "every candidate calibrated jointly with the base parameters; "
@@ -1156,14 +1248,12 @@ json loop_stages(LoopRun& run, const std::string& manifest_path, const LoopSetti
   density.document["samples"] = samples_json(run, samples, density.porosity_targets);
   run.lap("test samples");
   const MeasuredSet& set = run.set;
-  TestSimulator simulate_before =
-      dem_test_simulator(run.cal.run, [&set, samples](const MeasuredTest& t) {
-        const auto i = std::size_t(&t - set.tests.data());
-        if (i >= samples.paths.size()) throw std::logic_error("loop: a test not of the measured set");
-        if (!samples.failures[i].empty()) throw std::runtime_error(samples.failures[i]);
-        return samples.paths[i];
-      });
-  if (hooks.decorate_simulator) simulate_before = hooks.decorate_simulator(simulate_before);
+  const TestSimulator simulate_before = loop_simulator(run, [&set, samples](const MeasuredTest& t) {
+    const auto i = std::size_t(&t - set.tests.data());
+    if (i >= samples.paths.size()) throw std::logic_error("loop: a test not of the measured set");
+    if (!samples.failures[i].empty()) throw std::runtime_error(samples.failures[i]);
+    return samples.paths[i];
+  });
   const std::vector<TestEvaluation> before = evaluate_all(run, simulate_before, params_before, {});
   run.completed["before"] = evaluations_json(before, false);
   run.lap("every test (before)");

@@ -414,6 +414,36 @@ TEST_F(MeasuredDataFiles, ManifestGivesTheSandsLimitingVoidRatios) {
   EXPECT_EQ(*set.e_max, 1.054);
 }
 
+// The lab's repeatability sds: defaults when absent, the manifest's when given, each in its range.
+TEST_F(MeasuredDataFiles, ManifestGivesTheLabsRepeatabilityWithDefaultsAndRanges) {
+  write("ok.csv", "axial_strain,volumetric_strain,q_kPa\n0,0,1\n0.1,0.01,50\n");
+  const std::string test = "[[test]]\nfile = \"ok.csv\"\nconfinement_kPa = 100\nrole = \"calibrate\"\n";
+  const MeasuredSet plain = read_manifest(write("plain.toml", "name = \"x\"\n" + test));
+  EXPECT_DOUBLE_EQ(plain.repeatability.sd("E_MPa", 80), 4.0) << "5 % by default";
+  EXPECT_DOUBLE_EQ(plain.repeatability.sd("phi_peak_deg", 40), 0.75);
+  EXPECT_DOUBLE_EQ(plain.repeatability.sd("psi_deg", 10), 1.5);
+
+  const MeasuredSet lab = read_manifest(write(
+      "lab.toml", "name = \"x\"\n" + test + "[repeatability]\nE_relative = 0.1\npsi_deg = 2\n"));
+  EXPECT_DOUBLE_EQ(lab.repeatability.sd("E_MPa", -80), 8.0) << "relative to |value|";
+  EXPECT_DOUBLE_EQ(lab.repeatability.sd("psi_deg", 10), 2.0);
+  EXPECT_DOUBLE_EQ(lab.repeatability.sd("q_residual_kPa", 300), 15.0) << "the default kept";
+  EXPECT_THROW(lab.repeatability.sd("porosity", 0.4), std::invalid_argument);
+
+  auto error_for = [&](const std::string& name, const std::string& table) {
+    const fs::path m = write(name, "name = \"x\"\n" + test + "[repeatability]\n" + table);
+    return error_of([&] { read_manifest(m); });
+  };
+  std::string e = error_for("zero.toml", "phi_peak_deg = 0\n");
+  EXPECT_TRUE(contains(e, "zero.toml: [repeatability]: key 'phi_peak_deg': expected a repeatability sd in (0, 20], got 0")) << e;
+  e = error_for("big.toml", "E_relative = 5\n");
+  EXPECT_TRUE(contains(e, "key 'E_relative': expected a repeatability sd in (0, 1], got 5")) << e;
+  e = error_for("nan.toml", "nu = nan\n");
+  EXPECT_TRUE(contains(e, "key 'nu': expected a repeatability sd in (0, 0.5], got nan")) << e;
+  e = error_for("typo.toml", "E_rel = 0.1\n");
+  EXPECT_TRUE(contains(e, "[repeatability]: unknown key 'E_rel' (expected one of E_relative,")) << e;
+}
+
 TEST(CurveErrors, HandExampleWithAConstantOffsetAndADoubledSlope) {
   // Measured on [0, 0.1]: q = 1000 eps, ev = 0.1 eps. Simulated on [0, 0.2]: q = 10 + 1000 eps,
   // ev = 0.2 eps. Overlap [0, 0.1] on 3 points: q differs by 10 everywhere, ev by 0, .005, .01.

@@ -1,12 +1,14 @@
 // Runs that used to stop at the overlap bound (engine.max_overlap_ratio), at 1000 spheres: a
-// servo target raised to five times the walls' stress, a cloud compacted at 1000 kPa, and a soft,
-// high-alpha design point of the Labenne box. Each run sets the bound to the largest overlap it
-// may reach (the engine checks it at every step), so finishing is the assertion.
+// servo target raised to five times the walls' stress, a triaxial test at 1000 kPa on a sample
+// made at 200, a cloud compacted at 1000 kPa, and a soft, high-alpha design point of the Labenne
+// box. Each run sets the bound to the largest overlap it may reach (the engine checks it at every
+// step), so finishing is the assertion.
 #include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <memory>
 #include <string>
@@ -94,6 +96,42 @@ TEST_F(OverlapBound, ReequilibrationAtFiveTimesTheCompactionStressHasNoShock) {
     EXPECT_NEAR(sim.walls().stress_Pa(axis) / 1e3, 1000, 10) << "axis " << axis;
   EXPECT_LT(dem::unbalanced_force_ratio(sim), 0.02);
   EXPECT_LT(largest_overlap_ratio(sim), 0.031);
+}
+
+// Calibrate at 200 kPa, diagnose at 1000 (a measured set's roles): a whole triaxial test at
+// 1000 kPa on a sample compacted at 200, through run_triaxial, which ramps the servo target. With the engine's
+// default bound (0.1) it stops at 5.3 % strain, and what it reaches there is static: at every row
+// the force-weighted mean overlap is 7.3-9.1 times sigma1/K^n, the largest 4.5 times that mean at
+// most, and the unbalanced-force ratio below 0.035. That is the linear law at K^n/sigma1 = 300
+// (sigma1 3.3 MPa at the peak), not a shock, so this test sets the bound above the largest
+// overlap measured (0.111) and asserts the static scaling instead: a shock breaks it.
+TEST_F(OverlapBound, TriaxialAt1000kPaOnASampleCompactedAt200IsStaticToTenPercent) {
+  RunConfig c = labenne(1000);
+  c.sample.load_from = sample(labenne(200), "at200kPa");
+  c.triaxial.max_axial_strain = 0.10;
+  c.engine.max_overlap_ratio = 0.12;
+  double largest = 0, mean_over_load_min = 1e9, mean_over_load_max = 0, tail = 0, unbalanced = 0;
+  workflows::ShearHooks hooks;
+  hooks.observer = [&](const dem::Simulation& sim, const dem::Curve&, bool) {
+    const double load = sim.walls().stress_Pa(2) / sim.law().material().kn_Pa;  // sigma1 / K^n
+    const double mean = dem::loaded_overlap_ratio(sim), worst = largest_overlap_ratio(sim);
+    largest = std::max(largest, worst);
+    mean_over_load_min = std::min(mean_over_load_min, mean / load);
+    mean_over_load_max = std::max(mean_over_load_max, mean / load);
+    tail = std::max(tail, worst / mean);
+    unbalanced = std::max(unbalanced, dem::unbalanced_force_ratio(sim));
+  };
+  workflows::TriaxialResult r;
+  ASSERT_NO_THROW(r = workflows::run_triaxial(c, hooks, /*quiet=*/true).result);
+  EXPECT_NEAR(r.curve.axial_strain.back(), 0.10, 1e-3);
+  EXPECT_LT(largest, 0.12);
+  EXPECT_GT(mean_over_load_min, 6.5);
+  EXPECT_LT(mean_over_load_max, 10);
+  EXPECT_LT(tail, 5.5) << "largest over force-weighted mean overlap";
+  EXPECT_LT(unbalanced, 0.05);
+  EXPECT_LT(r.max_sigma3_deviation, 0.05) << "the servo held 1000 kPa";
+  std::printf("largest overlap %.4f; mean/(sigma1/K^n) %.2f-%.2f; largest/mean %.2f; unbalanced %.3g\n",
+              largest, mean_over_load_min, mean_over_load_max, tail, unbalanced);
 }
 
 // A loose cloud compacted straight at 1000 kPa (1.04e-3 K^n) stopped at the overlap bound at step

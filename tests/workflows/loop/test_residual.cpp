@@ -1,0 +1,50 @@
+// The residual's features on hand examples: errors in repeatability sds and trends with
+// confinement (the exponent of E50 against sigma3, the angles' change per decade).
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <vector>
+
+#include "workflows/loop/residual.hpp"
+
+namespace {
+
+using namespace workflows;
+
+TEST(Residual, ErrorsAreInTheLabsRepeatabilitySdsAtTheMeasuredValue) {
+  Repeatability r;
+  r.E_relative = 0.1;
+  // 90 against 100 MPa: the sd is 10 % of the measured 100, so -1 sd.
+  EXPECT_DOUBLE_EQ(error_in_sd_units(r, "E_MPa", 90, 100), -1.0);
+  EXPECT_DOUBLE_EQ(error_in_sd_units(r, "phi_peak_deg", 41.5, 40), 2.0);  // 0.75 deg default
+  EXPECT_THROW(error_in_sd_units(r, "coordination", 4, 5), std::invalid_argument);
+}
+
+TEST(Residual, TheExponentOfE50AgainstConfinementIsRecovered) {
+  const std::vector<double> sigma3 = {50, 100, 200, 400};
+  std::vector<double> e50;
+  for (double s : sigma3) e50.push_back(30 * std::pow(s / 100, 0.55));
+  const auto n = trend_slope(sigma3, e50, /*log_value=*/true);
+  ASSERT_TRUE(n);
+  EXPECT_NEAR(*n, 0.55, 1e-12);
+}
+
+TEST(Residual, AnAngleLosesItsDegreesPerDecadeOfConfinement) {
+  // phi = 42 - 3 log10(sigma3 / 100), with noise of +-0.2 deg that cancels in pairs.
+  const std::vector<double> sigma3 = {50, 50, 400, 400};
+  const std::vector<double> phi = {42 + 3 * std::log10(2.0) + 0.2, 42 + 3 * std::log10(2.0) - 0.2,
+                                   42 - 3 * std::log10(4.0) + 0.2, 42 - 3 * std::log10(4.0) - 0.2};
+  const auto slope = trend_slope(sigma3, phi, /*log_value=*/false);
+  ASSERT_TRUE(slope);
+  EXPECT_NEAR(*slope, -3.0, 1e-12);
+}
+
+TEST(Residual, NoTrendFromOneConfinementOrFromValuesItCannotLog) {
+  EXPECT_FALSE(trend_slope({100}, {30}, true));
+  EXPECT_FALSE(trend_slope({100, 100}, {30, 35}, true)) << "one confinement twice";
+  EXPECT_FALSE(trend_slope({100, 200}, {30, -1}, true)) << "log of a negative E50";
+  EXPECT_TRUE(trend_slope({100, 200}, {30, -1}, false));
+  EXPECT_THROW(trend_slope({100, 200}, {30}, true), std::invalid_argument);
+}
+
+}  // namespace
