@@ -84,8 +84,9 @@ fuzz: fuzz-build
 	@$(SANITIZER_ENV) bash tests/fuzz/run.sh $(FUZZ_BUILD) $(FUZZ_SECONDS)
 
 # The loop's twins at a size of choice (tests/workflows/loop/test_loop.cpp, LoopTwins): data of a
-# hidden effect made on a cloud of twice the loop's size and another seed; each planted effect must
-# be chosen with after <= 0.7 base_refit, the base law must give none. Hours at 1000 spheres.
+# hidden effect made on a cloud of twice the loop's size and another seed, and YADE's Hertz-Mindlin
+# curves (data/yade-hertz); each planted effect must be chosen with after <= 0.7 base_refit, the
+# base law must give none. Hours at 1000 spheres.
 TWIN_SPHERES ?= 1000
 loop-twins: build
 	@DEMCAL_TWIN_SPHERES=$(TWIN_SPHERES) OMP_WAIT_POLICY=passive $(BUILD)/tests/test_workflows \

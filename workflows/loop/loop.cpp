@@ -944,8 +944,40 @@ struct Confirmation {
   NoiseInSdUnits noise;
   std::vector<Confirmed> effects;
   std::optional<std::size_t> chosen;  // in effects
-  std::string why_none;               // when nothing was confirmed
+  std::string why_none;               // when nothing was confirmed or chosen
+  // Confirmed effects the best one does not beat by min_se standard errors (paired by seed):
+  // the data say an effect is missing, not which.
+  struct Rival {
+    std::size_t effect;  // in effects
+    double difference, se;
+  };
+  std::vector<Rival> undistinguished;
 };
+
+// The best confirmed effect (the largest gain), or none when another confirmed effect is within
+// min_se standard errors of it: its lead, paired by seed, must stand above the seeds' scatter as
+// its gain over base_refit must.
+void choose_effect(Confirmation& c, double min_se) {
+  std::optional<std::size_t> best;
+  for (std::size_t k = 0; k < c.effects.size(); ++k)
+    if (c.effects[k].confirmed && (!best || c.effects[k].gain > c.effects[*best].gain)) best = k;
+  if (!best) return;
+  for (std::size_t k = 0; k < c.effects.size(); ++k) {
+    if (k == *best || !c.effects[k].confirmed) continue;
+    const auto [lead, se] = paired_gain(c.effects[k].held_out, c.effects[*best].held_out);
+    if (!(lead > min_se * se)) c.undistinguished.push_back({k, lead, se});
+  }
+  if (c.undistinguished.empty()) {
+    c.chosen = best;
+    return;
+  }
+  c.why_none = c.effects[*best].fit.model + " gains most, but not by " + formatted(min_se, "%g") +
+               " standard errors over";
+  for (const auto& r : c.undistinguished)
+    c.why_none += " " + c.effects[r.effect].fit.model + " (lead " + formatted(r.difference, "%.2f") +
+                  " ± " + formatted(r.se, "%.2f") + ")";
+  c.why_none += ": an effect is missing, but which is not distinguished";
+}
 
 JointFitSettings joint_settings(const LoopRun& run, const LoopSettings& settings, std::size_t free_base) {
   JointFitSettings js;
@@ -1040,9 +1072,8 @@ void confirm(LoopRun& run, const LoopSettings& settings, const std::vector<TestE
   });
   for (const auto& e : c.effects) all_runs.push_back(&e.held_out);
   c.noise = held_out_noise(all_runs, c.tests);
-  for (std::size_t k = 0; k < c.effects.size(); ++k)
-    if (c.effects[k].confirmed && (!c.chosen || c.effects[k].gain > c.effects[*c.chosen].gain)) c.chosen = k;
-  if (c.chosen) return;
+  choose_effect(c, settings.confirm_min_se);
+  if (c.chosen || !c.undistinguished.empty()) return;
   c.why_none = c.tests.size() < 2 ? "one fitting test: no held-out evidence"
                : c.effects.empty() ? "no candidate's joint fit could be made"
                                    : "no effect's held-out gain over base_refit exceeds " +
@@ -1074,6 +1105,17 @@ json ranking_json(const Confirmation& c) {
                        {"se", number(e.se)},
                        {"confirmed", e.confirmed}});
   return ranking;
+}
+
+// The confirmed effects the best one does not beat: each with its lead over it and se.
+json undistinguished_json(const Confirmation& c) {
+  json out = json::array();
+  if (c.undistinguished.empty()) return out;
+  for (const auto& r : c.undistinguished)
+    out.push_back({{"effect", c.effects[r.effect].fit.model},
+                   {"lead_of_best", r.difference},
+                   {"lead_se", r.se}});
+  return out;
 }
 
 json confirmation_json(const Confirmation& c, const LoopSettings& settings) {
@@ -1110,6 +1152,7 @@ json confirmation_json(const Confirmation& c, const LoopSettings& settings) {
           {"base_refit", base},
           {"effects", effects},
           {"chosen", c.chosen ? c.effects[*c.chosen].fit.model : "none"},
+          {"undistinguished", undistinguished_json(c)},
           {"why_none", c.why_none}};
 }
 

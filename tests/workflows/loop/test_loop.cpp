@@ -505,6 +505,21 @@ TEST(LoopTwins, DISABLED_TwistingResistance) {
                "twisting_resistance");
 }
 
+// Data from another code: YADE with Hertz-Mindlin contacts and a rolling moment
+// (data/yade-hertz/README.md), calibrate 100, diagnose 50 and 400, predict 200 kPa. The stiffness
+// that grows with pressure is the effect the linear law lacks.
+TEST(LoopTwins, DISABLED_YadeHertzMindlin) {
+  std::string config = default_loop_config_text();
+  const std::string size = "sample.particles=1000";
+  config.replace(config.find(size), size.size(), "sample.particles=" + std::to_string(twin_spheres()));
+  const CalibrationConfig c = parse_calibration_config(config, "loop.toml", "");
+  const fs::path dir = fresh_dir("twin_yade");
+  const nlohmann::json doc =
+      run_loop((fs::path(DEMCAL_SOURCE_DIR) / "data/yade-hertz/manifest.toml").string(), c,
+               LoopSettings{}, (dir / "loop").string(), quiet_hooks());
+  expect_found(doc, "pressure_dependent_stiffness");
+}
+
 TEST(LoopTwins, DISABLED_BaseModel) {
   const nlohmann::json doc = loop_on("twin_null", {}, twin_spheres(), LoopSettings{});
   EXPECT_EQ(doc["diagnosis"]["chosen"], "none") << describe(doc);

@@ -3,8 +3,10 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 #include <vector>
 
+#include "workflows/lab/macro_properties.hpp"
 #include "workflows/loop/residual.hpp"
 
 namespace {
@@ -45,6 +47,27 @@ TEST(Residual, NoTrendFromOneConfinementOrFromValuesItCannotLog) {
   EXPECT_FALSE(trend_slope({100, 200}, {30, -1}, true)) << "log of a negative E50";
   EXPECT_TRUE(trend_slope({100, 200}, {30, -1}, false));
   EXPECT_THROW(trend_slope({100, 200}, {30}, true), std::invalid_argument);
+}
+
+// The trend on data of another code (YADE, Hertz-Mindlin; data/yade-hertz/README.md), read and
+// extracted as the loop does: its E50 grows with confinement as sigma3^n with n between 0.3 and
+// 0.6 (a Hertz contact's stiffness grows as its force^(1/3); packings add to that).
+TEST(Residual, HertzMindlinDataOfAnotherCodeShowTheirStiffnessExponent) {
+  const MeasuredSet set =
+      read_manifest(std::filesystem::path(DEMCAL_SOURCE_DIR) / "data/yade-hertz/manifest.toml");
+  std::vector<double> sigma3, e50;
+  for (const MeasuredTest& t : set.tests) {
+    MacroOptions o;
+    o.confinement_kPa = t.confinement_kPa;
+    const MacroProperties m = extract_macro_properties(t.curve, o);
+    ASSERT_FALSE(m.unresolved.count("E_MPa")) << t.file;
+    sigma3.push_back(t.confinement_kPa), e50.push_back(m.E_MPa);
+  }
+  ASSERT_EQ(sigma3.size(), 4u);
+  const auto n = trend_slope(sigma3, e50, /*log_value=*/true);
+  ASSERT_TRUE(n);
+  EXPECT_GT(*n, 0.3);
+  EXPECT_LT(*n, 0.6);
 }
 
 }  // namespace
