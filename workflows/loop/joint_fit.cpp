@@ -4,6 +4,7 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <filesystem>
 #include <stdexcept>
 
@@ -218,6 +219,35 @@ JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& ba
   }
   for (const auto& w : inv.result.warnings) out.warnings.push_back("inversion: " + w);
   held_out_estimates(surfaces, tests, settings, effect, base, out);
+  return out;
+}
+
+PairedDifference paired_difference(const std::vector<double>& a, const std::vector<double>& b) {
+  std::vector<double> d;
+  for (std::size_t s = 0; s < a.size() && s < b.size(); ++s)
+    if (std::isfinite(a[s]) && std::isfinite(b[s])) d.push_back(a[s] - b[s]);
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  if (d.empty()) return {nan, nan};
+  double mean = 0;
+  for (double x : d) mean += x / double(d.size());
+  if (d.size() < 2) return {mean, nan};
+  double ss = 0;
+  for (double x : d) ss += (x - mean) * (x - mean);
+  return {mean, std::sqrt(ss / double(d.size() - 1) / double(d.size()))};
+}
+
+EffectChoice choose_effect(const std::vector<EffectEvidence>& effects, double min_se) {
+  EffectChoice out;
+  for (std::size_t k = 0; k < effects.size(); ++k)
+    if (effects[k].confirmed && (!out.best || effects[k].gain > effects[*out.best].gain)) out.best = k;
+  if (!out.best) return out;
+  for (std::size_t k = 0; k < effects.size(); ++k) {
+    if (k == *out.best || !effects[k].confirmed) continue;
+    const PairedDifference lead =
+        paired_difference(effects[k].held_out_totals, effects[*out.best].held_out_totals);
+    if (!(lead.mean > min_se * lead.se)) out.undistinguished.push_back({k, lead});
+  }
+  if (out.undistinguished.empty()) out.chosen = out.best;
   return out;
 }
 

@@ -95,6 +95,34 @@ struct NoiseInSdUnits {
 };
 NoiseInSdUnits noise_in_sd_units(const std::vector<ReplicatesOfTest>& sets);
 
+// The mean over seeds of a[s] - b[s], paired by seed over the seeds where both are finite, and
+// its standard error (sd / sqrt(n)); NaN mean with no pair, NaN se below 2 pairs.
+struct PairedDifference {
+  double mean, se;
+};
+PairedDifference paired_difference(const std::vector<double>& a, const std::vector<double>& b);
+
+// Each candidate's evidence: its held-out cost total per seed and whether its gain over the
+// base refit stands above min_se standard errors.
+struct EffectEvidence {
+  std::vector<double> held_out_totals;
+  double gain = 0;
+  bool confirmed = false;
+};
+// The confirmed effect with the largest gain, chosen only when it beats every other confirmed
+// effect by more than min_se standard errors of their paired difference; `undistinguished`
+// lists the others it does not beat (then nothing is chosen): the data say an effect is
+// missing, not which.
+struct EffectChoice {
+  std::optional<std::size_t> best, chosen;  // indices into the evidence
+  struct Rival {
+    std::size_t effect;
+    PairedDifference lead_of_best;  // the rival's cost minus the best's, per seed
+  };
+  std::vector<Rival> undistinguished;
+};
+EffectChoice choose_effect(const std::vector<EffectEvidence>& effects, double min_se);
+
 nlohmann::json to_json(const JointFit& fit);
 
 }  // namespace workflows

@@ -897,21 +897,6 @@ std::vector<double> held_out_totals(const HeldOutRuns& h) {
   return out;
 }
 
-// The mean over seeds of base minus effect held-out totals, paired by seed (both on the same
-// clouds), and its standard error: sd / sqrt(n) over the seeds where both ran, NaN below 2.
-std::pair<double, double> paired_gain(const HeldOutRuns& base, const HeldOutRuns& effect) {
-  const std::vector<double> b = held_out_totals(base), e = held_out_totals(effect);
-  std::vector<double> d;
-  for (std::size_t s = 0; s < b.size() && s < e.size(); ++s)
-    if (std::isfinite(b[s]) && std::isfinite(e[s])) d.push_back(b[s] - e[s]);
-  if (d.empty()) return {std::nan(""), std::nan("")};
-  const double mean = std::accumulate(d.begin(), d.end(), 0.0) / double(d.size());
-  if (d.size() < 2) return {mean, std::nan("")};
-  double ss = 0;
-  for (double x : d) ss += (x - mean) * (x - mean);
-  return {mean, std::sqrt(ss / double(d.size() - 1) / double(d.size()))};
-}
-
 // The outputs of each model at each held-out estimate over the seeds: the DEM's scatter
 // between clouds, in target sd units.
 NoiseInSdUnits held_out_noise(const std::vector<const HeldOutRuns*>& models,
@@ -945,37 +930,22 @@ struct Confirmation {
   std::vector<Confirmed> effects;
   std::optional<std::size_t> chosen;  // in effects
   std::string why_none;               // when nothing was confirmed or chosen
-  // Confirmed effects the best one does not beat by min_se standard errors (paired by seed):
-  // the data say an effect is missing, not which.
-  struct Rival {
-    std::size_t effect;  // in effects
-    double difference, se;
-  };
-  std::vector<Rival> undistinguished;
+  std::vector<EffectChoice::Rival> undistinguished;  // confirmed, not beaten by the best (effects)
 };
 
-// The best confirmed effect (the largest gain), or none when another confirmed effect is within
-// min_se standard errors of it: its lead, paired by seed, must stand above the seeds' scatter as
-// its gain over base_refit must.
-void choose_effect(Confirmation& c, double min_se) {
-  std::optional<std::size_t> best;
-  for (std::size_t k = 0; k < c.effects.size(); ++k)
-    if (c.effects[k].confirmed && (!best || c.effects[k].gain > c.effects[*best].gain)) best = k;
-  if (!best) return;
-  for (std::size_t k = 0; k < c.effects.size(); ++k) {
-    if (k == *best || !c.effects[k].confirmed) continue;
-    const auto [lead, se] = paired_gain(c.effects[k].held_out, c.effects[*best].held_out);
-    if (!(lead > min_se * se)) c.undistinguished.push_back({k, lead, se});
-  }
-  if (c.undistinguished.empty()) {
-    c.chosen = best;
-    return;
-  }
-  c.why_none = c.effects[*best].fit.model + " gains most, but not by " + formatted(min_se, "%g") +
+// The choice among the confirmed effects (choose_effect), and why none when two are not told apart.
+void choose_and_say_why(Confirmation& c, double min_se) {
+  std::vector<EffectEvidence> evidence;
+  for (const Confirmed& e : c.effects) evidence.push_back({held_out_totals(e.held_out), e.gain, e.confirmed});
+  const EffectChoice choice = choose_effect(evidence, min_se);
+  c.chosen = choice.chosen;
+  c.undistinguished = choice.undistinguished;
+  if (choice.chosen || !choice.best) return;
+  c.why_none = c.effects[*choice.best].fit.model + " gains most, but not by " + formatted(min_se, "%g") +
                " standard errors over";
   for (const auto& r : c.undistinguished)
-    c.why_none += " " + c.effects[r.effect].fit.model + " (lead " + formatted(r.difference, "%.2f") +
-                  " ± " + formatted(r.se, "%.2f") + ")";
+    c.why_none += " " + c.effects[r.effect].fit.model + " (lead " + formatted(r.lead_of_best.mean, "%.2f") +
+                  " ± " + formatted(r.lead_of_best.se, "%.2f") + ")";
   c.why_none += ": an effect is missing, but which is not distinguished";
 }
 
@@ -1031,7 +1001,9 @@ std::optional<Confirmed> confirm_effect(LoopRun& run, const JointSetup& setup, c
     return std::nullopt;
   }
   e.held_out = held_out_runs(run, e.fit, c.tests, c.seeds);
-  std::tie(e.gain, e.se) = paired_gain(c.base_held_out, e.held_out);
+  const PairedDifference gain =
+      paired_difference(held_out_totals(c.base_held_out), held_out_totals(e.held_out));
+  e.gain = gain.mean, e.se = gain.se;
   e.confirmed = std::isfinite(e.se) && e.gain > min_se * e.se;
   run.say(cand.name + ": held-out gain over base_refit " + formatted(e.gain, "%.2f") + " +- " +
           formatted(e.se, "%.2f") + " (sd units squared; " +
@@ -1072,7 +1044,7 @@ void confirm(LoopRun& run, const LoopSettings& settings, const std::vector<TestE
   });
   for (const auto& e : c.effects) all_runs.push_back(&e.held_out);
   c.noise = held_out_noise(all_runs, c.tests);
-  choose_effect(c, settings.confirm_min_se);
+  choose_and_say_why(c, settings.confirm_min_se);
   if (c.chosen || !c.undistinguished.empty()) return;
   c.why_none = c.tests.size() < 2 ? "one fitting test: no held-out evidence"
                : c.effects.empty() ? "no candidate's joint fit could be made"
@@ -1113,8 +1085,8 @@ json undistinguished_json(const Confirmation& c) {
   if (c.undistinguished.empty()) return out;
   for (const auto& r : c.undistinguished)
     out.push_back({{"effect", c.effects[r.effect].fit.model},
-                   {"lead_of_best", r.difference},
-                   {"lead_se", r.se}});
+                   {"lead_of_best", r.lead_of_best.mean},
+                   {"lead_se", r.lead_of_best.se}});
   return out;
 }
 

@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -114,6 +115,52 @@ TEST(JointFit, AJointFitRecoversAPlantedExponentWhereTheBaseModelCannot) {
   // Left out, the 400 kPa test is predicted from 50 and 100 kPa: the exponent carries it.
   EXPECT_LT(std::abs(hertz.held_out_residual_surrogate[2].at("E_MPa")), 1.0);
   EXPECT_GT(std::abs(base.held_out_residual_surrogate[2].at("E_MPa")), 5.0);
+}
+
+}  // namespace
+
+namespace {
+
+using workflows::EffectEvidence;
+
+// The held-out totals per seed of the YADE twin at 150 spheres (seeds 3, 4, 5; base_refit 128.4,
+// 212.0, 244.0): twisting and the pressure-dependent stiffness both gain above 2 se, and one
+// leads the other by 3.2 +- 9.0. That is not a finding, so nothing is chosen.
+TEST(EffectChoice, TwoConfirmedEffectsWithinTheirScatterAreNotDistinguished) {
+  const std::vector<EffectEvidence> effects = {
+      {{79.48, 151.88, 152.72}, 66.8, true},    // twisting_resistance
+      {{97.51, 156.41, 139.77}, 63.6, true},    // pressure_dependent_stiffness
+      {{218.65, 261.10, 204.57}, -33.3, false}, // platen_friction
+  };
+  const auto choice = workflows::choose_effect(effects, 2.0);
+  ASSERT_TRUE(choice.best);
+  EXPECT_EQ(*choice.best, 0u);
+  EXPECT_FALSE(choice.chosen);
+  ASSERT_EQ(choice.undistinguished.size(), 1u) << "the unconfirmed platen friction is no rival";
+  EXPECT_EQ(choice.undistinguished[0].effect, 1u);
+  EXPECT_NEAR(choice.undistinguished[0].lead_of_best.mean, 3.20, 0.01);
+  EXPECT_NEAR(choice.undistinguished[0].lead_of_best.se, 8.97, 0.01);
+}
+
+TEST(EffectChoice, ALeadAboveTwiceItsErrorChoosesTheBest) {
+  // The rival costs 20 +- 1 more on every seed: a lead of 20 with se 0.58.
+  const std::vector<EffectEvidence> effects = {{{50, 60, 70}, 100, true}, {{69, 81, 90}, 80, true}};
+  const auto choice = workflows::choose_effect(effects, 2.0);
+  ASSERT_TRUE(choice.chosen);
+  EXPECT_EQ(*choice.chosen, 0u);
+  EXPECT_TRUE(choice.undistinguished.empty());
+  // Alone, a confirmed effect is chosen; unconfirmed, nothing is.
+  EXPECT_EQ(workflows::choose_effect({effects[0]}, 2.0).chosen, std::optional<std::size_t>(0));
+  EXPECT_FALSE(workflows::choose_effect({{{50, 60, 70}, 100, false}}, 2.0).best);
+}
+
+TEST(EffectChoice, PairedDifferencesSkipFailedSeedsAndNeedTwoPairs) {
+  const double nan = std::nan("");
+  const auto d = workflows::paired_difference({10, nan, 14}, {8, 9, 10});
+  EXPECT_DOUBLE_EQ(d.mean, 3.0);  // seeds 1 and 3: 2 and 4
+  EXPECT_DOUBLE_EQ(d.se, 1.0);    // sd sqrt(2) over sqrt(2)
+  EXPECT_TRUE(std::isnan(workflows::paired_difference({10, nan}, {8, 9}).se));
+  EXPECT_TRUE(std::isnan(workflows::paired_difference({nan}, {8}).mean));
 }
 
 }  // namespace
