@@ -88,10 +88,13 @@ TestEvaluation evaluate_test(const MeasuredTest& t, const SimulatedTest& s, doub
   e.errors = compare_curves(s.curve, measured_up_to(t.curve, max_strain));
   e.measured = measured_macro(t);
   // Errors of properties the measured curve resolves only (MacroProperties::unresolved).
-  for (const char* p : {"E_MPa", "nu", "phi_peak_deg", "psi_deg", "q_peak_kPa", "q_residual_kPa"}) {
+  // A stiffness or a strength errs relative to its value; a ratio or an angle in its own unit.
+  const std::pair<const char*, bool> properties[] = {
+      {"E_MPa", true},   {"nu", false},         {"phi_peak_deg", false},
+      {"psi_deg", false}, {"q_peak_kPa", true}, {"q_residual_kPa", true}};
+  for (const auto& [p, relative] : properties) {
     if (!s.macro.count(p) || e.measured.unresolved.count(p)) continue;
     const double measured = macro_value(e.measured, p), simulated = s.macro.at(p);
-    const bool relative = p[0] == 'E' || p[0] == 'q';
     e.macro_error[p] = relative ? simulated / measured - 1 : simulated - measured;
     e.macro_error_sd[p] = error_in_sd_units(repeatability, p, simulated, measured);
   }
