@@ -1002,13 +1002,6 @@ bool on_a_bound(const surrogate::ParameterSpace& box, const std::vector<double>&
   return false;
 }
 
-// The physical limits of a local parameter (the run config's own ranges, mu below 89 deg).
-std::pair<double, double> physical_limits(const std::string& name) {
-  constexpr double inf = std::numeric_limits<double>::infinity();
-  if (name == "mu_deg") return {0.0, 89.0};
-  return {0.0, inf};  // kn_Pa and alpha > 0 (log scales keep them so), beta_r, eta_r >= 0
-}
-
 // `space` extended by half its range past each bound the estimate sits on, up to the physical
 // limits; names each move in `notes`. Log dimensions extend by half their range in log.
 surrogate::ParameterSpace extended_past_bounds(const surrogate::ParameterSpace& space,
@@ -1556,6 +1549,12 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
   out.verified = chosen.verified;
   out.document = std::move(doc);
   return out;
+}
+
+std::pair<double, double> physical_limits(const std::string& name) {
+  constexpr double inf = std::numeric_limits<double>::infinity();
+  if (name == "mu_deg") return {0.0, 89.0};
+  return {0.0, inf};  // kn_Pa and alpha > 0 (log scales keep them so), beta_r, eta_r >= 0
 }
 
 }  // namespace workflows

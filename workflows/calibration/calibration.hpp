@@ -37,6 +37,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "surrogate/fit_summary.hpp"
@@ -94,6 +95,10 @@ struct VerificationSettings {
   // limits), and the box does not shrink after an estimate on its bound; false: fixed bounds.
   bool follow_estimate = true;
 };
+
+// The physical limits of a local parameter (the run config's own ranges, mu below 89 deg): how
+// far a design space may follow an estimate past its bounds.
+std::pair<double, double> physical_limits(const std::string& name);
 
 struct CalibrationConfig {
   std::string source;

@@ -333,26 +333,18 @@ Repeatability parse_repeatability(const toml::value& root, const fs::path& manif
   const toml::value& table = toml::find(root, "repeatability");
   const std::string where = "[repeatability]: ";
   if (!table.is_table()) fail_manifest(manifest, where, "expected a table, got " + type_name(table));
-  struct Key {
-    const char* name;
-    double* value;
-    double max;
-  };
-  const Key keys[] = {{"E_relative", &r.E_relative, 1},       {"q_peak_relative", &r.q_peak_relative, 1},
-                      {"q_residual_relative", &r.q_residual_relative, 1}, {"nu", &r.nu, 0.5},
-                      {"phi_peak_deg", &r.phi_peak_deg, 20},   {"psi_deg", &r.psi_deg, 20}};
   std::vector<std::string> allowed;
-  for (const Key& k : keys) allowed.push_back(k.name);
+  for (const RepeatabilityKey& k : kRepeatabilityKeys) allowed.push_back(k.key);
   check_keys(table, allowed, {}, manifest, where);
-  for (const Key& k : keys) {
-    if (!table.contains(k.name)) continue;
-    const double v = get_number(table, k.name, manifest, where);
+  for (const RepeatabilityKey& k : kRepeatabilityKeys) {
+    if (!table.contains(k.key)) continue;
+    const double v = get_number(table, k.key, manifest, where);
     if (!(v > 0) || !(v <= k.max)) {
       std::ostringstream msg;
-      msg << "key '" << k.name << "': expected a repeatability sd in (0, " << k.max << "], got " << v;
+      msg << "key '" << k.key << "': expected a repeatability sd in (0, " << k.max << "], got " << v;
       fail_manifest(manifest, where, msg.str());
     }
-    *k.value = v;
+    r.*k.sd = v;
   }
   return r;
 }
@@ -523,12 +515,8 @@ MeasuredCurve read_measured_curve(const fs::path& file, DataFormat format) {
 }
 
 double Repeatability::sd(const std::string& property, double value) const {
-  if (property == "E_MPa") return E_relative * std::abs(value);
-  if (property == "q_peak_kPa") return q_peak_relative * std::abs(value);
-  if (property == "q_residual_kPa") return q_residual_relative * std::abs(value);
-  if (property == "nu") return nu;
-  if (property == "phi_peak_deg") return phi_peak_deg;
-  if (property == "psi_deg") return psi_deg;
+  for (const RepeatabilityKey& k : kRepeatabilityKeys)
+    if (property == k.property) return k.relative ? this->*k.sd * std::abs(value) : this->*k.sd;
   throw std::invalid_argument("'" + property + "' has no repeatability (expected E_MPa, nu, "
                               "phi_peak_deg, psi_deg, q_peak_kPa or q_residual_kPa)");
 }

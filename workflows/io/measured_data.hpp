@@ -104,6 +104,25 @@ struct Repeatability {
   double sd(const std::string& property, double value) const;
 };
 
+// Each property the repeatability covers: the MacroProperties key, the manifest key and its
+// upper bound, and whether the sd (and the loop's error of the property) is a fraction of the
+// measured value (a stiffness, a strength) or in the property's own unit (a ratio, an angle).
+struct RepeatabilityKey {
+  const char* property;
+  const char* key;
+  bool relative;
+  double max;
+  double Repeatability::*sd;
+};
+inline constexpr RepeatabilityKey kRepeatabilityKeys[] = {
+    {"E_MPa", "E_relative", true, 1, &Repeatability::E_relative},
+    {"nu", "nu", false, 0.5, &Repeatability::nu},
+    {"phi_peak_deg", "phi_peak_deg", false, 20, &Repeatability::phi_peak_deg},
+    {"psi_deg", "psi_deg", false, 20, &Repeatability::psi_deg},
+    {"q_peak_kPa", "q_peak_relative", true, 1, &Repeatability::q_peak_relative},
+    {"q_residual_kPa", "q_residual_relative", true, 1, &Repeatability::q_residual_relative},
+};
+
 struct MeasuredSet {
   std::string name;
   std::optional<double> e_min, e_max;  // the sand's limiting void ratios, both or neither

@@ -411,4 +411,10 @@ MacroProperties extract_macro_properties(const dem::Curve& curve, const MacroOpt
   return out;
 }
 
+double macro_value(const MacroProperties& m, std::string_view key) {
+  for (const MacroField& f : kMacroFields)
+    if (key == f.key) return m.*f.value;
+  throw std::invalid_argument("'" + std::string(key) + "' is not a macro property of a measured curve");
+}
+
 }  // namespace workflows

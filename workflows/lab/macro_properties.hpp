@@ -34,6 +34,7 @@
 #include <cstddef>
 #include <map>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "dem/curve.hpp"
@@ -113,6 +114,28 @@ struct MacroProperties {
   // row past the start is already above q_peak/2. Their values above are still the formula's.
   std::map<std::string, std::string> unresolved;
 };
+
+// Each scalar of MacroProperties by its key: the one list that its JSON, the loop's lookups and
+// the reports name the properties by.
+struct MacroField {
+  const char* key;
+  double MacroProperties::*value;
+};
+inline constexpr MacroField kMacroFields[] = {
+    {"E_MPa", &MacroProperties::E_MPa},
+    {"E0_MPa", &MacroProperties::E0_MPa},
+    {"nu", &MacroProperties::nu},
+    {"phi_peak_deg", &MacroProperties::phi_peak_deg},
+    {"psi_deg", &MacroProperties::psi_deg},
+    {"q_peak_kPa", &MacroProperties::q_peak_kPa},
+    {"q_residual_kPa", &MacroProperties::q_residual_kPa},
+    {"axial_strain_at_peak", &MacroProperties::axial_strain_at_peak},
+    {"volumetric_strain_at_peak", &MacroProperties::volumetric_strain_at_peak},
+};
+
+// The value of the property named `key`; throws std::invalid_argument for a key not in
+// kMacroFields.
+double macro_value(const MacroProperties& m, std::string_view key);
 
 // Throws std::invalid_argument for invalid options, for a curve with fewer than
 // options.min_samples rows, mismatched column lengths, non-finite values, axial strain that runs

@@ -42,15 +42,9 @@ void write_curve_csv(const std::string& path, const dem::Curve& c) {
 }
 
 nlohmann::json to_json(const MacroProperties& m) {
-  return {{"E_MPa", m.E_MPa},
-          {"E0_MPa", m.E0_MPa},
-          {"nu", m.nu},
-          {"phi_peak_deg", m.phi_peak_deg},
-          {"psi_deg", m.psi_deg},
-          {"q_peak_kPa", m.q_peak_kPa},
-          {"q_residual_kPa", m.q_residual_kPa},
-          {"axial_strain_at_peak", m.axial_strain_at_peak},
-          {"volumetric_strain_at_peak", m.volumetric_strain_at_peak}};
+  nlohmann::json j = nlohmann::json::object();
+  for (const MacroField& f : kMacroFields) j[f.key] = m.*f.value;
+  return j;
 }
 
 nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std::size_t particles) {

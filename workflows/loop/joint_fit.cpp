@@ -167,9 +167,16 @@ surrogate::ParameterSpace box_around(const surrogate::ParameterSpace& space,
   for (auto& d : box.dimensions) {
     if (d.is_fixed()) continue;
     const auto it = estimate.find(d.name);
-    const double centre = it == estimate.end() ? 0.5 : std::clamp(d.to_unit(it->second), 0.0, 1.0);
-    const double lo = std::clamp(centre - half_width, 0.0, 1.0 - 2 * half_width);
-    const double low = d.to_physical(lo), high = d.to_physical(lo + 2 * half_width);
+    const double centre = it == estimate.end() ? 0.5 : d.to_unit(it->second);
+    // The physical limits in the space's unit coordinates (a log scale never reaches 0).
+    const auto [lo_limit, hi_limit] = physical_limits(d.name);
+    const double inf = std::numeric_limits<double>::infinity();
+    const double u_lo = lo_limit > 0 || d.scale == surrogate::Scale::kLinear ? d.to_unit(lo_limit) : -inf;
+    const double u_hi = std::isfinite(hi_limit) ? d.to_unit(hi_limit) : inf;
+    double lo = std::max(centre - half_width, u_lo);
+    const double hi = std::min(lo + 2 * half_width, u_hi);
+    lo = std::max(hi - 2 * half_width, u_lo);
+    const double low = d.to_physical(lo), high = d.to_physical(hi);
     d.low = low, d.high = high;
   }
   return box;

@@ -37,8 +37,10 @@ struct JointEffect {
 JointEffect joint_effect(const EffectCandidate& candidate);
 
 // The base box: each free dimension of `space` cut to a window of half-width `half_width`
-// (unit coordinates) around `estimate`, moved inside [0, 1] at the bounds; fixed ones kept.
-// Throws std::invalid_argument unless 0 < half_width <= 0.5.
+// (unit coordinates of `space`) around `estimate`. The window follows an estimate on or past a
+// bound of `space` beyond it, and moves inside only at the physical limits (physical_limits):
+// a calibration that wanted a softer K^n than the space offers is refitted around what it
+// wanted. Fixed dimensions are kept. Throws std::invalid_argument unless 0 < half_width <= 0.5.
 surrogate::ParameterSpace box_around(const surrogate::ParameterSpace& space,
                                      const std::map<std::string, double>& estimate,
                                      double half_width);

@@ -35,4 +35,13 @@ inline constexpr TrendFeature kTrendFeatures[] = {
 std::optional<double> trend_slope(const std::vector<double>& confinement_kPa,
                                   const std::vector<double>& value, bool log_value);
 
+// The slope's standard error when each value scatters independently with its own sd (property
+// units): sqrt(sum_i w_i^2 sd_i^2), w_i the point's weight in the least-squares slope (for a
+// log value, sd_i / (v_i ln 10)). Empty where the slope is, or with a negative or NaN sd; throws
+// std::invalid_argument on sizes that differ. With the seeds' scatter of one DEM run it is the
+// scatter of a simulated trend between clouds; with the repeatability, the measured trend's.
+std::optional<double> trend_slope_se(const std::vector<double>& confinement_kPa,
+                                     const std::vector<double>& value, const std::vector<double>& sd,
+                                     bool log_value);
+
 }  // namespace workflows

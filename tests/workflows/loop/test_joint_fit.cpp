@@ -22,17 +22,32 @@ surrogate::ParameterSpace base_space() {
   return s;
 }
 
-TEST(JointFit, TheBaseBoxIsAWindowAroundTheEstimateInsideTheSpace) {
+// The window follows the estimate past the space's bounds (a deliberate change: it used to move
+// inside [0, 1], which pinned soft sets to the K^n floor) and stops only at physical limits.
+TEST(JointFit, TheBaseBoxIsAWindowAroundTheEstimateCutOnlyAtPhysicalLimits) {
   const auto box = box_around(base_space(), {{"kn_Pa", 1.2649e9}, {"mu_deg", 40.0}}, 0.25);
   // kn at u = 0.5 (the geometric mean of 4e8 and 4e9): u in [0.25, 0.75].
   EXPECT_NEAR(base_space()[0].to_unit(box[0].low), 0.25, 1e-3);
   EXPECT_NEAR(base_space()[0].to_unit(box[0].high), 0.75, 1e-3);
   EXPECT_EQ(box[0].scale, surrogate::Scale::kLog);
-  // mu on its upper bound: the window moves inside, [0.5, 1] -> [27.5, 40].
-  EXPECT_NEAR(box[1].low, 27.5, 1e-9);
-  EXPECT_NEAR(box[1].high, 40.0, 1e-9);
+  // mu on the space's upper bound (u = 1): the window is centred there, [0.75, 1.25] -> [33.75, 46.25].
+  EXPECT_NEAR(box[1].low, 33.75, 1e-9);
+  EXPECT_NEAR(box[1].high, 46.25, 1e-9);
   ASSERT_TRUE(box[2].is_fixed());
   EXPECT_EQ(*box[2].fixed_value, 0.04);
+  // A K^n below the space (2e8, u = -0.30) gets its window there: a log scale has no floor.
+  const auto soft = box_around(base_space(), {{"kn_Pa", 2e8}, {"mu_deg", 15.0}}, 0.25);
+  EXPECT_NEAR(base_space()[0].to_unit(soft[0].low), base_space()[0].to_unit(2e8) - 0.25, 1e-9);
+  EXPECT_LT(soft[0].high, 4e8);
+  // mu on the space's floor (15 deg) goes below it, to 8.75 deg; at 2 deg the window would
+  // reach -4.25 deg and moves inside mu >= 0; near 89 deg it moves below that limit.
+  EXPECT_NEAR(soft[1].low, 15.0 - 6.25, 1e-9);
+  const auto zero = box_around(base_space(), {{"mu_deg", 2.0}}, 0.25);
+  EXPECT_NEAR(zero[1].low, 0.0, 1e-9);
+  EXPECT_NEAR(zero[1].high, 12.5, 1e-9);
+  const auto steep = box_around(base_space(), {{"mu_deg", 88.0}}, 0.25);
+  EXPECT_NEAR(steep[1].high, 89.0, 1e-9);
+  EXPECT_NEAR(steep[1].low, 89.0 - 12.5, 1e-9);
   EXPECT_THROW(box_around(base_space(), {}, 0.6), std::invalid_argument);
   EXPECT_THROW(box_around(base_space(), {}, 0), std::invalid_argument);
 }

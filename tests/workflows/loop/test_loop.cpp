@@ -343,6 +343,16 @@ TEST(Loop, ChoosesNoneOnDataOfTheBaseModel) {
   // Nothing was added: "after" is the base model refitted on the same tests.
   EXPECT_EQ(doc["predict_error_after"], doc["predict_error_base_refit"]) << describe(doc);
   EXPECT_LT(doc["predict_error_before"].get<double>(), 0.1) << describe(doc);
+  // Each trend carries the measured slope's se (the repeatability) and a simulated slope's
+  // scatter between seeds (the held-out runs' noise) for the fitted properties, and an object
+  // of the confirmed effects' slopes.
+  ASSERT_EQ(doc["trends"].size(), 3u) << doc["trends"].dump();
+  for (const auto& t : doc["trends"]) {
+    EXPECT_GT(t["measured_se"].get<double>(), 0) << t.dump();
+    if (t["property"] == "E_MPa" || t["property"] == "phi_peak_deg")
+      EXPECT_GT(t["seed_se"].get<double>(), 0) << t.dump();
+    EXPECT_TRUE(t["effects"].is_object()) << t.dump();
+  }
 }
 
 // A set of the shapes real data come in: curves digitised at 30 points, no void ratios, and one

@@ -49,6 +49,28 @@ TEST(Residual, NoTrendFromOneConfinementOrFromValuesItCannotLog) {
   EXPECT_THROW(trend_slope({100, 200}, {30}, true), std::invalid_argument);
 }
 
+TEST(Residual, ATrendsStandardErrorComesFromEachPointsScatter) {
+  // Two angles a decade apart, each +-1 deg: the slope is their difference, sd sqrt(2).
+  const auto angle = trend_slope_se({100, 1000}, {40, 37}, {1, 1}, /*log_value=*/false);
+  ASSERT_TRUE(angle);
+  EXPECT_NEAR(*angle, std::sqrt(2.0), 1e-12);
+  // E50 at 50 and 100 kPa, each 10 % (log10 sd 0.1 / ln 10): the exponent's sd over log10(2).
+  const auto exponent = trend_slope_se({50, 100}, {30, 40}, {3, 4}, /*log_value=*/true);
+  ASSERT_TRUE(exponent);
+  EXPECT_NEAR(*exponent, std::sqrt(2.0) * 0.1 / std::log(10.0) / std::log10(2.0), 1e-12);
+  // Four points at 50, 100, 200, 400 kPa: the slope's sd falls as 1/sqrt(Sxx).
+  const std::vector<double> s4 = {50, 100, 200, 400};
+  const auto four = trend_slope_se(s4, {38, 37, 36, 35}, {1, 1, 1, 1}, false);
+  double mx = 0, sxx = 0;
+  for (double s : s4) mx += std::log10(s) / 4;
+  for (double s : s4) sxx += std::pow(std::log10(s) - mx, 2);
+  ASSERT_TRUE(four);
+  EXPECT_NEAR(*four, 1 / std::sqrt(sxx), 1e-12);
+  EXPECT_FALSE(trend_slope_se({100, 100}, {30, 35}, {1, 1}, false)) << "no trend, no se";
+  EXPECT_FALSE(trend_slope_se({100, 200}, {30, 35}, {1, NAN}, false));
+  EXPECT_THROW(trend_slope_se({100, 200}, {30, 35}, {1}, false), std::invalid_argument);
+}
+
 // The trend on data of another code (YADE, Hertz-Mindlin; data/yade-hertz/README.md), read and
 // extracted as the loop does: its E50 grows with confinement as sigma3^n with n between 0.3 and
 // 0.6 (a Hertz contact's stiffness grows as its force^(1/3); packings add to that).

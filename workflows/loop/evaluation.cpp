@@ -1,0 +1,164 @@
+#include "workflows/loop/evaluation.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "workflows/loop/residual.hpp"
+
+namespace workflows {
+
+using nlohmann::json;
+
+namespace {
+
+// What a test was used for by a model: `refit` for base_refit and after (calibrated on the
+// calibrate and diagnose tests together).
+std::string role_use(TestRole role, bool refit) {
+  switch (role) {
+    case TestRole::kCalibrate: return "fitted: the base parameters' targets";
+    case TestRole::kDiagnose:
+      return refit ? "fitted: the joint calibration's targets" : "diagnosis: not fitted by this model";
+    case TestRole::kPredict: return "held out: fitted to nothing";
+  }
+  return "";
+}
+
+// The feature's slope of `m`'s simulated values over `tests`; empty where one did not resolve.
+std::optional<double> simulated_trend(const TrendFeature& f, const NamedModel& m,
+                                      const std::vector<std::size_t>& tests,
+                                      const std::vector<double>& confinement) {
+  std::vector<double> simulated;
+  for (std::size_t i : tests) {
+    const TestEvaluation& e = (*m.evaluations)[i];
+    if (!e.macro_error.count(f.property)) return std::nullopt;
+    simulated.push_back(e.simulated.macro.at(f.property));
+  }
+  return trend_slope(confinement, simulated, f.log_value);
+}
+
+}  // namespace
+
+MacroProperties measured_macro(const MeasuredTest& t) {
+  MacroOptions o;
+  o.confinement_kPa = t.confinement_kPa;
+  return extract_macro_properties(t.curve, o);
+}
+
+json to_json(const Repeatability& r) {
+  json j = json::object();
+  for (const RepeatabilityKey& k : kRepeatabilityKeys) j[k.key] = r.*k.sd;
+  return j;
+}
+
+TestEvaluation failed_test(const MeasuredTest& t, const std::string& why) {
+  TestEvaluation e;
+  e.test = &t;
+  e.failure = why.empty() ? "failed without a reason" : why;
+  e.errors.nrmse_q = e.errors.nrmse_ev = std::numeric_limits<double>::quiet_NaN();
+  return e;
+}
+
+dem::Curve measured_up_to(const dem::Curve& c, double max_strain) {
+  dem::Curve out;
+  for (std::size_t i = 0; i < c.size(); ++i) {
+    if (c.axial_strain[i] > max_strain + 1e-12) break;
+    out.axial_strain.push_back(c.axial_strain[i]);
+    out.volumetric_strain.push_back(c.volumetric_strain[i]);
+    out.q_kPa.push_back(c.q_kPa[i]);
+    if (!c.sigma1_kPa.empty()) out.sigma1_kPa.push_back(c.sigma1_kPa[i]);
+    if (!c.sigma3_kPa.empty()) out.sigma3_kPa.push_back(c.sigma3_kPa[i]);
+  }
+  return out;
+}
+
+TestEvaluation evaluate_test(const MeasuredTest& t, const SimulatedTest& s, double max_strain,
+                             const Repeatability& repeatability) {
+  TestEvaluation e;
+  e.test = &t;
+  e.simulated = s;
+  e.errors = compare_curves(s.curve, measured_up_to(t.curve, max_strain));
+  e.measured = measured_macro(t);
+  // Errors of properties the measured curve resolves only (MacroProperties::unresolved), each
+  // relative or in its own unit as its repeatability is (kRepeatabilityKeys).
+  for (const RepeatabilityKey& k : kRepeatabilityKeys) {
+    const std::string p = k.property;
+    if (!s.macro.count(p) || e.measured.unresolved.count(p)) continue;
+    const double measured = macro_value(e.measured, p), simulated = s.macro.at(p);
+    e.macro_error[p] = k.relative ? simulated / measured - 1 : simulated - measured;
+    e.macro_error_sd[p] = error_in_sd_units(repeatability, p, simulated, measured);
+  }
+  return e;
+}
+
+json evaluations_json(const std::vector<TestEvaluation>& evs, bool refit) {
+  json out = json::array();
+  for (const auto& e : evs) {
+    json m = json::object(), m_sd = json::object();
+    for (const auto& [k, v] : e.macro_error) m[k] = v;
+    for (const auto& [k, v] : e.macro_error_sd) m_sd[k] = v;
+    json j = {{"file", e.test->file},
+              {"confinement_kPa", e.test->confinement_kPa},
+              {"role", std::string(to_string(e.test->role))},
+              {"use", role_use(e.test->role, refit)},
+              {"status", e.ok() ? "ok" : "failed"},
+              {"nrmse_q", e.errors.nrmse_q},
+              {"nrmse_ev", e.errors.nrmse_ev},
+              {"axial_strain_range", {e.errors.axial_strain_from, e.errors.axial_strain_to}},
+              {"macro_errors", m},
+              {"macro_errors_sd_units", m_sd},
+              {"simulated_macro", e.simulated.macro}};
+    if (e.test->initial_void_ratio) j["initial_void_ratio"] = *e.test->initial_void_ratio;
+    if (!e.ok()) j["reason"] = e.failure;
+    out.push_back(j);
+  }
+  return out;
+}
+
+json trends_json(const TrendInputs& in) {
+  json out = json::array();
+  const std::vector<TestEvaluation>& first = *in.models.front().evaluations;
+  auto value = [](const std::optional<double>& v) { return v ? json(*v) : json(nullptr); };
+  for (const TrendFeature& f : kTrendFeatures) {
+    std::vector<std::size_t> tests;
+    for (std::size_t i = 0; i < first.size(); ++i)
+      if (std::all_of(in.models.begin(), in.models.end(), [&](const NamedModel& m) {
+            return (*m.evaluations)[i].macro_error.count(f.property) > 0;
+          }))
+        tests.push_back(i);
+    const auto noise = in.seed_sd_units.find(f.property);
+    std::vector<double> confinement, measured, lab_sd, seed_sd;
+    for (std::size_t i : tests) {
+      confinement.push_back(first[i].test->confinement_kPa);
+      measured.push_back(macro_value(first[i].measured, f.property));
+      lab_sd.push_back(in.repeatability.sd(f.property, measured.back()));
+      seed_sd.push_back(noise == in.seed_sd_units.end() ? std::nan("") : noise->second * lab_sd.back());
+    }
+    json j = {{"feature", f.name},
+              {"property", f.property},
+              {"unit", f.unit},
+              {"confinements_kPa", confinement},
+              {"measured", value(trend_slope(confinement, measured, f.log_value))},
+              {"measured_se", value(trend_slope_se(confinement, measured, lab_sd, f.log_value))},
+              {"seed_se", value(trend_slope_se(confinement, measured, seed_sd, f.log_value))}};
+    for (const NamedModel& m : in.models) j[m.name] = value(simulated_trend(f, m, tests, confinement));
+    j["effects"] = json::object();
+    for (const NamedModel& m : in.effects) j["effects"][m.name] = value(simulated_trend(f, m, tests, confinement));
+    out.push_back(j);
+  }
+  return out;
+}
+
+PredictError predict_error(const std::vector<const std::vector<TestEvaluation>*>& models) {
+  PredictError out{std::vector<double>(models.size(), 0.0), 0};
+  for (std::size_t i = 0; i < models[0]->size(); ++i) {
+    if ((*models[0])[i].test->role != TestRole::kPredict) continue;
+    if (!std::all_of(models.begin(), models.end(), [i](auto* m) { return (*m)[i].ok(); })) continue;
+    for (std::size_t k = 0; k < models.size(); ++k) out.mean[k] += (*models[k])[i].errors.nrmse_q;
+    ++out.tests;
+  }
+  for (double& m : out.mean) m = out.tests ? m / out.tests : std::numeric_limits<double>::quiet_NaN();
+  return out;
+}
+
+}  // namespace workflows
