@@ -283,9 +283,13 @@ struct AdvancedSphere {
 };
 // Advances sphere i from the sum of its contributions, `force` = (force, dissipated energy) and
 // `torque` = (torque, 0): stores the resultants (before damping), applies Cundall damping per
-// component against the sign of the mid-step velocity, then the leapfrog update.
+// component against the sign of the mid-step velocity, then the leapfrog update. The velocity
+// is kicked over `kick_dt`, the mean of the last step and this one (= dt for a fixed step:
+// a kick over the new step alone would make or lose energy at every change), and the position
+// drifts over this step's `dt`.
 inline AdvancedSphere advance_sphere(Particles& p, std::int64_t i, Pack force, Pack torque,
-                                     double inv_m, double inv_inertia, double dt, double lambda) {
+                                     double inv_m, double inv_inertia, double kick_dt, double dt,
+                                     double lambda) {
   const Pack::mask_type xyz = Pack([](auto l) { return double(l); }) < 3.0;  // lanes 0-2
   double dissipated = force[3];
   force = select(xyz, force, Pack(0.0));
@@ -293,17 +297,17 @@ inline AdvancedSphere advance_sphere(Particles& p, std::int64_t i, Pack force, P
   store_vector(p.torque[i], torque);
   Pack v = load_vector(p.velocity[i]), w = load_vector(p.angular_velocity[i]);
   if (lambda > 0) {
-    const Pack vc = v + 0.5 * dt * force * inv_m;
-    const Pack wc = w + 0.5 * dt * torque * inv_inertia;
+    const Pack vc = v + 0.5 * kick_dt * force * inv_m;
+    const Pack wc = w + 0.5 * kick_dt * torque * inv_inertia;
     const Pack df = -lambda * force * select(force * vc > 0.0, Pack(1.0), Pack(-1.0));
     const Pack dtq = -lambda * torque * select(torque * wc > 0.0, Pack(1.0), Pack(-1.0));
     force += df;
     torque += dtq;
-    const Pack damping_work = -(df * vc + dtq * wc) * dt;
+    const Pack damping_work = -(df * vc + dtq * wc) * kick_dt;
     dissipated = ((dissipated + damping_work[0]) + damping_work[1]) + damping_work[2];
   }
-  v += (dt * inv_m) * force;
-  w += (dt * inv_inertia) * torque;
+  v += (kick_dt * inv_m) * force;
+  w += (kick_dt * inv_inertia) * torque;
   const Pack x = load_vector(p.position[i]) + dt * v;
   store_vector(p.velocity[i], v);
   store_vector(p.angular_velocity[i], w);

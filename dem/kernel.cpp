@@ -86,7 +86,7 @@ DEMCAL_FLATTEN void FixedContactKernel::step() {
         force += Pack(to[s].value.data(), std::experimental::vector_aligned);
         torque += Pack(to[s].value.data() + 4, std::experimental::vector_aligned);
       }
-      advance_sphere(p, i, force, torque, inv_mass_[i], inv_inertia_[i], dt, lambda);
+      advance_sphere(p, i, force, torque, inv_mass_[i], inv_inertia_[i], dt, dt, lambda);
     }
   }
 }

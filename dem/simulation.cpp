@@ -151,17 +151,21 @@ Simulation::Simulation(Particles particles, WallBox walls, const Material& mater
   const double critical = critical_time_step_s();
   dt_ = settings_.time_step_s > 0 ? settings_.time_step_s : settings_.time_step_safety * critical;
   check_time_step();
+  last_step_s_ = dt_;
+  // Until the first step measures the overlaps, the step is the bound's (the safe one).
+  step_overlap_ratio_ = settings_.max_overlap_ratio;
+  adaptive_step_ = settings_.time_step_s == 0 && law_.max_stiffness_scale(step_overlap_ratio_) > 1;
 }
 
-double Simulation::critical_time_step_s() const {
+double Simulation::critical_time_step_s(double overlap_ratio) const {
   // The stiffest spring acts on the lightest sphere: k_n of the two largest spheres, or the
   // shear/rolling springs through the sphere's rotational inertia (I = 2/5 m r^2, so a shear
   // spring acting at the surface is 2.5 times stiffer in rotation than in translation).
   const double r_max = particles_.max_radius_m();
   const double m_min = *std::min_element(particles_.mass.begin(), particles_.mass.end());
   PairStiffness k = law_.pair(r_max, r_max);
-  // With a stiffness growing with the overlap, the stiffest it gets before the overlap bound.
-  const double scale = law_.max_stiffness_scale(settings_.max_overlap_ratio);
+  // With a stiffness growing with the overlap, the stiffest it gets up to that overlap.
+  const double scale = law_.max_stiffness_scale(overlap_ratio);
   k.kn *= scale;
   k.ks *= scale;
   k.kr *= scale;
@@ -178,6 +182,30 @@ void Simulation::check_time_step() const {
     throw InstabilityError("engine.time_step_s: time step " + describe(dt_) +
                            " s is unstable: it must be in (0, " +
                            describe(critical) + "] s, the critical step sqrt(m_min/k_max)");
+}
+
+double Simulation::largest_overlap_ratio() const {
+  const std::vector<Vec3>& x = particles_.position;
+  const std::vector<double>& r = particles_.radius;
+  double ratio = 0;
+  for (std::size_t q = 0; q < pairs_.size(); ++q) {
+    const std::int32_t a = pairs_.a[q], b = pairs_.b[q];
+    ratio = std::max(ratio, (r[a] + r[b] - (x[b] - x[a]).norm()) / std::min(r[a], r[b]));
+  }
+  for (std::size_t e = 0; e < wall_list_.size(); ++e) {
+    const Wall& wall = walls_.walls[wall_list_.wall[e]];
+    const std::int32_t i = wall_list_.particle[e];
+    const double gap = wall.inward_sign() * (x[i][wall.axis] - wall.position_m);
+    ratio = std::max(ratio, (r[i] - gap) / r[i]);
+  }
+  return ratio;
+}
+
+void Simulation::set_step_overlap_ratio(double overlap_ratio) {
+  const double bound = settings_.max_overlap_ratio;
+  const double xi = law_.material().extensions.pressure_dependent_stiffness.reference_overlap_ratio;
+  step_overlap_ratio_ = std::clamp(overlap_ratio, std::min(xi, bound), bound);
+  dt_ = settings_.time_step_safety * critical_time_step_s(step_overlap_ratio_);
 }
 
 void Simulation::set_damping(double lambda) {
@@ -295,20 +323,27 @@ void Simulation::sort_spatially() {
 }
 
 void Simulation::restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,
-                         double time_s) {
+                         double time_s, double step_overlap_ratio, double last_step_s) {
   pairs_ = pairs;
   wall_list_ = walls;
   rebuild_lists();  // carries the restored springs over to the lists of the current positions
   steps_ = steps;
   time_s_ = time_s;
+  if (adaptive_step_)
+    set_step_overlap_ratio(step_overlap_ratio > 0 ? step_overlap_ratio : settings_.max_overlap_ratio);
+  last_step_s_ = adaptive_step_ && last_step_s > 0 ? last_step_s : dt_;
 }
 
 void Simulation::step() {
   using clock = std::chrono::steady_clock;
   const auto t0 = clock::now();
   if (need_rebuild_) rebuild_lists();
+  // The step follows the overlaps: down at once when one outgrows the headroom (the check in
+  // advance_spheres), back up at the next measure when they shrink.
+  if (adaptive_step_ && steps_ % kAdaptEverySteps == 0)
+    set_step_overlap_ratio(kOverlapHeadroom * largest_overlap_ratio());
   const auto t1 = clock::now();
-  advance_spheres();
+  const double outgrown_ratio = advance_spheres();
   const auto t2 = clock::now();
   update_walls();
   timings_.lists_s += std::chrono::duration<double>(t1 - t0).count();
@@ -322,23 +357,22 @@ void Simulation::step() {
   if (2 * move > skin_m_ || move + max_wall_move > skin_m_) need_rebuild_ = true;
   ++steps_;
   time_s_ += dt_;
+  last_step_s_ = dt_;
+  if (outgrown_ratio > 0)
+    set_step_overlap_ratio(std::max(step_overlap_ratio_, kOverlapHeadroom * outgrown_ratio));
 }
 
-void Simulation::advance_spheres() {
+double Simulation::advance_spheres() {
   const int threads = omp_get_max_threads();
   if (plan_.threads != threads) {
     plan_ = plan_sphere_pass(pairs_, threads);
     contributions_.resize(std::size_t(plan_.records));
   }
   // One uniform branch per step: the base law's loop carries none of the extensions' work.
-  if (law_.extensions().any()) {
-    advance_spheres_of<true>();
-  } else {
-    advance_spheres_of<false>();
-  }
+  return law_.extensions().any() ? advance_spheres_of<true>() : advance_spheres_of<false>();
 }
 
-template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
+template <bool Extended> DEMCAL_FLATTEN double Simulation::advance_spheres_of() {
   const Vec3* x = particles_.position.data();
   const Vec3* v = particles_.velocity.data();
   const Vec3* w = particles_.angular_velocity.data();
@@ -355,10 +389,12 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
   double* wall_kn = wall_entry_kn_.data();
   const std::int64_t n_wall_entries = std::int64_t(wall_list_.size());
   const double dt = dt_;
+  const double kick_dt = 0.5 * (last_step_s_ + dt);  // = dt, bit for bit, for a fixed step
   const ContactLaw& law = law_;
   const WallBox& box = walls_;
   const double wall_tan = walls_.friction_tan;
-  const double max_ratio = settings_.max_overlap_ratio;
+  // The adaptive step checks against the overlap its stiffness was taken at.
+  const double max_ratio = adaptive_step_ ? step_overlap_ratio_ : settings_.max_overlap_ratio;
   // Each wall as the body "b" of its contacts: normal from the sphere to the wall (-inward), and
   // velocity.
   std::array<Vec3, 6> wall_normal, wall_velocity;
@@ -484,7 +520,7 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
         add(from[offset + (s & mask)]);
       for (std::int32_t e = wl.first[i]; e < wl.first[i + 1]; ++e) add(from_wall[e]);
       const AdvancedSphere moved_to =
-          advance_sphere(p, i, force, torque, inv_mass_[i], inv_inertia_[i], dt, lambda);
+          advance_sphere(p, i, force, torque, inv_mass_[i], inv_inertia_[i], kick_dt, dt, lambda);
       const Pack &x = moved_to.x, &v = moved_to.v, &w = moved_to.w;
       const Pack moved = x - load_vector(position_at_build_[i]);
       const Pack moved2 = moved * moved, speed2_xyz = v * v + w * w;
@@ -514,6 +550,7 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
   }
   // The step is complete (every sphere advanced) before an instability is reported; the overlap
   // reported is that of the force evaluation, at the positions x - dt v the pass started from.
+  double outgrown_ratio = 0;
   if (worst > 0) {
     double ratio = 0;
     for (std::size_t q = 0; q < pairs_.size(); ++q) {
@@ -521,10 +558,13 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
       const double overlap = r[pa[q]] + r[pb[q]] - (xb - xa).norm();
       ratio = std::max(ratio, overlap / std::min(r[pa[q]], r[pb[q]]));
     }
-    throw InstabilityError("step " + std::to_string(steps_) + ": an overlap reached " +
-                           describe(ratio) + " of the smaller radius (bound engine.max_overlap_ratio = " +
-                           describe(settings_.max_overlap_ratio) +
-                           "): the time step is unstable or the stiffness too low for the load");
+    // Within the bound, an overlap past the adaptive step's headroom shortens the next steps.
+    if (!adaptive_step_ || ratio > settings_.max_overlap_ratio)
+      throw InstabilityError("step " + std::to_string(steps_) + ": an overlap reached " +
+                             describe(ratio) + " of the smaller radius (bound engine.max_overlap_ratio = " +
+                             describe(settings_.max_overlap_ratio) +
+                             "): the time step is unstable or the stiffness too low for the load");
+    outgrown_ratio = ratio;
   }
   if (!std::isfinite(max_speed2) || !std::isfinite(max_move2)) {
     throw InstabilityError("step " + std::to_string(steps_) +
@@ -532,6 +572,7 @@ template <bool Extended> DEMCAL_FLATTEN void Simulation::advance_spheres_of() {
                            describe(dt_) + " s); the run is unstable");
   }
   max_move_since_build_m_ = std::sqrt(max_move2);
+  return outgrown_ratio;
 }
 
 void Simulation::update_walls() {

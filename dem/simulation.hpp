@@ -4,7 +4,8 @@
 // Integrator: leapfrog (second order; velocities live at half steps), with Cundall's local
 // non-viscous damping F_k <- F_k (1 - lambda sign(F_k v_k)) per component.
 // Time step: dt = safety * sqrt(m_min / k_max), k_max the stiffest translational or rotational
-// spring a sphere can see (see critical_time_step()).
+// spring a sphere can see (see critical_time_step()). A stiffness that grows with the overlap
+// takes k_max at the overlaps present, not at the bound (adaptive step, dem/README.md).
 #include <array>
 #include <cstddef>
 #include <cstdint>
@@ -116,7 +117,18 @@ class Simulation {
   }
 
   double time_step_s() const { return dt_; }
-  double critical_time_step_s() const;
+  // The critical step with every spring at its stiffness at the overlap bound.
+  double critical_time_step_s() const { return critical_time_step_s(settings_.max_overlap_ratio); }
+  // The same with the springs' stiffness taken at `overlap_ratio` (overlap / smaller radius).
+  double critical_time_step_s(double overlap_ratio) const;
+  // Overlap ratio whose stiffness sets the step: the bound, or for the adaptive step the
+  // headroom over the largest overlap present. Saved in checkpoints (restore()).
+  double time_step_overlap_ratio() const { return step_overlap_ratio_; }
+  bool adaptive_time_step() const { return adaptive_step_; }
+  // Overlaps re-measured every this many steps; the step grows back when they shrink.
+  static constexpr std::int64_t kAdaptEverySteps = 100;
+  // The step's stiffness is taken at this many times the largest overlap measured.
+  static constexpr double kOverlapHeadroom = 2.0;
   std::int64_t steps_done() const { return steps_; }
   double time_s() const { return time_s_; }
 
@@ -159,26 +171,38 @@ class Simulation {
   // Below this many spheres the engine's arrays sit in the caches in any order, and a sort would
   // only change the trajectory at round-off (dem/README.md, cost against size).
   static constexpr std::size_t kSortFromParticles = 20'000;
-  // Restores contact springs saved from an earlier state (pairs sorted by a, then b) and the
-  // clock; pairs no longer within reach are dropped.
+  // Restores contact springs saved from an earlier state (pairs sorted by a, then b), the clock
+  // and the adaptive step (its overlap ratio, <= 0 for the bound's, and the last step taken,
+  // <= 0 for the step's own); pairs no longer within reach are dropped.
   void restore(const PairList& pairs, const WallContactList& walls, std::int64_t steps,
-               double time_s);
+               double time_s, double step_overlap_ratio = 0, double last_step_s = 0);
+  // The step the last step() took [s] (the next kick is over its mean with the next one).
+  double last_step_s() const { return last_step_s_; }
 
  private:
   void rebuild_lists();
-  // Contact forces and integration, in one pass (SpherePassPlan).
-  void advance_spheres();
+  // Contact forces and integration, in one pass (SpherePassPlan). Returns the largest overlap
+  // ratio if one outgrew the adaptive step's headroom (within the bound), else 0.
+  double advance_spheres();
   // Flattened (everything inlined into the SIMD loops); the attribute must be on the declaration
   // to reach the template's instantiations.
-  template <bool Extended> DEMCAL_FLATTEN void advance_spheres_of();
+  template <bool Extended> DEMCAL_FLATTEN double advance_spheres_of();
   void update_walls();
   void check_time_step() const;
+  // Largest overlap / smaller radius among the listed pairs and wall entries now.
+  double largest_overlap_ratio() const;
+  // Sets the adaptive step from the stiffness at `overlap_ratio` (kept within
+  // [min(xi, bound), bound], xi the law's reference overlap, where the stiffness is k_n0).
+  void set_step_overlap_ratio(double overlap_ratio);
 
   Particles particles_;
   WallBox walls_;
   ContactLaw law_;
   EngineSettings settings_;
   double dt_ = 0;
+  double last_step_s_ = 0;           // the step the last step() took (the leapfrog's kick)
+  bool adaptive_step_ = false;       // automatic step and a stiffness that grows with overlap
+  double step_overlap_ratio_ = 0;    // see time_step_overlap_ratio()
   double skin_m_ = 0;
   std::int64_t steps_ = 0;
   double time_s_ = 0;

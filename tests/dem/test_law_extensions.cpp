@@ -184,6 +184,80 @@ TEST(PressureDependentStiffness, TimeStepUsesTheStiffnessAtTheOverlapBound) {
               1e-12 * critical(Material{}));
 }
 
+// The automatic step takes the stiffness at twice the largest overlap present, not at the
+// bound: two spheres pressed to 0.004 r step at 0.3 sqrt(m / k(0.008 r)), (0.1 / 0.008)^(1/4) =
+// 1.88 times the step at the bound's k(0.1 r) for exponent 0.5.
+TEST(PressureDependentStiffness, AutomaticStepTakesTheStiffnessAtTheOverlapsPresent) {
+  auto pressed_pair = [](const Material& m, EngineSettings s = {}) {
+    Particles p = test::two_spheres(kRadius, Vec3(0.005, 0.005, 0.005), kRadius,
+                                    Vec3(0.005 + (2 - 0.004) * kRadius, 0.005, 0.005),
+                                    m.density_kg_m3);
+    Simulation sim(std::move(p), cubic_box(0.02), m, s);
+    sim.step();
+    return sim;
+  };
+  const Simulation hertz = pressed_pair(hertz_material(0.5));
+  EXPECT_TRUE(hertz.adaptive_time_step());
+  EXPECT_NEAR(hertz.time_step_overlap_ratio(), 0.008, 1e-9);
+  EXPECT_NEAR(hertz.time_step_s(), 0.3 * hertz.critical_time_step_s(0.008), 1e-18);
+  EXPECT_NEAR(hertz.time_step_s() / (0.3 * hertz.critical_time_step_s()),
+              std::pow(0.1 / 0.008, 0.25), 1e-9);
+  // The linear law's step does not depend on the overlap; a step set by hand is kept.
+  const Simulation linear = pressed_pair(Material{});
+  EXPECT_FALSE(linear.adaptive_time_step());
+  EXPECT_EQ(linear.time_step_s(), 0.3 * linear.critical_time_step_s());
+  EngineSettings fixed;
+  fixed.time_step_s = 0.2 * hertz.critical_time_step_s();
+  const Simulation by_hand = pressed_pair(hertz_material(0.5), fixed);
+  EXPECT_FALSE(by_hand.adaptive_time_step());
+  EXPECT_EQ(by_hand.time_step_s(), fixed.time_step_s);
+}
+
+// A head-on collision at 10 m/s, undamped and frictionless, from a step set at the reference
+// overlap: the overlap outgrows the headroom within a step of contact, and the step follows it
+// down. The spheres must part with the speed they met at (energy kept), every step well inside
+// the critical one at the overlap present, and the step back up once they are apart.
+TEST(PressureDependentStiffness, AutomaticStepFollowsACollisionDownAndBackUp) {
+  Material m = hertz_material(0.5);
+  m.mu_deg = 0;
+  m.beta_r = 0;
+  Particles p = test::two_spheres(kRadius, Vec3(0.008, 0.01, 0.01), kRadius,
+                                  Vec3(0.0102 + 2 * kRadius, 0.01, 0.01), m.density_kg_m3);
+  const double approach_m_s = 10.0;
+  p.velocity[0] = Vec3(0.5 * approach_m_s, 0, 0);
+  p.velocity[1] = Vec3(-0.5 * approach_m_s, 0, 0);
+  EngineSettings s;
+  s.damping = 0;
+  Simulation sim(std::move(p), cubic_box(0.03), m, s);
+  sim.step();
+  const double first_step_s = sim.time_step_s();
+  auto overlap_ratio = [&] {
+    return 2 - (sim.particles().position[1] - sim.particles().position[0]).norm() / kRadius;
+  };
+  double deepest = 0, shortest_s = first_step_s, worst_fraction = 0;
+  bool touched = false;
+  for (int k = 0; k < 200000 && !(touched && overlap_ratio() < -0.01); ++k) {
+    const double ratio = overlap_ratio();
+    if (ratio > 0) {
+      touched = true;
+      worst_fraction = std::max(worst_fraction, sim.time_step_s() / sim.critical_time_step_s(ratio));
+    }
+    deepest = std::max(deepest, ratio);
+    shortest_s = std::min(shortest_s, sim.time_step_s());
+    sim.step();
+  }
+  ASSERT_TRUE(touched);
+  ASSERT_LT(overlap_ratio(), -0.01) << "the spheres did not part";
+  const double parting_m_s = sim.particles().velocity[1].x() - sim.particles().velocity[0].x();
+  EXPECT_NEAR(parting_m_s, approach_m_s, 0.01 * approach_m_s) << "the collision lost or made energy";
+  EXPECT_GT(deepest, 0.01) << "the collision must reach well past the reference overlap";
+  EXPECT_LT(deepest, 0.1);
+  EXPECT_LT(shortest_s, 0.7 * first_step_s) << "the step must follow the overlap down";
+  EXPECT_LT(worst_fraction, 0.5) << "a step came near the critical one at its overlap";
+  sim.run(2 * Simulation::kAdaptEverySteps);
+  EXPECT_EQ(sim.time_step_s(), first_step_s) << "apart again, the step is the reference's";
+}
+
 TEST(PressureDependentStiffness, UndampedRunKeepsTheEnergyBalance) {
   const Material m = hertz_material(0.5);
   const GasRun one = gas(m, 1), two = gas(m, 2);

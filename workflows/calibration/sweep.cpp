@@ -14,6 +14,7 @@
 
 #include "viz/files.hpp"
 #include "workflows/calibration/side_by_side.hpp"
+#include "workflows/io/hash.hpp"
 #include "workflows/io/hdf5_file.hpp"
 #include "workflows/io/state_io.hpp"
 #include "workflows/io/whole_number.hpp"
@@ -33,17 +34,6 @@ constexpr auto kStorePointsMax = static_cast<std::int64_t>(kMaxSweepPoints);
 
 double seconds_since(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
-
-std::string fnv1a_hex(const std::string& text) {
-  std::uint64_t h = 14695981039346656037ull;
-  for (unsigned char c : text) {
-    h ^= c;
-    h *= 1099511628211ull;
-  }
-  char buffer[17];
-  std::snprintf(buffer, sizeof buffer, "%016llx", static_cast<unsigned long long>(h));
-  return buffer;
 }
 
 // The run config as far as it decides results: without its source, thread count (1 and 2

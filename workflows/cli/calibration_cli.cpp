@@ -249,9 +249,12 @@ int loop_command(const LoopOptions& o) {
   hooks.stop_requested = &g_stop;
   hooks.side_by_side = o.run.side_by_side;
   nlohmann::json doc;
-  {
+  try {
     InterruptGuard guard;
     doc = run_loop(o.manifest, c, o.settings, o.run.out, hooks);
+  } catch (const Interrupted& e) {
+    std::fprintf(stderr, "loop: %s\n", e.what());
+    return 130;
   }
   std::printf("chosen effect: %s\n", doc["diagnosis"]["chosen"].get<std::string>().c_str());
   auto number = [](const nlohmann::json& j) { return j.is_number() ? j.get<double>() : NAN; };

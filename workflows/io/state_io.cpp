@@ -65,6 +65,8 @@ void write_state(H5File& f, const std::string& g, const dem::Simulation& sim) {
   f.set_attribute(g, "steps", double(sim.steps_done()));
   f.set_attribute(g, "time_s", sim.time_s());
   f.set_attribute(g, "time_step_s", sim.time_step_s());
+  f.set_attribute(g, "time_step_overlap_ratio", sim.time_step_overlap_ratio());
+  f.set_attribute(g, "last_step_s", sim.last_step_s());
   f.set_attribute(g, "friction_deg", sim.law().material().mu_deg);
   f.write(g + "/particles/position_m", flatten(p.position), 3);
   f.write(g + "/particles/velocity_m_s", flatten(p.velocity), 3);
@@ -237,7 +239,15 @@ dem::Simulation read_state(const H5File& f, const std::string& g, const RunConfi
     ++wl.first[pw[2 * e] + 1];
   }
   for (std::size_t i = 0; i < n; ++i) wl.first[i + 1] += wl.first[i];
-  sim.restore(pl, wl, std::int64_t(steps), time_s);
+  // States written before the adaptive step was saved restart at the bound's step.
+  const double step_ratio = f.has_attribute(g, "time_step_overlap_ratio")
+                                ? f.number_attribute(g, "time_step_overlap_ratio")
+                                : 0.0;
+  const double last_step_s =
+      f.has_attribute(g, "last_step_s") ? f.number_attribute(g, "last_step_s") : 0.0;
+  check(std::isfinite(step_ratio) && step_ratio >= 0 && std::isfinite(last_step_s) && last_step_s >= 0,
+        "time_step_overlap_ratio and last_step_s must be finite and >= 0");
+  sim.restore(pl, wl, std::int64_t(steps), time_s, step_ratio, last_step_s);
   return sim;
 }
 

@@ -321,6 +321,7 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
     sp = *resume;  // walls, servo memory and springs come with the restored state
   } else {
     sp.steps_at_start = sim.steps_done();
+    sp.time_at_start_s = sim.time_s();
     sp.porosity_before_shear = dem::porosity(sim);
     sp.coordination_before_shear = dem::coordination_number(sim);
     // Cemented sand: the contacts of the prepared sample are bonded as the shear starts.
@@ -364,7 +365,7 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
   // at I ~ 1e-3 sends a stress wave that the lateral servo cannot follow (sigma3 off by 3 %).
   const double ramp_s = 2 * config.triaxial.loading_ramp_strain / rate;
   auto set_platen_speed = [&] {
-    const double t = double(sim.steps_done() - sp.steps_at_start) * sim.time_step_s();
+    const double t = sim.time_s() - sp.time_at_start_s;  // the step may vary (adaptive)
     const double speed = rate * h0 * platen_ramp(t, ramp_s);
     sim.walls().walls[dem::WallBox::index(kAxial, 0)].velocity_m_s = 0.5 * speed;
     sim.walls().walls[dem::WallBox::index(kAxial, 1)].velocity_m_s = -0.5 * speed;

@@ -89,6 +89,7 @@ struct ShearProgress {
   double initial_volume_m3 = 0;
   double next_record_strain = 0;
   std::int64_t steps_at_start = 0;
+  double time_at_start_s = 0;  // the engine's clock as the shear began (the platens' ramp)
   double max_sigma3_deviation = 0;
   double porosity_before_shear = 0;
   double coordination_before_shear = 0;

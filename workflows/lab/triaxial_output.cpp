@@ -1,5 +1,6 @@
 #include "workflows/lab/triaxial_output.hpp"
 
+#include <cmath>
 #include <filesystem>
 #include <functional>
 #include <fstream>
@@ -13,12 +14,13 @@
 #include "workflows/io/whole_number.hpp"
 
 namespace workflows {
-namespace {
-const std::vector<std::pair<std::string, std::vector<double> dem::Curve::*>> kCurveColumns = {
-    {"axial_strain", &dem::Curve::axial_strain}, {"volumetric_strain", &dem::Curve::volumetric_strain},
-    {"q_kPa", &dem::Curve::q_kPa},               {"sigma1_kPa", &dem::Curve::sigma1_kPa},
-    {"sigma3_kPa", &dem::Curve::sigma3_kPa}};
-}  // namespace
+const std::vector<CurveColumn>& curve_columns() {
+  static const std::vector<CurveColumn> columns = {
+      {"axial_strain", &dem::Curve::axial_strain}, {"volumetric_strain", &dem::Curve::volumetric_strain},
+      {"q_kPa", &dem::Curve::q_kPa},               {"sigma1_kPa", &dem::Curve::sigma1_kPa},
+      {"sigma3_kPa", &dem::Curve::sigma3_kPa}};
+  return columns;
+}
 
 void ensure_output_dir(const std::string& dir) {
   std::error_code ec;
@@ -82,7 +84,7 @@ void write_staged_outputs(const std::function<std::string(const std::string&)>& 
   write_hdf5_atomically(staged("run.h5"), [&](H5File& f) {
     write_provenance(f, config);
     f.set_attribute("/", "kind", "demcal triaxial run");
-    for (const auto& [name, column] : kCurveColumns) f.write("/curve/" + name, r.curve.*column);
+    for (const auto& [name, column] : curve_columns()) f.write("/curve/" + name, r.curve.*column);
     f.set_attribute("/curve", "units", "strains as fractions (compression and contraction +); stresses kPa");
     f.create_group("/macro");
     for (const auto& [key, value] : macro.items())
@@ -116,12 +118,13 @@ void write_checkpoint(const std::string& dir, const RunConfig& config, const dem
     write_provenance(f, config);
     f.set_attribute("/", "kind", "demcal triaxial checkpoint");
     f.set_attribute("/", "complete", "no");
-    for (const auto& [name, column] : kCurveColumns) f.write("/checkpoint/curve/" + name, p.curve.*column);
+    for (const auto& [name, column] : curve_columns()) f.write("/checkpoint/curve/" + name, p.curve.*column);
     const std::string g = "/checkpoint";
     f.set_attribute(g, "initial_height_m", p.initial_height_m);
     f.set_attribute(g, "initial_volume_m3", p.initial_volume_m3);
     f.set_attribute(g, "next_record_strain", p.next_record_strain);
     f.set_attribute(g, "steps_at_start", double(p.steps_at_start));
+    f.set_attribute(g, "time_at_start_s", p.time_at_start_s);
     f.set_attribute(g, "max_sigma3_deviation", p.max_sigma3_deviation);
     f.set_attribute(g, "porosity_before_shear", p.porosity_before_shear);
     f.set_attribute(g, "coordination_before_shear", p.coordination_before_shear);
@@ -138,13 +141,22 @@ Checkpoint read_checkpoint(const std::string& dir) {
   Checkpoint c;
   c.config = config_from_json(nlohmann::json::parse(f.string_attribute("/", "config_json")), path);
   const std::string g = "/checkpoint";
-  for (const auto& [name, column] : kCurveColumns)
+  for (const auto& [name, column] : curve_columns())
     c.progress.curve.*column = f.read_doubles(g + "/curve/" + name);
   if (c.progress.curve.size() == 0) throw std::runtime_error(path + ": checkpoint curve is empty");
   c.progress.initial_height_m = f.number_attribute(g, "initial_height_m");
   c.progress.initial_volume_m3 = f.number_attribute(g, "initial_volume_m3");
   c.progress.next_record_strain = f.number_attribute(g, "next_record_strain");
   c.progress.steps_at_start = f.whole_number_attribute(g, "steps_at_start", 0, kMaxExactCount);
+  // Checkpoints written before the clock was kept had a fixed step: the start's time from it.
+  c.progress.time_at_start_s =
+      f.has_attribute(g, "time_at_start_s")
+          ? f.number_attribute(g, "time_at_start_s")
+          : f.number_attribute(g + "/state", "time_s") -
+                (f.number_attribute(g + "/state", "steps") - double(c.progress.steps_at_start)) *
+                    f.number_attribute(g + "/state", "time_step_s");
+  if (!std::isfinite(c.progress.time_at_start_s))
+    throw std::runtime_error(path + ": checkpoint time_at_start_s is not finite");
   c.progress.max_sigma3_deviation = f.number_attribute(g, "max_sigma3_deviation");
   c.progress.porosity_before_shear = f.number_attribute(g, "porosity_before_shear");
   c.progress.coordination_before_shear = f.number_attribute(g, "coordination_before_shear");

@@ -1,6 +1,8 @@
 #pragma once
 // Files a triaxial run leaves in its folder: curve.csv, macro.json, run.h5 (and sample.h5).
 #include <string>
+#include <utility>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -10,6 +12,9 @@ namespace workflows {
 
 // Creates `dir` if needed; throws naming the folder when it cannot be written.
 void ensure_output_dir(const std::string& dir);
+// A curve's columns by the names its files give them (HDF5 datasets, kept runs).
+using CurveColumn = std::pair<std::string, std::vector<double> dem::Curve::*>;
+const std::vector<CurveColumn>& curve_columns();
 // The macro properties with their units in the key names (E_MPa, ...).
 nlohmann::json to_json(const MacroProperties& m);
 nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std::size_t particles);

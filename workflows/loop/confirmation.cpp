@@ -76,6 +76,8 @@ HeldOutRuns held_out_runs(LoopRun& run, const JointFit& model, const std::vector
             const TestSimulator sim = loop_simulator(run, [path](const MeasuredTest&) { return path; });
             macro = sim(model.held_out_parameters[k], *fit[k].test, model.held_out_overrides[k]).macro;
             outcome = "cost " + formatted(target_cost(fit[k], macro), "%.2f");
+          } catch (const Interrupted&) {
+            throw;
           } catch (const std::exception& e) {
             outcome = std::string("failed: ") + e.what();
           }
@@ -158,6 +160,8 @@ bool refit_base(LoopRun& run, const JointSetup& setup, const TestSimulator& simu
   try {
     c.base_refit = joint_fit("base_refit", setup.box, std::nullopt, c.tests, setup.settings, simulate,
                              [&run](const std::string& text) { run.say(text); }, run.dem_runs);
+  } catch (const Interrupted&) {
+    throw;
   } catch (const std::exception& e) {
     c.why_none = std::string("the base model's refit failed, so no effect can be credited: ") + e.what();
     run.say(c.why_none);
@@ -177,6 +181,8 @@ std::optional<Confirmed> confirm_effect(LoopRun& run, const JointSetup& setup, c
   try {
     e.fit = joint_fit(cand.name, setup.box, joint_effect(cand), c.tests, setup.settings, simulate,
                       [&run](const std::string& text) { run.say(text); }, run.dem_runs);
+  } catch (const Interrupted&) {
+    throw;
   } catch (const std::exception& ex) {
     run.say(cand.name + ": its joint fit failed: " + ex.what());
     return std::nullopt;

@@ -12,6 +12,7 @@
 #include "workflows/calibration/calibration.hpp"
 #include "workflows/calibration/side_by_side.hpp"
 #include "workflows/io/format.hpp"
+#include "workflows/lab/triaxial.hpp"
 
 namespace workflows {
 namespace {
@@ -66,6 +67,8 @@ std::vector<std::vector<StoredPoint>> run_design(
           const PointInputs in = inputs_of(space, physical[i], effect, base);
           p.outputs = simulate(in.parameters, *tests[k].test, in.overrides).macro;
           p.status = PointStatus::kOk;
+        } catch (const Interrupted&) {
+          throw;  // stops the design (map_side_by_side rethrows it); finished runs are kept
         } catch (const std::exception& e) {
           p.status = PointStatus::kFailed;
           p.reason = e.what();

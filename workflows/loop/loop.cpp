@@ -159,15 +159,25 @@ std::vector<double> dem_porosity_targets(const MeasuredSet& set, double densest_
   return out;
 }
 
-TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of) {
-  return [run, sample_of](const std::map<std::string, double>& parameters, const MeasuredTest& test,
+RunConfig test_run_config(const RunConfig& run, const std::string& sample_path,
+                          const std::map<std::string, double>& parameters, const MeasuredTest& test,
                           const std::vector<std::string>& overrides) {
-    RunConfig c = with_overrides(run, overrides);
-    c.sample.load_from = sample_of(test);
-    c.triaxial.confinement_kPa = test.confinement_kPa;
-    for (const auto& [name, value] : parameters) set_local_parameter(c.material, name, value);
+  RunConfig c = with_overrides(run, overrides);
+  c.sample.load_from = sample_path;
+  c.triaxial.confinement_kPa = test.confinement_kPa;
+  for (const auto& [name, value] : parameters) set_local_parameter(c.material, name, value);
+  return c;
+}
+
+TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of,
+                                 const volatile std::sig_atomic_t* stop_requested) {
+  return [run, sample_of, stop_requested](const std::map<std::string, double>& parameters,
+                                          const MeasuredTest& test,
+                                          const std::vector<std::string>& overrides) {
+    const RunConfig c = test_run_config(run, sample_of(test), parameters, test, overrides);
     SimulatedTest s;
     ShearHooks hooks;
+    hooks.stop_requested = stop_requested;
     hooks.observer = [&s](const dem::Simulation& sim, const dem::Curve& curve, bool) {
       if (curve.size() == 1) s.loaded_overlap_ratio = dem::loaded_overlap_ratio(sim);
     };
@@ -232,8 +242,8 @@ json calibrate_stage(LoopRun& run, const CalibrationConfig& c, const std::string
           formatted(*run.targets.confinement_kPa) + " kPa");
   const CalibrationOutcome out = calibrate(c, (run.dir / sub).string(), run.calibration_hooks);
   if (out.interrupted)
-    throw std::runtime_error("interrupted: rerun the same command to continue (finished DEM "
-                             "points are kept in " + (run.dir / sub).string() + ")");
+    throw Interrupted("interrupted: rerun the same command to continue (finished DEM points are "
+                      "kept in " + (run.dir / sub).string() + ")");
   run.dem_runs += out.document.value("dem_runs", 0);
   return out.document;
 }
@@ -402,10 +412,10 @@ json loop_document(const LoopRun& run, const std::string& manifest_path, const L
 
 // loop.json of a loop that could not finish: the reason and what the stages had given.
 void write_failure_document(const LoopRun& run, const std::string& manifest_path,
-                            const std::string& reason) {
+                            const std::string& reason, bool interrupted) {
   json doc = {{"format", "demcal.loop"},
               {"version", 1},
-              {"status", "failed"},
+              {"status", interrupted ? "interrupted" : "failed"},
               {"reason", reason},
               {"measured_set", run.set.name},
               {"manifest", manifest_path},
@@ -486,7 +496,7 @@ json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
     return loop_stages(run, manifest_path, settings, t0);
   } catch (const std::exception& e) {
     // Whatever was computed is on disk before the error leaves (its stores and samples too).
-    write_failure_document(run, manifest_path, e.what());
+    write_failure_document(run, manifest_path, e.what(), dynamic_cast<const Interrupted*>(&e) != nullptr);
     throw;
   }
 }

@@ -102,7 +102,14 @@ using TestSimulator = std::function<SimulatedTest(const std::map<std::string, do
                                                   const MeasuredTest& test,
                                                   const std::vector<std::string>& overrides)>;
 using SampleOf = std::function<std::string(const MeasuredTest&)>;  // a prepared sample's path
-TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of);
+// The config of one test's DEM run: `run` with the overrides, the sample, the test's
+// confinement and the local parameters.
+RunConfig test_run_config(const RunConfig& run, const std::string& sample_path,
+                          const std::map<std::string, double>& parameters, const MeasuredTest& test,
+                          const std::vector<std::string>& overrides);
+// Runs test_run_config's run; `stop_requested` (may be null) interrupts it (Interrupted).
+TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of,
+                                 const volatile std::sig_atomic_t* stop_requested = nullptr);
 
 struct LoopHooks {
   bool quiet = false;

@@ -8,14 +8,17 @@
 #include "workflows/io/state_io.hpp"
 #include "workflows/lab/triaxial.hpp"
 #include "workflows/lab/triaxial_output.hpp"
+#include "workflows/loop/run_store.hpp"
 
 namespace workflows {
 
 namespace fs = std::filesystem;
 
 TestSimulator loop_simulator(const LoopRun& run, SampleOf sample_of) {
-  TestSimulator sim = dem_test_simulator(run.cal.run, std::move(sample_of));
-  return run.hooks.decorate_simulator ? run.hooks.decorate_simulator(sim) : sim;
+  TestSimulator sim = dem_test_simulator(run.cal.run, sample_of, run.hooks.stop_requested);
+  if (run.hooks.decorate_simulator) sim = run.hooks.decorate_simulator(sim);
+  return stored_simulator(std::move(sim), loop_run_identity(run.cal.run, sample_of), run.dir / "runs",
+                          run.hooks.stop_requested);
 }
 
 std::vector<std::string> prepare_samples(LoopRun& run, const std::vector<SampleJob>& jobs) {
@@ -70,6 +73,8 @@ std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simu
     TestEvaluation e;
     try {
       e = evaluate_test(t, simulate(params, t, overrides), run.max_strain, run.set.repeatability);
+    } catch (const Interrupted&) {
+      throw;
     } catch (const std::exception& ex) {
       e = failed_test(t, ex.what());
     }

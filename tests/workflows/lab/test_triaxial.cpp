@@ -140,6 +140,30 @@ TEST_F(Triaxial, PreparedSampleRoundTripKeepsStateAndSprings) {
         << "particle " << i;
 }
 
+// The adaptive step (a stiffness that grows with the overlap) is part of the state: a saved and
+// reloaded sample steps on with the same step and the same trajectory as the one kept in memory.
+TEST_F(Triaxial, PreparedSampleRoundTripKeepsTheAdaptiveStep) {
+  RunConfig c = on_sample(30, 0.12, 1.0);
+  c.material.extensions.pressure_dependent_stiffness.enabled = true;
+  c.material.extensions.pressure_dependent_stiffness.exponent = 0.5;
+  c.material.extensions.pressure_dependent_stiffness.reference_overlap_ratio = 1e-4;
+  dem::Simulation a = workflows::load_sample(sample_path(), c);
+  a.run(250);  // off the re-measuring steps (every 100)
+  ASSERT_TRUE(a.adaptive_time_step());
+  ASSERT_LT(a.time_step_overlap_ratio(), c.engine.max_overlap_ratio);
+  const std::string path = (dir_ / "roundtrip_adaptive.h5").string();
+  workflows::save_sample(path, a, c);
+  dem::Simulation b = workflows::load_sample(path, c);
+  EXPECT_EQ(b.time_step_overlap_ratio(), a.time_step_overlap_ratio());
+  EXPECT_EQ(b.time_step_s(), a.time_step_s());
+  a.run(200);
+  b.run(200);
+  EXPECT_EQ(b.time_step_s(), a.time_step_s());
+  for (std::size_t i = 0; i < a.particles().size(); ++i)
+    ASSERT_NEAR((a.particles().position[i] - b.particles().position[i]).norm(), 0.0, 1e-15)
+        << "particle " << i;
+}
+
 // A made-up porosity(friction), increasing and curved like the DEM's (steep near 0).
 double curved_porosity(double mu_deg) { return 0.418 + 0.09 * std::sqrt(mu_deg / 40); }
 

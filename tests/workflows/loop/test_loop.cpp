@@ -12,11 +12,15 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <cmath>
+#include <csignal>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
 #include <map>
+#include <memory>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -395,6 +399,51 @@ TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
   std::ifstream summary(dir / "loop" / "report" / "summary.md");
   const std::string md((std::istreambuf_iterator<char>(summary)), std::istreambuf_iterator<char>());
   EXPECT_NE(md.find("## What this run could not judge"), std::string::npos) << md;
+}
+
+// Ctrl-C in the middle of the DEM runs (the stop flag raised after the third of them): the loop
+// stops with loop.json saying "interrupted"; the same command then finishes it, and once more
+// runs no DEM run at all and gives the same verdict (every run kept in DIR/runs).
+TEST(Loop, AnInterruptedLoopContinuesWhereItStoppedAndARerunRunsNothingAgain) {
+  const fs::path dir = fresh_dir("resume");
+  fs::create_directories(dir / "measured");
+  const fs::path manifest = make_measured_set(dir / "measured", {});
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  const LoopSettings settings = one_cheap_candidate();
+  static volatile std::sig_atomic_t stop = 0;
+  auto calls = std::make_shared<std::atomic<int>>(0);
+  auto stop_after = std::make_shared<int>(3);
+  LoopHooks hooks = quiet_hooks();
+  hooks.stop_requested = &stop;
+  hooks.decorate_simulator = [calls, stop_after](TestSimulator dem) -> TestSimulator {
+    return [dem, calls, stop_after](const std::map<std::string, double>& p, const MeasuredTest& t,
+                                    const std::vector<std::string>& o) {
+      SimulatedTest s = dem(p, t, o);
+      if (++*calls == *stop_after) stop = 1;
+      return s;
+    };
+  };
+  const std::string out = (dir / "loop").string();
+  EXPECT_THROW(run_loop(manifest.string(), c, settings, out, hooks), Interrupted);
+  std::ifstream stopped(dir / "loop" / "loop.json");
+  EXPECT_EQ(nlohmann::json::parse(stopped)["status"], "interrupted");
+  const int before_stop = calls->load();
+  EXPECT_GE(before_stop, 3);
+
+  stop = 0, *stop_after = -1, *calls = 0;
+  const nlohmann::json finished = run_loop(manifest.string(), c, settings, out, hooks);
+  EXPECT_EQ(finished["status"], "ok");
+  EXPECT_GT(calls->load(), 0);
+  const int rest = calls->load();
+
+  *calls = 0;
+  const nlohmann::json again = run_loop(manifest.string(), c, settings, out, hooks);
+  EXPECT_EQ(calls->load(), 0) << "a finished loop ran DEM runs again";
+  for (const char* key : {"predict_error_before", "predict_error_base_refit", "predict_error_after"})
+    EXPECT_EQ(again[key], finished[key]) << key;
+  EXPECT_EQ(again["diagnosis"], finished["diagnosis"]);
+  EXPECT_EQ(again["dem_runs"], finished["dem_runs"]) << "the count says what the verdict rests on";
+  std::printf("DEM runs through the loop's simulator: %d before the stop, %d after\n", before_stop, rest);
 }
 
 // A set at 0.2-1 MPa (calibrate 200, predict 500, diagnose 400 and 1000 kPa), data of the base
