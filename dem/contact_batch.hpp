@@ -233,6 +233,9 @@ struct PairBatch {
   PackVec3 force_b, torque_a, torque_b;
   Pack half_dissipated;
   Pack overlap, r_min;  // for the engine's stability bound
+  // Extended: the overlap the next step will see if the spheres keep their velocities (for the
+  // adaptive step, which must shorten before a closing contact outgrows it); else = overlap.
+  Pack overlap_next;
 };
 // The law on the pairs q (spheres a, b), kLanes at a time: their kinematics from the spheres'
 // state, the law (base or extended), their springs written back. Every pair is evaluated; those
@@ -273,8 +276,10 @@ PairBatch evaluate_pair_batch(const ContactLaw& law, double dt, const Vec3* x, c
   const PackVec3 torque_b = moment_b - lb * arm_moment;
   const Pack half_dissipated = 0.5 * select(touching, res.dissipated_J, released);
   scatter<Extended>(h, hist, q);
+  Pack overlap_next = overlap;
+  if constexpr (Extended) overlap_next = (reach - dist) - dt * dot(gather(v, b) - gather(v, a), n);
   return {force_b, torque_a, torque_b, half_dissipated, overlap,
-          std::experimental::min(r_a, r_b)};
+          std::experimental::min(r_a, r_b), overlap_next};
 }
 
 // ---- One sphere's motion ---------------------------------------------------------------------

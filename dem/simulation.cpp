@@ -394,7 +394,8 @@ template <bool Extended> DEMCAL_FLATTEN double Simulation::advance_spheres_of() 
   const WallBox& box = walls_;
   const double wall_tan = walls_.friction_tan;
   // The adaptive step checks against the overlap its stiffness was taken at.
-  const double max_ratio = adaptive_step_ ? step_overlap_ratio_ : settings_.max_overlap_ratio;
+  const bool adaptive = adaptive_step_;
+  const double max_ratio = adaptive ? step_overlap_ratio_ : settings_.max_overlap_ratio;
   // Each wall as the body "b" of its contacts: normal from the sphere to the wall (-inward), and
   // velocity.
   std::array<Vec3, 6> wall_normal, wall_velocity;
@@ -437,6 +438,17 @@ template <bool Extended> DEMCAL_FLATTEN double Simulation::advance_spheres_of() 
       const Pack gap = Pack([&](auto l) { return wall_gap(e[l]); });
       const Pack::mask_type touching = gap < radius;
       const Pack overlap = select(touching, radius - gap, Pack(0.0));
+      // The adaptive step's stiffness holds for the walls' contacts too, now and at the next
+      // step (the bound checks pairs only).
+      if constexpr (Extended)
+        if (adaptive) {
+          const Pack gap_next = Pack([&](auto l) {
+            const Wall& at = box.walls[wall[l]];
+            return gap[l] + at.inward_sign() * dt * (v[i[l]][at.axis] - at.velocity_m_s);
+          });
+          const Pack deepest = std::experimental::max(overlap, radius - gap_next);
+          worst_lane = std::experimental::max(worst_lane, deepest - max_ratio * radius);
+        }
       const Pack la = radius - 0.5 * overlap;
       ContactKinematicsOf<Pack> kin = contact_kinematics<Pack>(
           n, overlap, gather(v, i), gather(w, i), la, gather(wall_velocity.data(), wall),
@@ -500,7 +512,10 @@ template <bool Extended> DEMCAL_FLATTEN double Simulation::advance_spheres_of() 
         }
         const PairBatch res = evaluate_pair_batch<Extended>(law, dt, x, v, w, r, hist, q, a, b);
         // Bound check without a division: overlap - bound * r_min > 0 flags an unstable step.
-        worst_lane = std::experimental::max(worst_lane, res.overlap - max_ratio * res.r_min);
+        // The adaptive step checks the next step's overlap too.
+        const Pack checked = Extended && adaptive ? std::experimental::max(res.overlap, res.overlap_next)
+                                                  : res.overlap;
+        worst_lane = std::experimental::max(worst_lane, checked - max_ratio * res.r_min);
         scatter(-res.force_b, res.torque_a, res.half_dissipated, to, slot_a);
         scatter(res.force_b, res.torque_b, res.half_dissipated, to, slot_b);
       }
@@ -558,13 +573,21 @@ template <bool Extended> DEMCAL_FLATTEN double Simulation::advance_spheres_of() 
       const double overlap = r[pa[q]] + r[pb[q]] - (xb - xa).norm();
       ratio = std::max(ratio, overlap / std::min(r[pa[q]], r[pb[q]]));
     }
-    // Within the bound, an overlap past the adaptive step's headroom shortens the next steps.
-    if (!adaptive_step_ || ratio > settings_.max_overlap_ratio)
+    if (adaptive)
+      for (std::int64_t e = 0; e < n_wall_entries; ++e) {
+        const std::int32_t i = wall_particle[e];
+        const Wall& wall = box.walls[wall_index[e]];
+        const double gap = wall.inward_sign() * (x[i][wall.axis] - dt * v[i][wall.axis] - wall.position_m);
+        ratio = std::max(ratio, (r[i] - gap) / r[i]);
+      }
+    if (!adaptive || ratio > settings_.max_overlap_ratio)
       throw InstabilityError("step " + std::to_string(steps_) + ": an overlap reached " +
                              describe(ratio) + " of the smaller radius (bound engine.max_overlap_ratio = " +
                              describe(settings_.max_overlap_ratio) +
                              "): the time step is unstable or the stiffness too low for the load");
-    outgrown_ratio = ratio;
+    // Within the bound, an overlap past the adaptive step's headroom, now or at the positions
+    // the next step starts from, shortens the next steps.
+    if (adaptive) outgrown_ratio = std::max(ratio, largest_overlap_ratio());
   }
   if (!std::isfinite(max_speed2) || !std::isfinite(max_move2)) {
     throw InstabilityError("step " + std::to_string(steps_) +

@@ -213,49 +213,77 @@ TEST(PressureDependentStiffness, AutomaticStepTakesTheStiffnessAtTheOverlapsPres
   EXPECT_EQ(by_hand.time_step_s(), fixed.time_step_s);
 }
 
-// A head-on collision at 10 m/s, undamped and frictionless, from a step set at the reference
-// overlap: the overlap outgrows the headroom within a step of contact, and the step follows it
-// down. The spheres must part with the speed they met at (energy kept), every step well inside
-// the critical one at the overlap present, and the step back up once they are apart.
-TEST(PressureDependentStiffness, AutomaticStepFollowsACollisionDownAndBackUp) {
+// An undamped, frictionless impact at 10 m/s from a step set at the reference overlap: sphere 0
+// against sphere 1 head-on (each at 5 m/s), or against the wall x = 0 (sphere 1 far off, at
+// rest), followed until they part.
+struct Impact {
+  double first_step_s = 0, shortest_step_s = 0, last_step_s = 0;
+  double deepest_ratio = 0;        // largest overlap / r reached
+  double worst_fraction = 0;       // largest step / critical step at the overlap present
+  double parting_over_approach = 0;
+  bool parted = false;
+};
+Impact impact(bool on_wall, double time_step_safety) {
   Material m = hertz_material(0.5);
   m.mu_deg = 0;
   m.beta_r = 0;
-  Particles p = test::two_spheres(kRadius, Vec3(0.008, 0.01, 0.01), kRadius,
-                                  Vec3(0.0102 + 2 * kRadius, 0.01, 0.01), m.density_kg_m3);
+  const Vec3 x0 = on_wall ? Vec3(0.0012 + kRadius, 0.01, 0.01) : Vec3(0.008, 0.01, 0.01);
+  const Vec3 x1 = on_wall ? Vec3(0.02, 0.02, 0.02) : Vec3(0.0102 + 2 * kRadius, 0.01, 0.01);
+  Particles p = test::two_spheres(kRadius, x0, kRadius, x1, m.density_kg_m3);
   const double approach_m_s = 10.0;
-  p.velocity[0] = Vec3(0.5 * approach_m_s, 0, 0);
-  p.velocity[1] = Vec3(-0.5 * approach_m_s, 0, 0);
+  p.velocity[0] = Vec3(on_wall ? -approach_m_s : 0.5 * approach_m_s, 0, 0);
+  if (!on_wall) p.velocity[1] = Vec3(-0.5 * approach_m_s, 0, 0);
   EngineSettings s;
   s.damping = 0;
+  s.time_step_safety = time_step_safety;
   Simulation sim(std::move(p), cubic_box(0.03), m, s);
-  sim.step();
-  const double first_step_s = sim.time_step_s();
   auto overlap_ratio = [&] {
-    return 2 - (sim.particles().position[1] - sim.particles().position[0]).norm() / kRadius;
+    const Particles& q = sim.particles();
+    return on_wall ? 1 - q.position[0].x() / kRadius : 2 - (q.position[1] - q.position[0]).norm() / kRadius;
   };
-  double deepest = 0, shortest_s = first_step_s, worst_fraction = 0;
+  sim.step();
+  Impact out;
+  out.first_step_s = out.shortest_step_s = sim.time_step_s();
   bool touched = false;
   for (int k = 0; k < 200000 && !(touched && overlap_ratio() < -0.01); ++k) {
     const double ratio = overlap_ratio();
     if (ratio > 0) {
       touched = true;
-      worst_fraction = std::max(worst_fraction, sim.time_step_s() / sim.critical_time_step_s(ratio));
+      out.worst_fraction = std::max(out.worst_fraction, sim.time_step_s() / sim.critical_time_step_s(ratio));
     }
-    deepest = std::max(deepest, ratio);
-    shortest_s = std::min(shortest_s, sim.time_step_s());
+    out.deepest_ratio = std::max(out.deepest_ratio, ratio);
+    out.shortest_step_s = std::min(out.shortest_step_s, sim.time_step_s());
     sim.step();
   }
-  ASSERT_TRUE(touched);
-  ASSERT_LT(overlap_ratio(), -0.01) << "the spheres did not part";
-  const double parting_m_s = sim.particles().velocity[1].x() - sim.particles().velocity[0].x();
-  EXPECT_NEAR(parting_m_s, approach_m_s, 0.01 * approach_m_s) << "the collision lost or made energy";
-  EXPECT_GT(deepest, 0.01) << "the collision must reach well past the reference overlap";
-  EXPECT_LT(deepest, 0.1);
-  EXPECT_LT(shortest_s, 0.7 * first_step_s) << "the step must follow the overlap down";
-  EXPECT_LT(worst_fraction, 0.5) << "a step came near the critical one at its overlap";
+  out.parted = touched && overlap_ratio() < -0.01;
+  const Particles& q = sim.particles();
+  out.parting_over_approach = (on_wall ? q.velocity[0].x() : q.velocity[1].x() - q.velocity[0].x()) / approach_m_s;
   sim.run(2 * Simulation::kAdaptEverySteps);
-  EXPECT_EQ(sim.time_step_s(), first_step_s) << "apart again, the step is the reference's";
+  out.last_step_s = sim.time_step_s();
+  return out;
+}
+
+// At the default safety the overlap outgrows the reference within a step of contact, and the
+// step follows it down before the contact reaches it: every step well inside the critical one at
+// the overlap present, and back to the reference's once apart (on a pair, and on a wall: the
+// walls' contacts are checked like the pairs'). The energy is checked at safety 0.05, as in the
+// gas below: at 0.3 a 10 m/s contact lasts 9 steps, and the resolution costs 7.5 % of the energy
+// (the linear law's 7 steps cost 2.1 %); 0.1 gives 0.6 %, 0.05 0.1 % (dem/README.md).
+TEST(PressureDependentStiffness, AutomaticStepFollowsAnImpactDownAndBackUp) {
+  for (const bool on_wall : {false, true}) {
+    SCOPED_TRACE(on_wall ? "on a wall" : "on a pair");
+    const Impact i = impact(on_wall, 0.3);
+    ASSERT_TRUE(i.parted);
+    EXPECT_GT(i.deepest_ratio, 0.01) << "the impact must reach well past the reference overlap";
+    EXPECT_LT(i.deepest_ratio, 0.1);
+    EXPECT_LT(i.shortest_step_s, 0.7 * i.first_step_s) << "the step must follow the overlap down";
+    EXPECT_LT(i.worst_fraction, 0.5) << "a step came near the critical one at its overlap";
+    EXPECT_EQ(i.last_step_s, i.first_step_s) << "apart again, the step is the reference's";
+    const Impact fine = impact(on_wall, 0.05);
+    ASSERT_TRUE(fine.parted);
+    EXPECT_NEAR(fine.parting_over_approach, 1.0, 0.01) << "the impact lost or made energy";
+    EXPECT_LT(fine.shortest_step_s, 0.7 * fine.first_step_s);
+  }
 }
 
 TEST(PressureDependentStiffness, UndampedRunKeepsTheEnergyBalance) {

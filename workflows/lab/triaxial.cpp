@@ -406,6 +406,7 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
   r.porosity_before_shear = sp.porosity_before_shear;
   r.coordination_before_shear = sp.coordination_before_shear;
   r.shear_steps = sim.steps_done() - sp.steps_at_start;
+  r.mean_time_step_s = r.shear_steps > 0 ? (sim.time_s() - sp.time_at_start_s) / double(r.shear_steps) : 0;
   r.shear_wall_s = seconds_since(t0);
   return r;
 }

@@ -117,7 +117,8 @@ struct TriaxialResult {
   double coordination_before_shear = 0;
   double max_sigma3_deviation = 0;    // largest |sigma_lateral / sigma3 - 1| over recorded rows
   double strain_rate_per_s = 0;
-  double time_step_s = 0;
+  double time_step_s = 0;             // at the start of shear
+  double mean_time_step_s = 0;        // over the shear (the adaptive step varies)
   std::int64_t steps = 0;             // preparation + shear
   std::int64_t shear_steps = 0;
   double wall_s = 0;

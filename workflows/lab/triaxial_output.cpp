@@ -62,6 +62,7 @@ nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std:
   j["max_sigma3_deviation"] = r.max_sigma3_deviation;
   j["strain_rate_per_s"] = r.strain_rate_per_s;
   j["time_step_s"] = r.time_step_s;
+  j["mean_time_step_s"] = r.mean_time_step_s;
   j["confinement_kPa"] = config.triaxial.confinement_kPa;
   j["preparation"] = {{"porosity", r.preparation.porosity},
                       {"preparation_mu_deg", r.preparation.preparation_mu_deg},

@@ -81,17 +81,17 @@ TestSimulator stored_simulator(TestSimulator simulate, RunIdentity identity, fs:
       if (kept->value("status", "") == "failed") throw std::runtime_error(kept->value("reason", ""));
       return simulated_test_from_json(kept->at("outcome"), path.string());
     }
-    if (stop_requested && *stop_requested)
-      throw Interrupted("interrupted: rerun the same command to continue (finished DEM runs are kept in " +
-                        dir.string() + ")");
+    const std::string rerun =
+        "rerun the same command to continue (finished DEM runs are kept in " + dir.string() + ")";
+    if (stop_requested && *stop_requested) throw Interrupted("interrupted: " + rerun);
     json record = {{"identity", id}, {"demcal_version", demcal_version()}};
     SimulatedTest s;
     try {
       s = simulate(parameters, test, overrides);
       record["status"] = "ok";
       record["outcome"] = to_json(s);
-    } catch (const Interrupted&) {
-      throw;  // not an outcome: the run is to be done again
+    } catch (const Interrupted& e) {
+      throw Interrupted(std::string(e.what()) + "; " + rerun);  // not an outcome: to be run again
     } catch (const std::bad_alloc&) {
       throw;
     } catch (const std::exception& e) {

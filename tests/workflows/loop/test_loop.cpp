@@ -426,7 +426,10 @@ TEST(Loop, AnInterruptedLoopContinuesWhereItStoppedAndARerunRunsNothingAgain) {
   const std::string out = (dir / "loop").string();
   EXPECT_THROW(run_loop(manifest.string(), c, settings, out, hooks), Interrupted);
   std::ifstream stopped(dir / "loop" / "loop.json");
-  EXPECT_EQ(nlohmann::json::parse(stopped)["status"], "interrupted");
+  const nlohmann::json said = nlohmann::json::parse(stopped);
+  EXPECT_EQ(said["status"], "interrupted");
+  EXPECT_NE(said["reason"].get<std::string>().find("rerun the same command"), std::string::npos)
+      << said["reason"];
   const int before_stop = calls->load();
   EXPECT_GE(before_stop, 3);
 
