@@ -184,18 +184,20 @@ void Simulation::check_time_step() const {
                            describe(critical) + "] s, the critical step sqrt(m_min/k_max)");
 }
 
-double Simulation::largest_overlap_ratio() const {
+double Simulation::largest_overlap_ratio(double back_s) const {
   const std::vector<Vec3>& x = particles_.position;
+  const std::vector<Vec3>& v = particles_.velocity;
   const std::vector<double>& r = particles_.radius;
   double ratio = 0;
   for (std::size_t q = 0; q < pairs_.size(); ++q) {
     const std::int32_t a = pairs_.a[q], b = pairs_.b[q];
-    ratio = std::max(ratio, (r[a] + r[b] - (x[b] - x[a]).norm()) / std::min(r[a], r[b]));
+    const Vec3 xa = x[a] - back_s * v[a], xb = x[b] - back_s * v[b];
+    ratio = std::max(ratio, (r[a] + r[b] - (xb - xa).norm()) / std::min(r[a], r[b]));
   }
   for (std::size_t e = 0; e < wall_list_.size(); ++e) {
     const Wall& wall = walls_.walls[wall_list_.wall[e]];
     const std::int32_t i = wall_list_.particle[e];
-    const double gap = wall.inward_sign() * (x[i][wall.axis] - wall.position_m);
+    const double gap = wall.inward_sign() * (x[i][wall.axis] - back_s * v[i][wall.axis] - wall.position_m);
     ratio = std::max(ratio, (r[i] - gap) / r[i]);
   }
   return ratio;
@@ -338,8 +340,9 @@ void Simulation::step() {
   using clock = std::chrono::steady_clock;
   const auto t0 = clock::now();
   if (need_rebuild_) rebuild_lists();
-  // The step follows the overlaps: down at once when one outgrows the headroom (the check in
-  // advance_spheres), back up at the next measure when they shrink.
+  // The step follows the overlaps: down before the next step when one outgrows the headroom,
+  // now or as that step will see it (the check in advance_spheres), back up at the next measure
+  // when they shrink.
   if (adaptive_step_ && steps_ % kAdaptEverySteps == 0)
     set_step_overlap_ratio(kOverlapHeadroom * largest_overlap_ratio());
   const auto t1 = clock::now();
@@ -567,19 +570,7 @@ template <bool Extended> DEMCAL_FLATTEN double Simulation::advance_spheres_of() 
   // reported is that of the force evaluation, at the positions x - dt v the pass started from.
   double outgrown_ratio = 0;
   if (worst > 0) {
-    double ratio = 0;
-    for (std::size_t q = 0; q < pairs_.size(); ++q) {
-      const Vec3 xa = x[pa[q]] - dt * v[pa[q]], xb = x[pb[q]] - dt * v[pb[q]];
-      const double overlap = r[pa[q]] + r[pb[q]] - (xb - xa).norm();
-      ratio = std::max(ratio, overlap / std::min(r[pa[q]], r[pb[q]]));
-    }
-    if (adaptive)
-      for (std::int64_t e = 0; e < n_wall_entries; ++e) {
-        const std::int32_t i = wall_particle[e];
-        const Wall& wall = box.walls[wall_index[e]];
-        const double gap = wall.inward_sign() * (x[i][wall.axis] - dt * v[i][wall.axis] - wall.position_m);
-        ratio = std::max(ratio, (r[i] - gap) / r[i]);
-      }
+    const double ratio = largest_overlap_ratio(dt);
     if (!adaptive || ratio > settings_.max_overlap_ratio)
       throw InstabilityError("step " + std::to_string(steps_) + ": an overlap reached " +
                              describe(ratio) + " of the smaller radius (bound engine.max_overlap_ratio = " +

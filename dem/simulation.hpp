@@ -189,8 +189,9 @@ class Simulation {
   template <bool Extended> DEMCAL_FLATTEN double advance_spheres_of();
   void update_walls();
   void check_time_step() const;
-  // Largest overlap / smaller radius among the listed pairs and wall entries now.
-  double largest_overlap_ratio() const;
+  // Largest overlap / smaller radius among the listed pairs and wall entries, at the positions
+  // x - back_s v (back_s = dt: where the last force evaluation saw them; 0: now).
+  double largest_overlap_ratio(double back_s = 0) const;
   // Sets the adaptive step from the stiffness at `overlap_ratio` (kept within
   // [min(xi, bound), bound], xi the law's reference overlap, where the stiffness is k_n0).
   void set_step_overlap_ratio(double overlap_ratio);

@@ -7,6 +7,7 @@
 #include <memory>
 #include <optional>
 #include <stdexcept>
+#include <string>
 
 #include "dem/curve.hpp"
 #include "dem/simulation.hpp"
@@ -108,6 +109,19 @@ struct ShearHooks {
 struct Interrupted : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
+
+// Runs `job`: nullopt when it ran, else the message of what it threw. An interrupt is not a
+// failed run and passes through, so a stop is never recorded as a verdict.
+inline std::optional<std::string> failure_of(const std::function<void()>& job) {
+  try {
+    job();
+  } catch (const Interrupted&) {
+    throw;
+  } catch (const std::exception& e) {
+    return std::string(e.what());
+  }
+  return std::nullopt;
+}
 
 struct TriaxialResult {
   dem::Curve curve;

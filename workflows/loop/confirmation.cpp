@@ -16,12 +16,15 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
-// The calibrate and diagnose tests whose base run ran, with the calibration's target properties
-// their curves resolve (sds: the manifest's repeatability).
-std::vector<FittingTest> fitting_tests(const LoopRun& run, const std::vector<TestEvaluation>& before) {
+// The calibrate and diagnose tests whose sample could be prepared, with the calibration's
+// target properties their curves resolve (sds: the manifest's repeatability). Chosen from the
+// data alone: a test the base model cannot run stays, so an effect that can run it is credited.
+std::vector<FittingTest> fitting_tests(const LoopRun& run, const std::vector<TestEvaluation>& before,
+                                       const TestSamples& samples) {
   std::vector<FittingTest> out;
   for (const auto& e : before) {
-    if (e.test->role == TestRole::kPredict || !e.ok()) continue;
+    const std::size_t i = std::size_t(e.test - run.set.tests.data());
+    if (e.test->role == TestRole::kPredict || !samples.failures[i].empty()) continue;
     FittingTest f{e.test, {}};
     for (const auto& t : run.targets.targets) {
       if (e.measured.unresolved.count(t.property)) continue;
@@ -63,7 +66,8 @@ HeldOutRuns held_out_runs(LoopRun& run, const JointFit& model, const std::vector
   using Outputs = std::map<std::string, double>;
   const std::size_t n_seeds = seeds.seed.size(), n = fit.size();
   HeldOutRuns out{std::vector<std::vector<double>>(n_seeds, std::vector<double>(n, std::nan(""))),
-                  std::vector<std::vector<Outputs>>(n_seeds, std::vector<Outputs>(n))};
+                  std::vector<std::vector<Outputs>>(n_seeds, std::vector<Outputs>(n)),
+                  std::vector<std::vector<bool>>(n_seeds, std::vector<bool>(n, false))};
   if (model.held_out_parameters.size() != n) return out;  // fewer than 2 fitting tests
   std::atomic<std::size_t> done{0};
   const auto runs = map_side_by_side<Outputs>(
@@ -71,16 +75,14 @@ HeldOutRuns held_out_runs(LoopRun& run, const JointFit& model, const std::vector
         const std::size_t s = j / n, k = j % n;
         std::string outcome = seeds.failure[s][k];
         Outputs macro;
-        if (outcome.empty()) try {
-            const std::string path = seeds.path[s][k];
+        if (outcome.empty()) {
+          const std::string path = seeds.path[s][k];
+          const auto failure = failure_of([&] {
             const TestSimulator sim = loop_simulator(run, [path](const MeasuredTest&) { return path; });
             macro = sim(model.held_out_parameters[k], *fit[k].test, model.held_out_overrides[k]).macro;
-            outcome = "cost " + formatted(target_cost(fit[k], macro), "%.2f");
-          } catch (const Interrupted&) {
-            throw;
-          } catch (const std::exception& e) {
-            outcome = std::string("failed: ") + e.what();
-          }
+          });
+          outcome = failure ? "failed: " + *failure : "cost " + formatted(target_cost(fit[k], macro), "%.2f");
+        }
         run.say("[" + std::to_string(++done) + "/" + std::to_string(n_seeds * n) + "] " + model.model +
                 " held out on " + fs::path(fit[k].test->file).filename().string() + ", seed " +
                 std::to_string(seeds.seed[s]) + ": " + outcome);
@@ -94,7 +96,7 @@ HeldOutRuns held_out_runs(LoopRun& run, const JointFit& model, const std::vector
   return out;
 }
 
-// Held-out cost summed over the fitting tests, per seed (NaN where a test's run failed).
+// Held-out cost summed over the fitting tests, per seed (NaN where a failed run is not charged).
 std::vector<double> held_out_totals(const HeldOutRuns& h) {
   std::vector<double> out;
   for (const auto& row : h.cost) out.push_back(std::accumulate(row.begin(), row.end(), 0.0));
@@ -157,13 +159,11 @@ struct JointSetup {
 bool refit_base(LoopRun& run, const JointSetup& setup, const TestSimulator& simulate, Confirmation& c) {
   run.say("base_refit: the base model on " + std::to_string(c.tests.size()) + " fitting tests, " +
           std::to_string(setup.settings.points) + " points each");
-  try {
-    c.base_refit = joint_fit("base_refit", setup.box, std::nullopt, c.tests, setup.settings, simulate,
-                             [&run](const std::string& text) { run.say(text); }, run.dem_runs);
-  } catch (const Interrupted&) {
-    throw;
-  } catch (const std::exception& e) {
-    c.why_none = std::string("the base model's refit failed, so no effect can be credited: ") + e.what();
+  if (const auto failure = failure_of([&] {
+        c.base_refit = joint_fit("base_refit", setup.box, std::nullopt, c.tests, setup.settings, simulate,
+                                 [&run](const std::string& text) { run.say(text); }, run.dem_runs);
+      })) {
+    c.why_none = "the base model's refit failed, so no effect can be credited: " + *failure;
     run.say(c.why_none);
     return false;
   }
@@ -174,28 +174,35 @@ bool refit_base(LoopRun& run, const JointSetup& setup, const TestSimulator& simu
 // One effect calibrated jointly with the base parameters and judged against base_refit on the
 // same held-out runs (same tests, same clouds); nullopt when its fit failed.
 std::optional<Confirmed> confirm_effect(LoopRun& run, const JointSetup& setup, const EffectCandidate& cand,
-                                        const TestSimulator& simulate, const Confirmation& c,
-                                        double min_se) {
+                                        const TestSimulator& simulate, const Confirmation& c) {
   run.say("confirming " + cand.name + ": calibrated jointly with the base parameters");
   Confirmed e;
-  try {
-    e.fit = joint_fit(cand.name, setup.box, joint_effect(cand), c.tests, setup.settings, simulate,
-                      [&run](const std::string& text) { run.say(text); }, run.dem_runs);
-  } catch (const Interrupted&) {
-    throw;
-  } catch (const std::exception& ex) {
-    run.say(cand.name + ": its joint fit failed: " + ex.what());
+  if (const auto failure = failure_of([&] {
+        e.fit = joint_fit(cand.name, setup.box, joint_effect(cand), c.tests, setup.settings, simulate,
+                          [&run](const std::string& text) { run.say(text); }, run.dem_runs);
+      })) {
+    run.say(cand.name + ": its joint fit failed: " + *failure);
     return std::nullopt;
   }
   e.held_out = held_out_runs(run, e.fit, c.tests, c.seeds);
-  const PairedDifference gain =
-      paired_difference(held_out_totals(c.base_held_out), held_out_totals(e.held_out));
-  e.gain = gain.mean, e.se = gain.se;
-  e.confirmed = std::isfinite(e.se) && e.gain > min_se * e.se;
-  run.say(cand.name + ": held-out gain over base_refit " + formatted(e.gain, "%.2f") + " +- " +
-          formatted(e.se, "%.2f") + " (sd units squared; " +
-          (e.confirmed ? "confirmed)" : "not above the noise)"));
   return e;
+}
+
+// Each effect's held-out gain over base_refit, paired by seed, once every model's failed runs
+// are charged (they are charged against each other).
+void judge_effects(LoopRun& run, Confirmation& c, double min_se) {
+  std::vector<HeldOutRuns*> models = {&c.base_held_out};
+  for (Confirmed& e : c.effects) models.push_back(&e.held_out);
+  charge_failed_runs(models);
+  for (Confirmed& e : c.effects) {
+    const PairedDifference gain =
+        paired_difference(held_out_totals(c.base_held_out), held_out_totals(e.held_out));
+    e.gain = gain.mean, e.se = gain.se;
+    e.confirmed = std::isfinite(e.se) && e.gain > min_se * e.se;
+    run.say(e.fit.model + ": held-out gain over base_refit " + formatted(e.gain, "%.2f") + " +- " +
+            formatted(e.se, "%.2f") + " (sd units squared; " +
+            (e.confirmed ? "confirmed)" : "not above the noise)"));
+  }
 }
 
 json held_out_json(const HeldOutRuns& h, const SeedSamples& seeds) {
@@ -206,6 +213,7 @@ json held_out_json(const HeldOutRuns& h, const SeedSamples& seeds) {
     for (double x : h.cost[s]) costs.push_back(std::isfinite(x) ? json(x) : json(nullptr));
     per_seed.push_back({{"seed", seeds.seed[s]},
                         {"cost_per_test", costs},
+                        {"failure_charged", h.charged[s]},
                         {"total", std::isfinite(totals[s]) ? json(totals[s]) : json(nullptr)}});
   }
   return per_seed;
@@ -224,11 +232,23 @@ json undistinguished_json(const Confirmation& c) {
 
 }  // namespace
 
+void charge_failed_runs(const std::vector<HeldOutRuns*>& models) {
+  if (models.empty()) return;
+  for (std::size_t s = 0; s < models[0]->cost.size(); ++s)
+    for (std::size_t k = 0; k < models[0]->cost[s].size(); ++k) {
+      double worst = 0;
+      for (const HeldOutRuns* m : models)
+        if (std::isfinite(m->cost[s][k])) worst = std::max(worst, m->cost[s][k]);
+      for (HeldOutRuns* m : models)
+        if (!std::isfinite(m->cost[s][k])) m->cost[s][k] = worst, m->charged[s][k] = true;
+    }
+}
+
 void confirm(LoopRun& run, const LoopSettings& settings, const std::vector<TestEvaluation>& before,
              const std::vector<double>& porosity_targets, const TestSamples& samples,
              const std::map<std::string, double>& params_before, const TestSimulator& simulate,
              Confirmation& c) {
-  c.tests = fitting_tests(run, before);
+  c.tests = fitting_tests(run, before, samples);
   if (c.tests.empty()) {
     c.why_none = "no calibrate or diagnose test ran: nothing to refit on";
     return;
@@ -247,8 +267,8 @@ void confirm(LoopRun& run, const LoopSettings& settings, const std::vector<TestE
           : settings.candidates;
   if (c.tests.size() >= 2)
     for (const auto& cand : candidates)
-      if (auto e = confirm_effect(run, setup, cand, simulate, c, settings.confirm_min_se))
-        c.effects.push_back(std::move(*e));
+      if (auto e = confirm_effect(run, setup, cand, simulate, c)) c.effects.push_back(std::move(*e));
+  judge_effects(run, c, settings.confirm_min_se);
   std::stable_sort(c.effects.begin(), c.effects.end(), [](const Confirmed& a, const Confirmed& b) {
     return std::isfinite(a.gain) && (!std::isfinite(b.gain) || a.gain > b.gain);
   });
@@ -304,7 +324,8 @@ json confirmation_json(const Confirmation& c, const LoopSettings& settings) {
            "inversion in turn and run by DEM at that estimate on the clouds of " +
                std::to_string(c.seeds.seed.size()) +
                " seeds; held-out cost: the squared residuals of its targets in sd units, summed "
-               "over the fitting tests; gain: base_refit minus the effect, paired by seed, mean "
+               "over the fitting tests (a failed run charged the largest cost any model reached "
+               "on that test and seed, 0 where none ran: failure_charged); gain: base_refit minus the effect, paired by seed, mean "
                "and standard error over the seeds; confirmed when the gain exceeds " +
                formatted(settings.confirm_min_se, "%g") + " standard errors"},
           {"fitting_tests", tests},

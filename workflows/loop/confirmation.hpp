@@ -25,11 +25,19 @@ struct SeedSamples {
 };
 
 // One model run by DEM at each fitting test's held-out estimate, on the cloud of every seed:
-// cost[s][k] (target_cost; NaN for a failed run) and the outputs (empty for a failed run).
+// cost[s][k] (target_cost; NaN for a failed run until charged) and the outputs (empty for a
+// failed run).
 struct HeldOutRuns {
   std::vector<std::vector<double>> cost;
   std::vector<std::vector<std::map<std::string, double>>> outputs;
+  std::vector<std::vector<bool>> charged;  // [s][k]: the cost is a failure's charge
 };
+
+// Every model's failed held-out runs charged (models: the same tests and seeds). A model that
+// cannot run test k on seed s pays the largest cost any model reached there, so a failure never
+// scores better than the worst run and an effect that can run a test the base law cannot is not
+// denied that credit; where no model ran, every model pays 0 (the test weighs nothing there).
+void charge_failed_runs(const std::vector<HeldOutRuns*>& models);
 
 // One effect's joint fit against base_refit: its held-out gain and that gain's standard error.
 struct Confirmed {

@@ -63,16 +63,13 @@ std::vector<std::vector<StoredPoint>> run_design(
         p.unit = space.to_unit(physical[i]);
         p.confinement_kPa = tests[k].test->confinement_kPa;
         const auto t0 = std::chrono::steady_clock::now();
-        try {
+        // An interrupt stops the design (map_side_by_side rethrows it); finished runs are kept.
+        const auto failure = failure_of([&] {
           const PointInputs in = inputs_of(space, physical[i], effect, base);
           p.outputs = simulate(in.parameters, *tests[k].test, in.overrides).macro;
-          p.status = PointStatus::kOk;
-        } catch (const Interrupted&) {
-          throw;  // stops the design (map_side_by_side rethrows it); finished runs are kept
-        } catch (const std::exception& e) {
-          p.status = PointStatus::kFailed;
-          p.reason = e.what();
-        }
+        });
+        p.status = failure ? PointStatus::kFailed : PointStatus::kOk;
+        p.reason = failure.value_or("");
         p.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
         say("[" + std::to_string(++finished) + "/" + std::to_string(n_points * n_tests) + "] " +
             model + " point " + std::to_string(i) + " on " + file_name(*tests[k].test) + ": " +
@@ -97,7 +94,16 @@ SurrogateSet fit_every_test(const surrogate::ParameterSpace& space,
   fs.degree = settings.degree;
   out.degree = settings.degree;
   for (std::size_t k = 0; k < by_test.size(); ++k) {
-    SurrogateSet one = fit_surrogates(space, by_test[k], fs);
+    SurrogateSet one;
+    try {
+      one = fit_surrogates(space, by_test[k], fs);
+    } catch (const std::invalid_argument& e) {
+      // A test this model cannot run (every point failed) stays a fitting test: its targets
+      // leave the inversion, and its held-out runs are charged as failures (confirmation.hpp).
+      out.warnings.push_back(file_name(*tests[k].test) + ": " + e.what() +
+                             "; its targets are left out of the inversion");
+      continue;
+    }
     for (const auto& w : one.warnings) out.warnings.push_back(file_name(*tests[k].test) + ": " + w);
     for (auto& s : one.surfaces) {
       out.degree = std::min(out.degree, s.basis.degree);
@@ -109,22 +115,23 @@ SurrogateSet fit_every_test(const surrogate::ParameterSpace& space,
   return all;
 }
 
-std::vector<surrogate::Target> targets_of(const std::vector<FittingTest>& tests,
+const surrogate::ResponseSurface* surface_of(const SurrogateSet& set, const std::string& name) {
+  for (const auto& s : set.surfaces)
+    if (s.property.name == name) return &s;
+  return nullptr;
+}
+
+// The targets of every test but `left_out` that have a surface (warnings say which have none).
+std::vector<surrogate::Target> targets_of(const SurrogateSet& surfaces, const std::vector<FittingTest>& tests,
                                           std::optional<std::size_t> left_out) {
   std::vector<surrogate::Target> out;
   for (std::size_t k = 0; k < tests.size(); ++k)
     if (k != left_out)
       for (surrogate::Target t : tests[k].targets) {
         t.property = surface_name(t.property, k);
-        out.push_back(t);
+        if (surface_of(surfaces, t.property)) out.push_back(t);
       }
   return out;
-}
-
-const surrogate::ResponseSurface& surface_of(const SurrogateSet& set, const std::string& name) {
-  for (const auto& s : set.surfaces)
-    if (s.property.name == name) return s;
-  throw std::invalid_argument("no surface '" + name + "'");
 }
 
 // Held out: the inversion on every test but k, where test k's surfaces predict it.
@@ -133,13 +140,14 @@ void held_out_estimates(const SurrogateSet& surfaces, const std::vector<FittingT
                         const std::map<std::string, double>& base, JointFit& out) {
   if (tests.size() < 2) return;
   for (std::size_t k = 0; k < tests.size(); ++k) {
-    const InversionReport inv = invert_targets(surfaces, targets_of(tests, k),
+    const InversionReport inv = invert_targets(surfaces, targets_of(surfaces, tests, k),
                                                settings.inversion_starts, &surfaces.space);
     const auto& x = inv.result.parameters_physical;
     const PointInputs in = inputs_of(surfaces.space, x, effect, base);
     std::map<std::string, double> r;
     for (const auto& t : tests[k].targets)
-      r[t.property] = (surface_of(surfaces, surface_name(t.property, k)).predict(x) - t.value) / t.standard_deviation;
+      if (const auto* s = surface_of(surfaces, surface_name(t.property, k)))
+        r[t.property] = (s->predict(x) - t.value) / t.standard_deviation;
     out.held_out_parameters.push_back(in.parameters);
     out.held_out_overrides.push_back(in.overrides);
     out.held_out_residual_surrogate.push_back(r);
@@ -219,7 +227,7 @@ JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& ba
     for (const auto& p : runs) out.failed_runs += p.status != PointStatus::kOk;
   const SurrogateSet surfaces = fit_every_test(out.space, by_test, settings, out, tests);
   const InversionReport inv =
-      invert_targets(surfaces, targets_of(tests, std::nullopt), settings.inversion_starts, &out.space);
+      invert_targets(surfaces, targets_of(surfaces, tests, std::nullopt), settings.inversion_starts, &out.space);
   out.cost = 2 * inv.result.cost;
   const PointInputs estimate = inputs_of(out.space, inv.result.parameters_physical, effect, base);
   out.parameters = estimate.parameters;

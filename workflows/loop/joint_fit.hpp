@@ -78,8 +78,9 @@ struct JointFit {
 // units); NaN when an output is missing or not finite.
 double target_cost(const FittingTest& test, const std::map<std::string, double>& outputs);
 
-// DEM runs: `settings.points` x tests.size(), side by side; `say` gets a line per run. Throws
-// when the surfaces cannot be fitted (too many failed runs) or the inversion fails.
+// DEM runs: `settings.points` x tests.size(), side by side; `say` gets a line per run. A test
+// whose surfaces cannot be fitted (too many failed runs) leaves the inversion, said in
+// `warnings`; throws when no test's can, or the inversion fails.
 JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& base_box,
                    const std::optional<JointEffect>& effect, const std::vector<FittingTest>& tests,
                    const JointFitSettings& settings, const TestSimulator& simulate,

@@ -71,13 +71,10 @@ std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simu
     const MeasuredTest& t = run.set.tests[i];
     const auto t0 = std::chrono::steady_clock::now();
     TestEvaluation e;
-    try {
-      e = evaluate_test(t, simulate(params, t, overrides), run.max_strain, run.set.repeatability);
-    } catch (const Interrupted&) {
-      throw;
-    } catch (const std::exception& ex) {
-      e = failed_test(t, ex.what());
-    }
+    if (const auto failure = failure_of([&] {
+          e = evaluate_test(t, simulate(params, t, overrides), run.max_strain, run.set.repeatability);
+        }))
+      e = failed_test(t, *failure);
     const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     run.say("[" + std::to_string(++done) + "/" + std::to_string(n) + "] " +
             fs::path(t.file).filename().string() + " at " + formatted(t.confinement_kPa) + " kPa: " +

@@ -1,6 +1,7 @@
 #include "workflows/loop/run_store.hpp"
 
 #include <cmath>
+#include <exception>
 #include <fstream>
 #include <limits>
 #include <new>
@@ -86,6 +87,7 @@ TestSimulator stored_simulator(TestSimulator simulate, RunIdentity identity, fs:
     if (stop_requested && *stop_requested) throw Interrupted("interrupted: " + rerun);
     json record = {{"identity", id}, {"demcal_version", demcal_version()}};
     SimulatedTest s;
+    std::exception_ptr failure;  // a failed run fails the same way again: kept, then rethrown
     try {
       s = simulate(parameters, test, overrides);
       record["status"] = "ok";
@@ -97,12 +99,11 @@ TestSimulator stored_simulator(TestSimulator simulate, RunIdentity identity, fs:
     } catch (const std::exception& e) {
       record["status"] = "failed";
       record["reason"] = e.what();
-      fs::create_directories(dir);
-      viz::write_file_atomically(path.string(), record.dump() + "\n");
-      throw;
+      failure = std::current_exception();
     }
     fs::create_directories(dir);
     viz::write_file_atomically(path.string(), record.dump() + "\n");
+    if (failure) std::rethrow_exception(failure);
     return s;
   };
 }

@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "workflows/loop/confirmation.hpp"
 #include "workflows/loop/joint_fit.hpp"
 
 namespace {
@@ -167,6 +168,25 @@ TEST(EffectChoice, ALeadAboveTwiceItsErrorChoosesTheBest) {
   // Alone, a confirmed effect is chosen; unconfirmed, nothing is.
   EXPECT_EQ(workflows::choose_effect({effects[0]}, 2.0).chosen, std::optional<std::size_t>(0));
   EXPECT_FALSE(workflows::choose_effect({{{50, 60, 70}, 100, false}}, 2.0).best);
+}
+
+// Two seeds x two tests. Seed 0, test 1: the base model failed, the effects cost 7 and 3; seed 1,
+// test 0: every model failed. A failure pays the worst cost reached there (7), and 0 where no
+// model ran, so the gains compare the same tests on every seed.
+TEST(HeldOutCharge, AFailedRunPaysTheWorstCostAnyModelReachedThereAndNothingWhereNoneRan) {
+  const double nan = std::nan("");
+  auto runs = [](std::vector<std::vector<double>> cost) {
+    return HeldOutRuns{cost, {}, {{false, false}, {false, false}}};
+  };
+  HeldOutRuns base = runs({{1, nan}, {nan, 2}}), a = runs({{1, 7}, {nan, 2}}), b = runs({{2, 3}, {nan, nan}});
+  charge_failed_runs({&base, &a, &b});
+  EXPECT_EQ(base.cost, (std::vector<std::vector<double>>{{1, 7}, {0, 2}}));
+  EXPECT_EQ(a.cost, (std::vector<std::vector<double>>{{1, 7}, {0, 2}}));
+  EXPECT_EQ(b.cost, (std::vector<std::vector<double>>{{2, 3}, {0, 2}}));
+  EXPECT_EQ(base.charged, (std::vector<std::vector<bool>>{{false, true}, {true, false}}));
+  EXPECT_EQ(b.charged, (std::vector<std::vector<bool>>{{false, false}, {true, true}}));
+  // b ran test 1 on seed 0 where the base model could not: credited 4 there.
+  EXPECT_DOUBLE_EQ(paired_difference({1 + 7, 0 + 2}, {2 + 3, 0 + 2}).mean, 1.5);
 }
 
 TEST(EffectChoice, PairedDifferencesSkipFailedSeedsAndNeedTwoPairs) {

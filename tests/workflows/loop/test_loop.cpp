@@ -353,8 +353,9 @@ TEST(Loop, ChoosesNoneOnDataOfTheBaseModel) {
   ASSERT_EQ(doc["trends"].size(), 3u) << doc["trends"].dump();
   for (const auto& t : doc["trends"]) {
     EXPECT_GT(t["measured_se"].get<double>(), 0) << t.dump();
-    if (t["property"] == "E_MPa" || t["property"] == "phi_peak_deg")
+    if (t["property"] == "E_MPa" || t["property"] == "phi_peak_deg") {
       EXPECT_GT(t["seed_se"].get<double>(), 0) << t.dump();
+    }
     EXPECT_TRUE(t["effects"].is_object()) << t.dump();
   }
 }
@@ -389,6 +390,21 @@ TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
     }
   EXPECT_EQ(doc["diagnosis"]["chosen"], "none") << describe(doc);  // one diagnose test ran
   EXPECT_EQ(doc["predict_tests_judged"], 1);
+  // The fitting tests come from the data, not from the base run's success: 400 kPa stays one.
+  // No model runs it, so it leaves every inversion and its held-out runs weigh 0 for all.
+  const auto& fitting = doc["confirmation"]["fitting_tests"];
+  std::size_t k400 = fitting.size();
+  for (std::size_t k = 0; k < fitting.size(); ++k)
+    if (fitting[k]["confinement_kPa"].get<double>() == 400) k400 = k;
+  ASSERT_LT(k400, fitting.size()) << fitting.dump();
+  const auto& base = doc["confirmation"]["base_refit"];
+  EXPECT_NE(base["warnings"].dump().find("test_400.csv: no property could be fitted"), std::string::npos)
+      << base["warnings"].dump();
+  for (const auto& seed : base["held_out_dem"]) {
+    EXPECT_TRUE(seed["failure_charged"][k400].get<bool>()) << seed.dump();
+    EXPECT_EQ(seed["cost_per_test"][k400].get<double>(), 0.0) << seed.dump();
+    EXPECT_TRUE(std::isfinite(seed["total"].get<double>())) << seed.dump();
+  }
   EXPECT_TRUE(std::isfinite(doc["predict_error_before"].get<double>())) << describe(doc);
   const std::string said = doc["not_judged"].dump();
   for (const char* words : {"test_400.csv (400 kPa, diagnose): the base model's run failed",
