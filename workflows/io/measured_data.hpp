@@ -24,6 +24,7 @@
 #include <cstddef>
 #include <filesystem>
 #include <optional>
+#include <stdexcept>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -128,6 +129,13 @@ struct MeasuredSet {
   std::optional<double> e_min, e_max;  // the sand's limiting void ratios, both or neither
   Repeatability repeatability;
   std::vector<MeasuredTest> tests;
+
+  // The position in `tests` of a test of this set (tests are referred to by pointer).
+  std::size_t index_of(const MeasuredTest* test) const {
+    if (test < tests.data() || test >= tests.data() + tests.size())
+      throw std::logic_error(name + ": a test not of the measured set");
+    return std::size_t(test - tests.data());
+  }
 };
 
 // Parses the manifest and loads every test's curve.

@@ -23,7 +23,7 @@ std::vector<FittingTest> fitting_tests(const LoopRun& run, const std::vector<Tes
                                        const TestSamples& samples) {
   std::vector<FittingTest> out;
   for (const auto& e : before) {
-    const std::size_t i = std::size_t(e.test - run.set.tests.data());
+    const std::size_t i = run.set.index_of(e.test);
     if (e.test->role == TestRole::kPredict || !samples.failures[i].empty()) continue;
     FittingTest f{e.test, {}};
     for (const auto& t : run.targets.targets) {
@@ -45,7 +45,7 @@ SeedSamples seed_samples(LoopRun& run, const std::vector<FittingTest>& fit,
     out.seed.push_back(run.prep.sample.seed + s);
     out.path.emplace_back(), out.failure.emplace_back();
     for (const auto& f : fit) {
-      const std::size_t i = std::size_t(f.test - run.set.tests.data());
+      const std::size_t i = run.set.index_of(f.test);
       if (s == 0) {
         out.path[0].push_back(own.paths[i]), out.failure[0].push_back(own.failures[i]);
         continue;
@@ -325,8 +325,9 @@ json confirmation_json(const Confirmation& c, const LoopSettings& settings) {
                std::to_string(c.seeds.seed.size()) +
                " seeds; held-out cost: the squared residuals of its targets in sd units, summed "
                "over the fitting tests (a failed run charged the largest cost any model reached "
-               "on that test and seed, 0 where none ran: failure_charged); gain: base_refit minus the effect, paired by seed, mean "
-               "and standard error over the seeds; confirmed when the gain exceeds " +
+               "on that test and seed, 0 where none ran: failure_charged); gain: base_refit "
+               "minus the effect, paired by seed, mean and standard error over the seeds; "
+               "confirmed when the gain exceeds " +
                formatted(settings.confirm_min_se, "%g") + " standard errors"},
           {"fitting_tests", tests},
           {"seeds", c.seeds.seed},

@@ -442,8 +442,7 @@ json loop_stages(LoopRun& run, const std::string& manifest_path, const LoopSetti
   run.lap("test samples");
   const MeasuredSet& set = run.set;
   const TestSimulator simulate_before = loop_simulator(run, [&set, samples](const MeasuredTest& t) {
-    const auto i = std::size_t(&t - set.tests.data());
-    if (i >= samples.paths.size()) throw std::logic_error("loop: a test not of the measured set");
+    const std::size_t i = set.index_of(&t);
     if (!samples.failures[i].empty()) throw std::runtime_error(samples.failures[i]);
     return samples.paths[i];
   });
