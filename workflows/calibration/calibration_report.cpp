@@ -67,13 +67,31 @@ viz::PlotMarks marks_of(const StoredPoint& p, const std::string& title) {
   return m;
 }
 
-// Every DEM point in the plane of the first two targets, with the target marked: where the law
+// Pearson correlation of two properties over the points that have both; 0 below three points
+// or without spread.
+double correlation_over(const std::vector<StoredPoint>& points, const std::string& a, const std::string& b) {
+  std::vector<std::pair<double, double>> xy;
+  for (const auto& p : points)
+    if (p.outputs.count(a) && p.outputs.count(b)) xy.emplace_back(p.outputs.at(a), p.outputs.at(b));
+  if (xy.size() < 3) return 0;
+  double mx = 0, my = 0;
+  for (const auto& [x, y] : xy) mx += x, my += y;
+  mx /= double(xy.size()), my /= double(xy.size());
+  double sxy = 0, sxx = 0, syy = 0;
+  for (const auto& [x, y] : xy) sxy += (x - mx) * (y - my), sxx += (x - mx) * (x - mx), syy += (y - my) * (y - my);
+  return sxx > 0 && syy > 0 ? sxy / std::sqrt(sxx * syy) : 0;
+}
+
+// Every DEM point in the plane of target_plane_axes, with the target marked: where the law
 // reaches at this sample density, and whether the target lies inside it.
 void target_plane_plot(Plotter& plot, const ReportData& data) {
   const auto& targets = data.config->targets.targets;
-  if (targets.size() < 2) return;
-  const std::string& px = targets[0].property;
-  const std::string& py = targets[1].property;
+  const auto axes = target_plane_axes(targets, data.rounds[data.best].replicates.mean, data.training);
+  if (!axes) return;
+  const surrogate::Target& tx = targets[axes->first];
+  const surrogate::Target& ty = targets[axes->second];
+  const std::string& px = tx.property;
+  const std::string& py = ty.property;
   std::vector<double> x, y, mx, my;
   for (const auto& p : data.training)
     if (p.outputs.count(px) && p.outputs.count(py)) {
@@ -88,7 +106,7 @@ void target_plane_plot(Plotter& plot, const ReportData& data) {
   viz::XYPlot p{"DEM points and the target (" + px + ", " + py + ")", px, py,
                 {{"DEM points (design cloud)", x, y, viz::SeriesStyle::points},
                  {"verification means", mx, my, viz::SeriesStyle::points},
-                 {"target", {targets[0].value}, {targets[1].value}, viz::SeriesStyle::points}},
+                 {"target", {tx.value}, {ty.value}, viz::SeriesStyle::points}},
                 false, false, false};
   plot.xy("target_plane.png", p);
 }
@@ -178,6 +196,28 @@ std::string box_text(const surrogate::ParameterSpace& box) {
 }
 
 }  // namespace
+
+std::optional<std::pair<std::size_t, std::size_t>> target_plane_axes(
+    const std::vector<surrogate::Target>& targets, const std::map<std::string, double>& mean,
+    const std::vector<StoredPoint>& points) {
+  if (targets.size() < 2) return std::nullopt;
+  const auto miss = [&](const surrogate::Target& t) {
+    const auto it = mean.find(t.property);
+    return it == mean.end() || !std::isfinite(it->second) ? 0.0
+                                                          : std::abs(it->second - t.value) / t.standard_deviation;
+  };
+  std::size_t y = 0;
+  for (std::size_t k = 1; k < targets.size(); ++k)
+    if (miss(targets[k]) > miss(targets[y])) y = k;
+  std::size_t x = y == 0 ? 1 : 0;
+  double best = -1;
+  for (std::size_t k = 0; k < targets.size(); ++k) {
+    if (k == y) continue;
+    const double r = std::abs(correlation_over(points, targets[k].property, targets[y].property));
+    if (r > best) best = r, x = k;
+  }
+  return std::make_pair(x, y);
+}
 
 void write_report(const std::string& dir, const ReportData& data, bool plots) {
   ensure_output_dir(dir);

@@ -4,6 +4,8 @@
 // over the DEM points, sensitivities of the global surrogates).
 #include <cstddef>
 #include <map>
+#include <optional>
+#include <utility>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -58,6 +60,14 @@ struct ReportData {
   std::vector<std::string> warnings;
   const nlohmann::json* document = nullptr;  // calibration.json's content
 };
+
+// The plane the report draws every DEM point in, as indices into `targets` {x, y}: y is the
+// target the verification mean misses most (in its sds), x the other target whose DEM values
+// follow y's most closely over `points` (largest |correlation|): the one it trades against, so
+// a target out of reach shows as a point outside the cloud. Nullopt for fewer than two targets.
+std::optional<std::pair<std::size_t, std::size_t>> target_plane_axes(
+    const std::vector<surrogate::Target>& targets, const std::map<std::string, double>& mean,
+    const std::vector<StoredPoint>& points);
 
 // Writes DIR/summary.md (always) and the plots (when `plots`); plot trouble is noted in the
 // summary, never thrown.

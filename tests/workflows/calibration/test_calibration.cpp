@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "workflows/calibration/calibration.hpp"
+#include "workflows/calibration/calibration_report.hpp"
 #include "workflows/calibration/sweep.hpp"
 #include "workflows/cli/calibration_cli.hpp"
 
@@ -440,6 +441,31 @@ TEST(CalibrationBox, ATargetBeyondThePhysicalLimitsIsReportedUnattainable) {
   for (const auto& w : d["warnings"])
     warned = warned || w.get<std::string>().find("unattainable: phi_peak_deg") != std::string::npos;
   EXPECT_TRUE(warned) << d["warnings"].dump(1);
+}
+
+TEST(CalibrationReport, TheTargetPlaneShowsTheWorstMissAgainstTheTargetItTradesWith) {
+  // psi is missed by 2.6 sd; phi follows psi over the points (psi = 0.5 phi - 4), E does not.
+  const std::vector<surrogate::Target> targets = {
+      {"E_MPa", 96, 5}, {"phi_peak_deg", 36.5, 1}, {"psi_deg", 11.4, 1}};
+  const std::map<std::string, double> mean = {{"E_MPa", 93}, {"phi_peak_deg", 36.1}, {"psi_deg", 14}};
+  std::vector<StoredPoint> points;
+  const double e[] = {90, 60, 110, 75, 95, 70};
+  for (int k = 0; k < 6; ++k) {
+    StoredPoint p;
+    const double phi = 30 + 2 * k;
+    p.outputs = {{"E_MPa", e[k]}, {"phi_peak_deg", phi}, {"psi_deg", 0.5 * phi - 4}};
+    points.push_back(p);
+  }
+  const auto axes = target_plane_axes(targets, mean, points);
+  ASSERT_TRUE(axes.has_value());
+  EXPECT_EQ(axes->second, 2u) << "y: psi, the worst miss";
+  EXPECT_EQ(axes->first, 1u) << "x: phi_peak, which psi follows; E is uncorrelated";
+
+  // E missed worst: E is the y axis.
+  const auto e_worst = target_plane_axes(targets, {{"E_MPa", 130}}, points);
+  ASSERT_TRUE(e_worst.has_value());
+  EXPECT_EQ(e_worst->second, 0u);
+  EXPECT_FALSE(target_plane_axes({targets[0]}, mean, points).has_value()) << "one target: no plane";
 }
 
 // ---- the calibrate config --------------------------------------------------------------------
