@@ -86,7 +86,7 @@ double correlation_over(const std::vector<StoredPoint>& points, const std::strin
 // reaches at this sample density, and whether the target lies inside it.
 void target_plane_plot(Plotter& plot, const ReportData& data) {
   const auto& targets = data.config->targets.targets;
-  const auto axes = target_plane_axes(targets, data.rounds[data.best].replicates.mean, data.training);
+  const auto axes = target_plane_axes(targets, data.rounds[data.best].max_error_property, data.training);
   if (!axes) return;
   const surrogate::Target& tx = targets[axes->first];
   const surrogate::Target& ty = targets[axes->second];
@@ -198,17 +198,12 @@ std::string box_text(const surrogate::ParameterSpace& box) {
 }  // namespace
 
 std::optional<std::pair<std::size_t, std::size_t>> target_plane_axes(
-    const std::vector<surrogate::Target>& targets, const std::map<std::string, double>& mean,
+    const std::vector<surrogate::Target>& targets, const std::string& worst,
     const std::vector<StoredPoint>& points) {
   if (targets.size() < 2) return std::nullopt;
-  const auto miss = [&](const surrogate::Target& t) {
-    const auto it = mean.find(t.property);
-    return it == mean.end() || !std::isfinite(it->second) ? 0.0
-                                                          : std::abs(it->second - t.value) / t.standard_deviation;
-  };
   std::size_t y = 0;
-  for (std::size_t k = 1; k < targets.size(); ++k)
-    if (miss(targets[k]) > miss(targets[y])) y = k;
+  for (std::size_t k = 0; k < targets.size(); ++k)
+    if (targets[k].property == worst) y = k;
   std::size_t x = y == 0 ? 1 : 0;
   double best = -1;
   for (std::size_t k = 0; k < targets.size(); ++k) {

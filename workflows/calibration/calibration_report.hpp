@@ -61,12 +61,13 @@ struct ReportData {
   const nlohmann::json* document = nullptr;  // calibration.json's content
 };
 
-// The plane the report draws every DEM point in, as indices into `targets` {x, y}: y is the
-// target the verification mean misses most (in its sds), x the other target whose DEM values
-// follow y's most closely over `points` (largest |correlation|): the one it trades against, so
-// a target out of reach shows as a point outside the cloud. Nullopt for fewer than two targets.
+// The plane the report draws every DEM point in, as indices into `targets` {x, y}: y is
+// `worst` (RoundRecord::max_error_property, the target the verification mean misses most; the
+// first target when it names none), x the other target whose DEM values follow y's most
+// closely over `points` (largest |correlation|): the one it trades against, so a target out of
+// reach shows as a point outside the cloud. Nullopt for fewer than two targets.
 std::optional<std::pair<std::size_t, std::size_t>> target_plane_axes(
-    const std::vector<surrogate::Target>& targets, const std::map<std::string, double>& mean,
+    const std::vector<surrogate::Target>& targets, const std::string& worst,
     const std::vector<StoredPoint>& points);
 
 // Writes DIR/summary.md (always) and the plots (when `plots`); plot trouble is noted in the

@@ -444,10 +444,9 @@ TEST(CalibrationBox, ATargetBeyondThePhysicalLimitsIsReportedUnattainable) {
 }
 
 TEST(CalibrationReport, TheTargetPlaneShowsTheWorstMissAgainstTheTargetItTradesWith) {
-  // psi is missed by 2.6 sd; phi follows psi over the points (psi = 0.5 phi - 4), E does not.
+  // psi is the worst miss; phi follows psi over the points (psi = 0.5 phi - 4), E does not.
   const std::vector<surrogate::Target> targets = {
       {"E_MPa", 96, 5}, {"phi_peak_deg", 36.5, 1}, {"psi_deg", 11.4, 1}};
-  const std::map<std::string, double> mean = {{"E_MPa", 93}, {"phi_peak_deg", 36.1}, {"psi_deg", 14}};
   std::vector<StoredPoint> points;
   const double e[] = {90, 60, 110, 75, 95, 70};
   for (int k = 0; k < 6; ++k) {
@@ -456,16 +455,16 @@ TEST(CalibrationReport, TheTargetPlaneShowsTheWorstMissAgainstTheTargetItTradesW
     p.outputs = {{"E_MPa", e[k]}, {"phi_peak_deg", phi}, {"psi_deg", 0.5 * phi - 4}};
     points.push_back(p);
   }
-  const auto axes = target_plane_axes(targets, mean, points);
+  const auto axes = target_plane_axes(targets, "psi_deg", points);
   ASSERT_TRUE(axes.has_value());
   EXPECT_EQ(axes->second, 2u) << "y: psi, the worst miss";
   EXPECT_EQ(axes->first, 1u) << "x: phi_peak, which psi follows; E is uncorrelated";
 
   // E missed worst: E is the y axis.
-  const auto e_worst = target_plane_axes(targets, {{"E_MPa", 130}}, points);
+  const auto e_worst = target_plane_axes(targets, "E_MPa", points);
   ASSERT_TRUE(e_worst.has_value());
   EXPECT_EQ(e_worst->second, 0u);
-  EXPECT_FALSE(target_plane_axes({targets[0]}, mean, points).has_value()) << "one target: no plane";
+  EXPECT_FALSE(target_plane_axes({targets[0]}, "E_MPa", points).has_value()) << "one target: no plane";
 }
 
 // ---- the calibrate config --------------------------------------------------------------------
