@@ -164,10 +164,13 @@ int run_triaxial_command(const TriaxialCommand& cmd) {
     workflows::write_triaxial_outputs(out_dir, config, run);
     print_summary(run.result, out_dir, write_plot(run.result, out_dir));
   } catch (const workflows::Interrupted& e) {
-    std::fprintf(stderr,
-                 "demcal: %s; the state is saved in %s/run.h5.\n"
-                 "        resume with: demcal triaxial --resume %s\n",
-                 e.what(), out_dir.c_str(), out_dir.c_str());
+    if (e.state_saved)
+      std::fprintf(stderr,
+                   "demcal: %s; the state is saved in %s/run.h5.\n"
+                   "        resume with: demcal triaxial --resume %s\n",
+                   e.what(), out_dir.c_str(), out_dir.c_str());
+    else
+      std::fprintf(stderr, "demcal: %s; nothing was saved (a run resumes from its shear)\n", e.what());
     return 130;
   }
   return 0;

@@ -23,6 +23,7 @@
 // file.
 #include <cstddef>
 #include <filesystem>
+#include <functional>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -130,9 +131,11 @@ struct MeasuredSet {
   Repeatability repeatability;
   std::vector<MeasuredTest> tests;
 
-  // The position in `tests` of a test of this set (tests are referred to by pointer).
+  // The position in `tests` of a test of this set (tests are referred to by pointer). The
+  // pointers are compared by std::less: `<` on pointers into different arrays is unspecified.
   std::size_t index_of(const MeasuredTest* test) const {
-    if (test < tests.data() || test >= tests.data() + tests.size())
+    const std::less<const MeasuredTest*> before;
+    if (before(test, tests.data()) || !before(test, tests.data() + tests.size()))
       throw std::logic_error(name + ": a test not of the measured set");
     return std::size_t(test - tests.data());
   }

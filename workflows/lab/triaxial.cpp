@@ -134,8 +134,9 @@ namespace {
 constexpr std::int64_t kSortEverySteps = 10'000;
 
 // The cloud of `config` compacted at the preparation friction `mu_deg`; `steps` gets the count.
-
-dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std::int64_t& steps) {
+// Throws Interrupted (state_saved false) once `*stop_requested` turns true.
+dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std::int64_t& steps,
+                        const volatile std::sig_atomic_t* stop_requested) {
   dem::CloudSpec cloud;
   cloud.particles = config.sample.particles;
   cloud.mean_radius_m = config.sample.mean_radius_m;
@@ -185,6 +186,11 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
       // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
       // done, so that its spheres stay near their neighbours in memory (dem/README.md, cost against size).
       if (steps % kSortEverySteps == 0) sim.sort_spatially_if_large();
+      if (stop_requested && *stop_requested) {
+        Interrupted stop(std::string("interrupted during the ") + label + ", before the shear");
+        stop.state_saved = false;
+        throw stop;
+      }
       const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
       progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
       if (servo_error(sim) < kStressTolerance &&
@@ -252,7 +258,8 @@ FrictionForPorosity find_preparation_friction(double target, double tolerance, d
   return done();
 }
 
-dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report, bool quiet) {
+dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report, bool quiet,
+                               const volatile std::sig_atomic_t* stop_requested) {
   // engine.threads holds for the preparation too (a sweep prepares its shared sample itself):
   // two spinning OpenMP threads of a small sample on a busy core were 70x slower.
   if (config.threads > 0) omp_set_num_threads(config.threads);
@@ -261,7 +268,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   std::int64_t steps = 0;
   std::unique_ptr<dem::Simulation> kept;
   if (target <= 0) {
-    kept = std::make_unique<dem::Simulation>(compact(config, config.sample.preparation_mu_deg, quiet, steps));
+    kept = std::make_unique<dem::Simulation>(compact(config, config.sample.preparation_mu_deg, quiet, steps, stop_requested));
     report.preparation_mu_deg = config.sample.preparation_mu_deg;
     report.compactions = 1;
   } else {
@@ -271,7 +278,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
     const FrictionForPorosity found = find_preparation_friction(
         target, config.sample.porosity_tolerance, kMaxPreparationMuDeg, [&](double mu) {
           std::int64_t n_steps = 0;
-          auto sim = std::make_unique<dem::Simulation>(compact(config, mu, quiet, n_steps));
+          auto sim = std::make_unique<dem::Simulation>(compact(config, mu, quiet, n_steps, stop_requested));
           const double n = dem::porosity(*sim);
           if (std::abs(n - target) < kept_miss) kept_miss = std::abs(n - target), kept = std::move(sim), steps = n_steps;
           return n;
@@ -421,7 +428,7 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
     prep.porosity = dem::porosity(*run.sim);
     prep.preparation_mu_deg = run.sim->law().material().mu_deg;
   } else {
-    run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet));
+    run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet, hooks.stop_requested));
   }
   dem::Simulation& sim = *run.sim;
   sim.walls().servo.gain = config.triaxial.servo_gain;

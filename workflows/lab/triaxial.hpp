@@ -29,13 +29,22 @@ struct PreparationReport {
   double wall_s = 0;              // all compactions
 };
 
+// A stop asked for by a signal. `state_saved`: the shear checkpointed before it threw, so the
+// run resumes; a stop during the preparation has nothing to resume from.
+struct Interrupted : std::runtime_error {
+  using std::runtime_error::runtime_error;
+  bool state_saved = true;
+};
+
 // A cloud compacted to the confinement at the preparation friction (not yet at the test
 // friction). With [sample] target_porosity > 0 the preparation friction is searched instead
 // (find_preparation_friction, each try a fresh compaction of the same cloud) and
 // preparation_mu_deg is not used. Throws if equilibrium is not reached, or if the target lies
-// outside what the search range reaches (naming both ends).
+// outside what the search range reaches (naming both ends). `stop_requested` (may be null) is
+// polled every 200 steps of a compaction: when it turns true, throws Interrupted (nothing saved).
 dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report,
-                               bool quiet = false);
+                               bool quiet = false,
+                               const volatile std::sig_atomic_t* stop_requested = nullptr);
 
 // The preparation friction that gives a target porosity. `porosity_at(mu_deg)` grows with the
 // friction (a rougher compaction jams looser), up to noise. Regula falsi with the Illinois
@@ -104,10 +113,6 @@ struct ShearHooks {
   double checkpoint_every_strain = 0;
   // Polled every step; when it turns true the shear checkpoints and throws Interrupted.
   const volatile std::sig_atomic_t* stop_requested = nullptr;
-};
-
-struct Interrupted : std::runtime_error {
-  using std::runtime_error::runtime_error;
 };
 
 // Runs `job`: nullopt when it ran, else the message of what it threw. An interrupt is not a

@@ -444,6 +444,22 @@ TEST_F(MeasuredDataFiles, ManifestGivesTheLabsRepeatabilityWithDefaultsAndRanges
   EXPECT_TRUE(contains(e, "[repeatability]: unknown key 'E_rel' (expected one of E_relative,")) << e;
 }
 
+TEST(MeasuredSetIndex, ATestsPositionInItsSetAndAForeignTestIsALogicError) {
+  workflows::MeasuredSet set, other;
+  set.name = "set A";
+  set.tests.resize(3);
+  other.tests.resize(1);
+  EXPECT_EQ(set.index_of(&set.tests[0]), 0u);
+  EXPECT_EQ(set.index_of(&set.tests[2]), 2u);
+  try {
+    set.index_of(&other.tests[0]);
+    FAIL() << "a test of another set has no position here";
+  } catch (const std::logic_error& e) {
+    EXPECT_NE(std::string(e.what()).find("set A"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(set.index_of(set.tests.data() + 3), std::logic_error);  // one past the end
+}
+
 TEST(CurveErrors, HandExampleWithAConstantOffsetAndADoubledSlope) {
   // Measured on [0, 0.1]: q = 1000 eps, ev = 0.1 eps. Simulated on [0, 0.2]: q = 10 + 1000 eps,
   // ev = 0.2 eps. Overlap [0, 0.1] on 3 points: q differs by 10 everywhere, ev by 0, .005, .01.

@@ -220,6 +220,27 @@ TEST(PreparationFriction, SampleIsPreparedAtTheTargetPorosityOrTheErrorNamesTheR
   }
 }
 
+// SIGTERM during a long compaction used to wait for the shear to start. A stop asked for
+// during the preparation ends it within one poll (200 steps), and says nothing was saved.
+TEST(PreparationStop, AStopDuringTheCompactionThrowsInterruptedWithNothingSaved) {
+  RunConfig c = workflows::parse_config("", "test", {"sample.particles=200", "sample.seed=5",
+                                                     "engine.threads=1"});
+  volatile std::sig_atomic_t stop = 1;
+  workflows::ShearHooks hooks;
+  hooks.stop_requested = &stop;
+  try {
+    workflows::run_triaxial(c, hooks, /*quiet=*/true);
+    FAIL() << "a stop during the compaction must end the run";
+  } catch (const workflows::Interrupted& e) {
+    EXPECT_FALSE(e.state_saved);
+    EXPECT_NE(std::string(e.what()).find("during the compaction"), std::string::npos) << e.what();
+  }
+  stop = 0;  // unset, the same preparation runs to the end
+  workflows::PreparationReport report;
+  EXPECT_NO_THROW(workflows::prepare_sample(c, report, /*quiet=*/true, &stop));
+  EXPECT_GT(report.steps, 200);
+}
+
 TEST_F(Triaxial, CorruptOrForeignSampleFileIsAClearError) {
   const std::string bad = (dir_ / "not_hdf5.h5").string();
   std::FILE* f = std::fopen(bad.c_str(), "w");
