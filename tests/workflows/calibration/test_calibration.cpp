@@ -487,6 +487,7 @@ TEST(CalibrationConfig, LabenneConfigParses) {
   EXPECT_EQ(c.space[1].scale, surrogate::Scale::kLog) << "alpha";
   EXPECT_EQ(c.targets.targets.size(), 4u) << "Table A from targets.toml";
   EXPECT_DOUBLE_EQ(c.run.material.kn_Pa, 9.6e8) << "the base run is labenne.toml";
+  EXPECT_DOUBLE_EQ(c.run.sample.target_porosity, 0.40) << "prepared to Table A's porosity";
   ASSERT_EQ(c.predict_confinements_kPa.size(), 2u);
   EXPECT_DOUBLE_EQ(c.predict_confinements_kPa[1], 300);
   // Table B lies inside the box, so the one-at-a-time design around it is possible.

@@ -73,7 +73,8 @@ TEST(NoiseBySize, MeasuresEachSizeOverItsSeedsAndWritesTheTable) {
   fs::remove_all(dir);
   CalibrationConfig c = load_calibration_config(
       std::string(DEMCAL_SOURCE_DIR) + "/data/labenne/calibrate.toml",
-      {"triaxial.max_axial_strain=0.005", "engine.threads=1"});
+      // The densest packing: 100 and 200 walled spheres cannot reach the config's porosity 0.40.
+      {"triaxial.max_axial_strain=0.005", "engine.threads=1", "sample.target_porosity=0"});
   NoiseBySizeSettings settings;
   settings.particles = {200, 100};  // sorted by the measurement
   settings.replicates = 2;
