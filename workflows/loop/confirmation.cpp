@@ -173,8 +173,9 @@ bool refit_base(LoopRun& run, const JointSetup& setup, const TestSimulator& simu
 
 // One effect calibrated jointly with the base parameters and judged against base_refit on the
 // same held-out runs (same tests, same clouds); nullopt when its fit failed.
+// A candidate whose joint fit fails is not ranked; the failure goes to `c.failed_fits`.
 std::optional<Confirmed> confirm_effect(LoopRun& run, const JointSetup& setup, const EffectCandidate& cand,
-                                        const TestSimulator& simulate, const Confirmation& c) {
+                                        const TestSimulator& simulate, Confirmation& c) {
   run.say("confirming " + cand.name + ": calibrated jointly with the base parameters");
   Confirmed e;
   if (const auto failure = failure_of([&] {
@@ -182,6 +183,7 @@ std::optional<Confirmed> confirm_effect(LoopRun& run, const JointSetup& setup, c
                           [&run](const std::string& text) { run.say(text); }, run.dem_runs);
       })) {
     run.say(cand.name + ": its joint fit failed: " + *failure);
+    c.failed_fits.push_back(cand.name + ": its joint fit failed, so it is not ranked (" + *failure + ")");
     return std::nullopt;
   }
   e.held_out = held_out_runs(run, e.fit, c.tests, c.seeds);
@@ -337,6 +339,7 @@ json confirmation_json(const Confirmation& c, const LoopSettings& settings) {
           {"effects", effects},
           {"chosen", c.chosen ? c.effects[*c.chosen].fit.model : "none"},
           {"undistinguished", undistinguished_json(c)},
+          {"failed_joint_fits", c.failed_fits},
           {"why_none", c.why_none}};
 }
 

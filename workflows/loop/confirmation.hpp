@@ -59,6 +59,7 @@ struct Confirmation {
   std::optional<std::size_t> chosen;  // in effects
   std::string why_none;               // when nothing was confirmed or chosen
   std::vector<EffectChoice::Rival> undistinguished;  // confirmed, not beaten by the best (effects)
+  std::vector<std::string> failed_fits;  // "<candidate>: why its joint fit failed" (not ranked)
 };
 
 // Step 3: base_refit and every candidate effect calibrated jointly on the calibrate and

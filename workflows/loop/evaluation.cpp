@@ -56,6 +56,12 @@ TestEvaluation failed_test(const MeasuredTest& t, const std::string& why) {
   e.test = &t;
   e.failure = why.empty() ? "failed without a reason" : why;
   e.errors.nrmse_q = e.errors.nrmse_ev = std::numeric_limits<double>::quiet_NaN();
+  try {
+    e.measured = measured_macro(t);
+  } catch (const std::exception& x) {
+    for (const RepeatabilityKey& k : kRepeatabilityKeys)
+      e.measured.unresolved[k.property] = std::string("the measured curve: ") + x.what();
+  }
   return e;
 }
 

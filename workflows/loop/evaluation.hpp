@@ -55,7 +55,10 @@ MacroProperties measured_macro(const MeasuredTest& t);
 // The lab's repeatability as the manifest names it.
 nlohmann::json to_json(const Repeatability& r);
 
-// A test whose DEM run failed: recorded with its reason, its errors not a number.
+// A test whose DEM run failed: recorded with its reason, its errors not a number, and the
+// measured curve's properties as for a run that ran (they do not depend on the run), so the test
+// keeps its targets where a model that can run it is credited. A measured curve they cannot be
+// extracted from leaves every one unresolved, naming why.
 TestEvaluation failed_test(const MeasuredTest& t, const std::string& why);
 
 // The measured curve cut to the strain the DEM reaches, so both cover the same range.

@@ -340,6 +340,7 @@ std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o, co
     if (o.confirmation.chosen && !o.after[i].ok())
       out.push_back(where(t) + ": the run with the effect failed (" + o.after[i].failure + ")");
   }
+  out.insert(out.end(), o.confirmation.failed_fits.begin(), o.confirmation.failed_fits.end());
   if (!o.density.document["used"].get<bool>())
     out.push_back("the tests' own densities: " + o.density.document["method"].get<std::string>());
   if (diagnose_set == 0)

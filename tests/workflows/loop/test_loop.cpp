@@ -12,6 +12,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <csignal>
@@ -369,11 +370,17 @@ TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
   const fs::path manifest = make_measured_set(dir / "measured", {});
   coarsen_measured_curves(dir / "measured", 30);
   const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
-  const LoopSettings settings = one_cheap_candidate();
+  LoopSettings settings = one_cheap_candidate();
+  // A candidate none of whose runs can run (marked by an otherwise harmless override): its joint
+  // fit fails, and loop.json says so.
+  static const std::string kUnrunnable = "twisting_resistance.eta_t=0.123";
+  settings.candidates.push_back({"platen_friction", "mu_deg", {10.0, 30.0}, {}, {kUnrunnable}});
   LoopHooks hooks = quiet_hooks();
   hooks.decorate_simulator = [](TestSimulator dem) -> TestSimulator {
     return [dem](const std::map<std::string, double>& p, const MeasuredTest& t,
                  const std::vector<std::string>& o) {
+      if (std::find(o.begin(), o.end(), kUnrunnable) != o.end())
+        throw std::runtime_error("planted: this candidate cannot run");
       if (t.confinement_kPa == 400) throw std::runtime_error("planted failure at 400 kPa");
       return dem(p, t, o);
     };
@@ -397,6 +404,19 @@ TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
   for (std::size_t k = 0; k < fitting.size(); ++k)
     if (fitting[k]["confinement_kPa"].get<double>() == 400) k400 = k;
   ASSERT_LT(k400, fitting.size()) << fitting.dump();
+  // Its targets are the measured curve's, as if the base run had run: they once came out 0 with
+  // sd 0, and an effect that could run the test then failed its joint fit (an inversion refuses
+  // an sd of 0) and dropped out of the ranking unsaid.
+  for (const auto& [property, target] : fitting[k400]["targets"].items()) {
+    EXPECT_GT(target["sd"].get<double>(), 0) << property << ": " << fitting[k400].dump();
+    EXPECT_TRUE(std::isfinite(target["value"].get<double>())) << property;
+  }
+  EXPECT_GT(fitting[k400]["targets"]["E_MPa"]["value"].get<double>(), 0) << fitting[k400].dump();
+  const auto& failed_fits = doc["confirmation"]["failed_joint_fits"];
+  ASSERT_EQ(failed_fits.size(), 1u) << failed_fits;
+  EXPECT_NE(failed_fits[0].get<std::string>().find("platen_friction: its joint fit failed"), std::string::npos)
+      << failed_fits;
+  EXPECT_EQ(doc["diagnosis"]["ranking"].size(), 1u) << "the failed fit is not ranked: " << describe(doc);
   const auto& base = doc["confirmation"]["base_refit"];
   EXPECT_NE(base["warnings"].dump().find("test_400.csv: no property could be fitted"), std::string::npos)
       << base["warnings"].dump();
@@ -408,7 +428,8 @@ TEST(Loop, AFailedRunIsRecordedAndTheLoopGoesOn) {
   EXPECT_TRUE(std::isfinite(doc["predict_error_before"].get<double>())) << describe(doc);
   const std::string said = doc["not_judged"].dump();
   for (const char* words : {"test_400.csv (400 kPa, diagnose): the base model's run failed",
-                            "rests on one diagnose test", "the tests' own densities"})
+                            "rests on one diagnose test", "the tests' own densities",
+                            "its joint fit failed, so it is not ranked"})
     EXPECT_NE(said.find(words), std::string::npos) << words << " not in " << said;
   std::ifstream on_disk(dir / "loop" / "loop.json");
   EXPECT_EQ(nlohmann::json::parse(on_disk)["not_judged"], doc["not_judged"]);
