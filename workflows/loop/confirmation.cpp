@@ -172,8 +172,8 @@ bool refit_base(LoopRun& run, const JointSetup& setup, const TestSimulator& simu
 }
 
 // One effect calibrated jointly with the base parameters and judged against base_refit on the
-// same held-out runs (same tests, same clouds); nullopt when its fit failed.
-// A candidate whose joint fit fails is not ranked; the failure goes to `c.failed_fits`.
+// same held-out runs (same tests, same clouds); nullopt when its fit failed, which is said and
+// kept in `c.failed_fits` (the candidate is not ranked).
 std::optional<Confirmed> confirm_effect(LoopRun& run, const JointSetup& setup, const EffectCandidate& cand,
                                         const TestSimulator& simulate, Confirmation& c) {
   run.say("confirming " + cand.name + ": calibrated jointly with the base parameters");
@@ -182,8 +182,8 @@ std::optional<Confirmed> confirm_effect(LoopRun& run, const JointSetup& setup, c
         e.fit = joint_fit(cand.name, setup.box, joint_effect(cand), c.tests, setup.settings, simulate,
                           [&run](const std::string& text) { run.say(text); }, run.dem_runs);
       })) {
-    run.say(cand.name + ": its joint fit failed: " + *failure);
     c.failed_fits.push_back(cand.name + ": its joint fit failed, so it is not ranked (" + *failure + ")");
+    run.say(c.failed_fits.back());
     return std::nullopt;
   }
   e.held_out = held_out_runs(run, e.fit, c.tests, c.seeds);
