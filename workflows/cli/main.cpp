@@ -158,8 +158,12 @@ int run_triaxial_command(const TriaxialCommand& cmd) {
       run.result.particle_steps_per_s =
           double(run.sim->particles().size()) * double(run.result.shear_steps) / run.result.wall_s;
     } else {
+      // The sample as prepared, before the shear strains it (a sheared one is not a sample).
+      if (cmd.save_sample)
+        hooks.prepared = [&](const dem::Simulation& sim) {
+          workflows::save_sample(out_dir + "/sample.h5", sim, config);
+        };
       run = workflows::run_triaxial(config, hooks);
-      if (cmd.save_sample) workflows::save_sample(out_dir + "/sample.h5", *run.sim, config);
     }
     workflows::write_triaxial_outputs(out_dir, config, run);
     print_summary(run.result, out_dir, write_plot(run.result, out_dir));

@@ -429,6 +429,7 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
     prep.preparation_mu_deg = run.sim->law().material().mu_deg;
   } else {
     run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet, hooks.stop_requested));
+    if (hooks.prepared) hooks.prepared(*run.sim);
   }
   dem::Simulation& sim = *run.sim;
   sim.walls().servo.gain = config.triaxial.servo_gain;

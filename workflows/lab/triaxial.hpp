@@ -113,6 +113,9 @@ struct ShearHooks {
   double checkpoint_every_strain = 0;
   // Polled every step; when it turns true the shear checkpoints and throws Interrupted.
   const volatile std::sig_atomic_t* stop_requested = nullptr;
+  // run_triaxial: called with the sample it prepared (not with a loaded one), before the
+  // confinement and the shear touch it; what ensure_shared_sample would save.
+  std::function<void(const dem::Simulation&)> prepared;
 };
 
 // Runs `job`: nullopt when it ran, else the message of what it threw. An interrupt is not a

@@ -16,6 +16,8 @@
 
 #include "file_size_limit.hpp"
 #include "workflows/io/hdf5_file.hpp"
+#include "workflows/io/state_io.hpp"
+#include "workflows/lab/triaxial.hpp"
 
 namespace {
 
@@ -236,6 +238,29 @@ TEST(Cli, APlotCutShortByAFullDiskIsNotKept) {
   EXPECT_NE(cut.output.find("cut short"), std::string::npos) << cut.output;
   EXPECT_FALSE(fs::exists(dir / "curves.png")) << "neither the cut PNG nor the earlier one";
   EXPECT_NE(cut.output.find("run.h5}"), std::string::npos) << "the outputs line leaves it out";
+}
+
+TEST(Cli, SaveSampleWritesThePreparedSampleNotTheShearedOne) {
+  const fs::path dir = fs::temp_directory_path() / ("demcal_cli_save_sample_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  const Result r = run("triaxial --particles 200 --max-axial-strain 0.03 --threads 1 --save-sample --out " +
+                       dir.string());
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  // The file holds what a preparation of the same config makes, before any shear: the same
+  // box and the same sphere positions (a run sheared to 3 % would have its axial walls 4 %
+  // closer).
+  workflows::RunConfig config;
+  config.sample.particles = 200;
+  config.threads = 1;
+  workflows::PreparationReport report;
+  const dem::Simulation prepared = workflows::prepare_sample(config, report, /*quiet=*/true);
+  const dem::Simulation saved = workflows::load_sample((dir / "sample.h5").string(), config);
+  for (int axis = 0; axis < 3; ++axis)
+    EXPECT_DOUBLE_EQ(saved.walls().length_m(axis), prepared.walls().length_m(axis)) << axis;
+  ASSERT_EQ(saved.particles().size(), prepared.particles().size());
+  for (int k = 0; k < 3; ++k)
+    EXPECT_DOUBLE_EQ(saved.particles().position[17][k], prepared.particles().position[17][k]) << k;
+  fs::remove_all(dir);
 }
 
 bool has_checkpoint(const fs::path& h5) {
