@@ -376,10 +376,20 @@ VerificationSettings parse_verification(const Table& v, const std::string& name)
   const std::string where = name + ": [verification]";
   as_table(v, where);
   reject_unknown(v, where, {"tolerance_sd", "max_rounds", "refine_points", "shrink", "replicates",
-                            "follow_estimate"});
+                            "follow_estimate", "samples", "max_replicates"});
   VerificationSettings s;
+  if (const Table* x = find(v, "samples")) {
+    const std::string text = x->is_string() ? std::string(x->as_string()) : std::string();
+    if (text != "own" && text != "shared")
+      throw ConfigError(where + " samples must be \"own\" or \"shared\"");
+    s.own_samples = text == "own";
+  }
   if (const Table* x = find(v, "replicates"))
     s.replicates = static_cast<std::size_t>(as_integer(*x, where + " replicates", 1, 100));
+  s.max_replicates = 3 * s.replicates;
+  if (const Table* x = find(v, "max_replicates"))
+    s.max_replicates = static_cast<std::size_t>(
+        as_integer(*x, where + " max_replicates", std::int64_t(s.replicates), 300));
   if (const Table* x = find(v, "follow_estimate")) {
     if (!x->is_boolean()) throw ConfigError(where + " follow_estimate must be true or false");
     s.follow_estimate = x->as_boolean();
@@ -801,9 +811,10 @@ std::map<std::string, NoiseEstimate> pooled_noise(const std::vector<const Replic
   return out;
 }
 
-std::vector<std::uint64_t> replicate_seeds(const RunConfig& run, std::size_t replicates) {
+std::vector<std::uint64_t> replicate_seeds(const RunConfig& run, std::size_t replicates,
+                                           std::size_t first) {
   std::vector<std::uint64_t> seeds;
-  for (std::size_t k = 0; k < replicates; ++k) seeds.push_back(run.sample.seed + k);
+  for (std::size_t k = first; k < first + replicates; ++k) seeds.push_back(run.sample.seed + k);
   return seeds;
 }
 
@@ -869,7 +880,8 @@ struct CalibrationRun {
   const CalibrationConfig& config;
   fs::path dir;
   const CalibrationHooks& hooks;
-  PointEvaluator evaluate;
+  PointEvaluator evaluate;      // on the shared clouds
+  PointEvaluator evaluate_own;  // each run on a sample of its own (VerificationSettings::own_samples)
   std::string sample_path;  // the design's cloud; the replicates' clouds beside it
   json stages = json::array();
   // Wall time by kind of work [s]: the clouds' preparation, the DEM runs (re-equilibration and
@@ -882,6 +894,7 @@ struct CalibrationRun {
   CalibrationRun(const CalibrationConfig& c, const fs::path& d, const CalibrationHooks& h)
       : config(c), dir(d), hooks(h), sample_path((d / "sample.h5").string()) {
     evaluate = hooks.evaluate ? hooks.evaluate : dem_evaluator(config.run, sample_path);
+    evaluate_own = hooks.evaluate ? hooks.evaluate : own_sample_evaluator(config.run);
     report.config = &config;
   }
 
@@ -889,23 +902,28 @@ struct CalibrationRun {
     if (!hooks.quiet) std::fprintf(stderr, "calibrate: %s\n", text.c_str()), std::fflush(stderr);
   }
 
-  // One DEM stage: a resumable sweep store at DIR/sub; throws StageInterrupted on a stop.
+  // Whether the replicate stages (noise, verification, predictions) prepare their own samples.
+  bool own_samples() const { return config.verification.own_samples; }
+
+  // One DEM stage: a resumable sweep store at DIR/sub; throws StageInterrupted on a stop. With
+  // `own_samples` every run prepares its sample itself; else the stage's clouds are made first.
   SweepStore run_stage(const std::string& sub, const SweepPlan& plan, const std::string& label,
-                       bool derived) {
+                       bool derived, bool own_samples = false) {
     SweepOptions options;
     options.quiet = hooks.quiet;
     options.supersede_foreign = derived;
     options.stop_requested = hooks.stop_requested;
     options.label = label;
     double preparation_s = 0;
-    if (!hooks.evaluate)  // every cloud the stage needs, made before its first DEM point
+    if (!hooks.evaluate && !own_samples)  // every cloud the stage needs, before its first point
       options.before_first_evaluation = [&] {
         const auto t0 = std::chrono::steady_clock::now();
         ensure_samples_of_plan(config.run, sample_path, plan, hooks.quiet);
         preparation_s = seconds_since(t0);
       };
     options.side_by_side = hooks.evaluate ? 1 : hooks.side_by_side;  // a test's evaluator: serial
-    const SweepSummary summary = run_sweep((dir / sub).string(), plan, config.run, evaluate, options);
+    const SweepSummary summary = run_sweep((dir / sub).string(), plan, config.run,
+                                           own_samples ? evaluate_own : evaluate, options);
     if (summary.interrupted) throw StageInterrupted{};
     SweepStore store = read_sweep_store((dir / sub).string());
     double dem_wall = 0;
@@ -930,17 +948,22 @@ struct CalibrationRun {
   }
 };
 
+// A replicate stage's label, which its store's identity holds: samples of their own or shared.
+std::string samples_label(const CalibrationRun& run, const std::string& label) {
+  return run.own_samples() ? label + ", samples of their own" : label;
+}
+
 // R runs of each of `physical` (at the matching confinement), one per cloud seed, all in one
 // plan so that one stage runs them side by side; point i's runs are entries [i R, (i + 1) R).
 SweepPlan replicate_plan(const CalibrationRun& run, const surrogate::ParameterSpace& space,
                          const std::vector<std::vector<double>>& physical,
                          const std::vector<double>& confinements_kPa, std::size_t replicates,
-                         const std::string& label) {
+                         const std::string& label, std::size_t first_seed = 0) {
   std::vector<std::vector<double>> at;
   std::vector<double> conf;
   std::vector<std::uint64_t> seeds;
   for (std::size_t i = 0; i < physical.size(); ++i)
-    for (std::uint64_t seed : replicate_seeds(run.config.run, replicates)) {
+    for (std::uint64_t seed : replicate_seeds(run.config.run, replicates, first_seed)) {
       at.push_back(physical[i]);
       conf.push_back(confinements_kPa[i]);
       seeds.push_back(seed);
@@ -965,8 +988,9 @@ void run_noise_stage(CalibrationRun& run) {
   run.say("noise floor: " + std::to_string(r) + " cloud seeds at the centre of the design box");
   const SweepStore store = run.run_stage(
       "noise", replicate_plan(run, space, {space.centre_physical()},
-                              {run.config.run.triaxial.confinement_kPa}, r, "noise floor"),
-      "noise", true);
+                              {run.config.run.triaxial.confinement_kPa}, r,
+                              samples_label(run, "noise floor")),
+      "noise", true, run.own_samples());
   run.report.noise_replicates = replicate_sets(store, r).at(0);
 }
 
@@ -1049,7 +1073,7 @@ void refine_around(CalibrationRun& run, const RoundRecord& centre, int r, RoundR
                                    : 2 * (n_free + 1);
   run.say("round " + std::to_string(r) + ": " + std::to_string(n_refine) +
           " DEM points in a box of half-width " + format_number(h) +
-          " (unit coordinates) around the estimate of round " + std::to_string(centre.index));
+          " (unit coordinates) around the bias-corrected estimate of round " + std::to_string(centre.index));
   DesignSpec refine{DesignKind::kLatinHypercube, n_refine, config.design.seed + r, 2};
   run.add_ok(run.run_stage("round-" + std::to_string(r) + "/refine",
                            make_design_plan(box, refine, config.run),
@@ -1119,43 +1143,142 @@ std::pair<double, std::string> max_error_sd(const std::vector<surrogate::Target>
   return {worst, where};
 }
 
-// R DEM runs at the round's estimate (one per cloud seed), judged on their mean against the
-// targets; the run on the design's own cloud joins the training pool.
-void verify_estimate(CalibrationRun& run, RoundRecord& round) {
+// The estimate's run on the design's own cloud: it joins the training pool, and the replicate
+// mean less it is the bias (that cloud's own deviation and, with samples of their own, the
+// preparation's) the next round's inversion corrects for. Without samples of their own it is
+// the verification's first replicate.
+StoredPoint estimate_on_design_cloud(CalibrationRun& run, const RoundRecord& round,
+                                     const SweepStore& verify) {
+  if (!run.own_samples()) return verify.points.at(0);
+  const std::string r = std::to_string(round.index);
+  return run
+      .run_stage("round-" + r + "/design-cloud",
+                 make_point_plan(round.space, {round.estimate_physical},
+                                 {run.config.run.triaxial.confinement_kPa}, run.config.run,
+                                 "estimate on the design cloud, round " + r),
+                 "design cloud " + r, true)
+      .points.at(0);
+}
+
+// One run's scatter at the estimates: pooled over the verifications' replicates, with the noise
+// floor's set added only for a property they give under 2 degrees of freedom. The centre of the
+// box can scatter quite differently (Labenne: E50 31 MPa +- 0.7 there, 103 +- 3.3 at the
+// estimate), so it is a fallback, not a part.
+std::map<std::string, NoiseEstimate> noise_at_estimates(
+    const ReplicateSet& noise_floor, std::vector<const ReplicateSet*> verifications) {
+  std::map<std::string, NoiseEstimate> out = pooled_noise(verifications);
+  verifications.push_back(&noise_floor);
+  for (const auto& [name, e] : pooled_noise(verifications))
+    if (!out.count(name) || out[name].dof < 2) out[name] = e;
+  return out;
+}
+
+// Whether the verdict on `set`'s mean stands above the noise: every target inside the
+// tolerance by more than two standard errors of the mean (pooled noise / sqrt(n_ok)), or one
+// outside it by more. A property without a mean or a noise estimate decides nothing more.
+bool decided_above_noise(const std::vector<surrogate::Target>& targets, const ReplicateSet& set,
+                         const std::map<std::string, NoiseEstimate>& noise, double tolerance_sd) {
+  if (set.n_ok == 0) return true;
+  bool all_inside = true;
+  for (const auto& t : targets) {
+    const auto mean = set.mean.find(t.property);
+    if (mean == set.mean.end()) return true;
+    const auto e = noise.find(t.property);
+    const double se = e != noise.end() && std::isfinite(e->second.sd)
+                          ? e->second.sd / std::sqrt(double(set.n_ok)) : 0;
+    const double miss = std::abs(mean->second - t.value) / t.standard_deviation;
+    const double margin = 2 * se / t.standard_deviation;
+    if (miss - margin > tolerance_sd) return true;  // missed above the noise
+    if (miss + margin > tolerance_sd) all_inside = false;
+  }
+  return all_inside;
+}
+
+// The round's replicates at its estimate: `replicates` cloud seeds, then as many more at a time
+// while their mean's verdict is not decided above the noise (pooled with the noise floor and
+// the earlier rounds), up to max_replicates. Returns the first stage's store.
+SweepStore run_replicates_at_estimate(CalibrationRun& run, RoundRecord& round) {
   const CalibrationConfig& config = run.config;
   const std::string r = std::to_string(round.index);
   const std::size_t n = config.verification.replicates;
-  run.say("round " + r + ": verification at the estimate, " + std::to_string(n) + " cloud seeds");
-  const SweepStore verify = run.run_stage(
-      "round-" + r + "/verify",
-      replicate_plan(run, round.space, {round.estimate_physical},
-                     {config.run.triaxial.confinement_kPa}, n, "verification round " + r),
-      "verify " + r, true);
-  round.replicates = replicate_sets(verify, n).at(0);
-  const StoredPoint& own_cloud = verify.points.at(0);
-  round.verification = own_cloud;
+  std::vector<StoredPoint> runs;
+  SweepStore first;
+  for (std::size_t batch = 0; batch == 0 || (batch + 1) * n <= config.verification.max_replicates; ++batch) {
+    const std::string sub = batch == 0 ? "verify" : "verify-" + std::to_string(batch + 1);
+    const SweepStore store = run.run_stage(
+        "round-" + r + "/" + sub,
+        replicate_plan(run, round.space, {round.estimate_physical},
+                       {config.run.triaxial.confinement_kPa}, n,
+                       samples_label(run, "verification round " + r), batch * n),
+        sub + " " + r, true, run.own_samples());
+    if (batch == 0) first = store;
+    runs.insert(runs.end(), store.points.begin(), store.points.end());
+    round.replicates = summarise_replicates(runs);
+    std::vector<const ReplicateSet*> verifications = {&round.replicates};
+    for (const auto& earlier : run.report.rounds) verifications.push_back(&earlier.replicates);
+    round.decided = decided_above_noise(
+        config.targets.targets, round.replicates,
+        noise_at_estimates(run.report.noise_replicates, verifications), config.verification.tolerance_sd);
+    if (round.decided) break;
+    run.say("round " + r + ": the verdict on the mean of " + std::to_string(round.replicates.n_ok) +
+            " seeds is within two standard errors of the tolerance; " + std::to_string(n) +
+            " more seeds");
+  }
+  return first;
+}
+
+// R DEM runs (or more: run_replicates_at_estimate) at the round's estimate, one per cloud seed,
+// judged on their mean against the targets; the estimate's run on the design cloud joins the
+// training pool.
+void verify_estimate(CalibrationRun& run, RoundRecord& round) {
+  const CalibrationConfig& config = run.config;
+  const std::string r = std::to_string(round.index);
+  run.say("round " + r + ": verification at the estimate, " +
+          std::to_string(config.verification.replicates) + " cloud seeds" +
+          (run.own_samples() ? ", each sample prepared with the estimate" : ""));
+  const SweepStore verify = run_replicates_at_estimate(run, round);
+  const std::size_t n = round.replicates.runs.size();
+  const StoredPoint design_cloud = estimate_on_design_cloud(run, round, verify);
+  round.verification = design_cloud;
   round.verification.outputs = round.replicates.mean;
   round.max_error_sd = std::numeric_limits<double>::infinity();
-  if (own_cloud.status == PointStatus::kOk) {
-    run.pool.push_back(own_cloud);
+  if (design_cloud.status == PointStatus::kOk) {
+    run.pool.push_back(design_cloud);
     for (const auto& [name, mean] : round.replicates.mean)
-      if (own_cloud.outputs.count(name)) round.cloud_bias[name] = mean - own_cloud.outputs.at(name);
+      if (design_cloud.outputs.count(name)) round.cloud_bias[name] = mean - design_cloud.outputs.at(name);
   }
   if (round.replicates.n_ok > 0) {
     round.verification.status = PointStatus::kOk;
     std::tie(round.max_error_sd, round.max_error_property) =
         max_error_sd(config.targets.targets, round.replicates.mean);
   } else {
-    round.notes.push_back("every verification run failed: " + own_cloud.reason);
+    round.notes.push_back("every verification run failed: " + verify.points.at(0).reason);
   }
   if (round.replicates.n_ok < n)
     round.notes.push_back(std::to_string(n - round.replicates.n_ok) + " of " + std::to_string(n) +
                           " verification runs failed; the mean is of the others");
-  round.verified = round.max_error_sd <= config.verification.tolerance_sd;
+  if (!round.decided)
+    round.notes.push_back("undecided: after " + std::to_string(n) + " seeds a target is still "
+                          "within two standard errors of the tolerance");
+  round.verified = round.decided && round.max_error_sd <= config.verification.tolerance_sd;
   run.say("round " + r + ": largest |mean - target| = " + format_number(round.max_error_sd) +
           " sd (" + round.max_error_property + "; tolerance " +
           format_number(config.verification.tolerance_sd) + ")" +
-          (round.verified ? ": verified" : ": not verified"));
+          (round.verified ? ": verified" : round.decided ? ": not verified" : ": undecided within the noise"));
+}
+
+// `best` with its estimate moved to where its surrogates put the bias-corrected targets, within
+// its design space: the next refinement box is centred there, so that it holds the answer when
+// the bias is large (a box around the uncorrected estimate may not).
+RoundRecord bias_corrected_centre(const CalibrationRun& run, const RoundRecord& best,
+                                  const std::map<std::string, double>& bias) {
+  RoundRecord centre = best;
+  if (bias.empty()) return centre;
+  const InversionReport moved = invert_targets(
+      best.surrogates, bias_corrected(run.config.targets.targets, bias), run.config.inversion_starts,
+      &best.space);
+  centre.estimate_physical = moved.result.parameters_physical;
+  return centre;
 }
 
 // Rounds of fit -> invert -> verify until one is verified or the rounds run out; sets the best.
@@ -1171,8 +1294,9 @@ void run_rounds(CalibrationRun& run, const SweepStore& sweep) {
     FitSettings fit = run.config.fit;
     std::map<std::string, double> bias;
     if (r > 0) {
-      refine_around(run, report.rounds[best], r, round, training, fit);
       bias = report.rounds.back().cloud_bias;
+      refine_around(run, bias_corrected_centre(run, report.rounds[best], bias), r, round,
+                    training, fit);
     }
     fit_and_invert(run, sweep, training, fit, bias, round);
     verify_estimate(run, round);
@@ -1196,18 +1320,21 @@ void run_predictions(CalibrationRun& run) {
   const SweepStore store = run.run_stage(
       "predict",
       replicate_plan(run, run.report.rounds[run.report.best].space, at,
-                     config.predict_confinements_kPa, n, "predictions"),
-      "predict", true);
+                     config.predict_confinements_kPa, n, samples_label(run, "predictions")),
+      "predict", true, run.own_samples());
   run.report.predictions = replicate_sets(store, n);
 }
 
 // The replicate sets' scatter at the calibration confinement (the design centre and every
-// verification), pooled: the noise floor the verdicts are read against. The predictions are at
-// other confinements, where the scatter differs, so they stay out.
+// verification), pooled: the noise floor the sample size is read against; and at the estimates
+// alone, which the verdict's standard errors use. The predictions are at other confinements,
+// where the scatter differs, so they stay out.
 void estimate_noise(ReportData& report) {
   std::vector<const ReplicateSet*> sets = {&report.noise_replicates};
-  for (const auto& r : report.rounds) sets.push_back(&r.replicates);
+  std::vector<const ReplicateSet*> verifications;
+  for (const auto& r : report.rounds) sets.push_back(&r.replicates), verifications.push_back(&r.replicates);
   report.noise = pooled_noise(sets);
+  report.noise_at_estimates = noise_at_estimates(report.noise_replicates, verifications);
 }
 
 // How a property changes with each free parameter at `at`, per unit range of its dimension.
@@ -1355,7 +1482,7 @@ json checks_json(const CalibrationConfig& config, const ReportData& report) {
                     {"reason", v.reason},
                     {"dem", outputs_json(v.outputs)},
                     {"dem_is", "mean of the replicates"},
-                    {"dem_standard_error", standard_errors_json(chosen.replicates, report.noise)},
+                    {"dem_standard_error", standard_errors_json(chosen.replicates, report.noise_at_estimates)},
                     {"replicates", replicates_json(chosen.replicates)},
                     {"surrogate", outputs_json(chosen.surrogate_at_estimate)},
                     {"error", target_errors_json(config.targets.targets, v.outputs)},
@@ -1377,9 +1504,9 @@ json checks_json(const CalibrationConfig& config, const ReportData& report) {
   return checks;
 }
 
-json noise_json(const ReportData& report, std::int64_t particles) {
+json noise_json(const std::map<std::string, NoiseEstimate>& noise, std::int64_t particles) {
   json j = json::object();
-  for (const auto& [name, e] : report.noise)
+  for (const auto& [name, e] : noise)
     j[name] = {{"sd", number_or_null(e.sd)}, {"replicates", e.replicates}, {"dof", e.dof},
                {"particles", particles}};
   return j;
@@ -1419,6 +1546,9 @@ json rounds_json(const std::vector<surrogate::Target>& targets, const ReportData
                       {"normalised_errors", errors},
                       {"max_error_sd", number_or_null(r.max_error_sd)},
                       {"verified", r.verified},
+                      {"decided_above_noise", r.decided},
+                      {"replicates", r.replicates.runs.size()},
+                      {"design_cloud_bias", r.cloud_bias},
                       {"notes", r.notes}});
   }
   return rounds;
@@ -1443,7 +1573,9 @@ void add_stage_totals(const json& stages, json& doc) {
 // and the last of the console say the same.
 std::string verdict_line(const CalibrationConfig& config, const RoundRecord& chosen) {
   std::ostringstream s;
-  s << (chosen.verified ? "verified" : "NOT verified") << ": largest |mean - target| "
+  s << (chosen.verified ? "verified" : "NOT verified")
+    << (chosen.decided ? "" : " (undecided: within two standard errors of the tolerance)")
+    << ": largest |mean - target| "
     << std::setprecision(3) << chosen.max_error_sd << " sd (" << chosen.max_error_property
     << ") against a tolerance of " << config.verification.tolerance_sd << " sd, mean of "
     << chosen.replicates.n_ok << " cloud seeds at " << config.run.sample.particles << " spheres";
@@ -1461,11 +1593,11 @@ std::vector<std::string> calibration_warnings(const CalibrationConfig& config,
                        format_number(config.verification.tolerance_sd) + ") after " +
                        std::to_string(report.rounds.size() - 1) +
                        " refinement rounds; the best estimate is reported");
-  for (const auto& t : config.targets.targets)
-    if (auto it = report.noise.find(t.property);
-        it != report.noise.end() && it->second.sd > 0.5 * t.standard_deviation)
+  for (const auto& t : config.targets.targets)  // the noise where the verdict is read
+    if (auto it = report.noise_at_estimates.find(t.property);
+        it != report.noise_at_estimates.end() && it->second.sd > 0.5 * t.standard_deviation)
       warnings.push_back("one run's noise in " + t.property + " (sd " + format_number(it->second.sd) +
-                         " between cloud seeds) exceeds half its target's sd (" +
+                         " between cloud seeds at the estimates) exceeds half its target's sd (" +
                          format_number(t.standard_deviation) + "): a larger sample.particles "
                          "makes single runs, and the surrogates, sharper");
   for (const auto& a : report.attainability)
@@ -1487,7 +1619,8 @@ json calibration_document(const CalibrationRun& run) {
   doc["parameter_std"] = sd;
   doc["not_identifiable"] = chosen.inversion.result.not_identifiable;
   doc["surrogates"] = surrogates_summary_json(chosen.surrogates, run.report.noise);
-  doc["noise"] = noise_json(run.report, config.run.sample.particles);
+  doc["noise"] = noise_json(run.report.noise, config.run.sample.particles);
+  doc["noise_at_estimates"] = noise_json(run.report.noise_at_estimates, config.run.sample.particles);
   doc["attainability"] = attainability_json(run.report);
   doc["targets"] = targets_json(config);
   doc["checks"] = checks_json(config, run.report);

@@ -88,12 +88,22 @@ struct VerificationSettings {
   // target's sd the mean is known to 0.3 target sd, well inside a 2 sd tolerance; and each
   // verification adds 2 degrees of freedom to the noise estimate.
   std::size_t replicates = 3;
+  // While the mean's verdict is not decided above the noise (a target within two standard
+  // errors of the tolerance), `replicates` more seeds at a time, up to this many runs in all.
+  std::size_t max_replicates = 9;
   int max_rounds = 2;             // refinement rounds after the first inversion (0: none)
   std::size_t refine_points = 0;  // DEM points per refinement round; 0: 2 (n_free + 1)
   double shrink = 0.25;           // first refinement box half-width, unit coordinates, in (0, 0.5]
   // An estimate on a bound of the design space extends the space past it (up to the physical
   // limits), and the box does not shrink after an estimate on its bound; false: fixed bounds.
   bool follow_estimate = true;
+  // "own" (true): the noise, verification and prediction runs each prepare their sample with
+  // the parameters they judge, at their confinement, as `demcal triaxial` does; the design and
+  // refinement points share the design cloud, and each verification also runs the estimate on
+  // it, so the next inversion corrects for that cloud's and preparation's bias. "shared": every
+  // run on clouds prepared with the base run's parameters (faster; the verdict then holds for
+  // that preparation only).
+  bool own_samples = true;
 };
 
 // The physical limits of a local parameter (the run config's own ranges, mu below 89 deg): how
@@ -195,7 +205,9 @@ struct NoiseEstimate {
 std::map<std::string, NoiseEstimate> pooled_noise(const std::vector<const ReplicateSet*>& sets);
 
 // The seeds of R replicates: the run's own, then the next R - 1.
-std::vector<std::uint64_t> replicate_seeds(const RunConfig& run, std::size_t replicates);
+// sample.seed + first, ..., sample.seed + first + replicates - 1.
+std::vector<std::uint64_t> replicate_seeds(const RunConfig& run, std::size_t replicates,
+                                           std::size_t first = 0);
 
 // ---- calibrate -----------------------------------------------------------------------------
 

@@ -113,8 +113,9 @@ void target_plane_plot(Plotter& plot, const ReportData& data) {
 
 void make_plots(Plotter& plot, const ReportData& data) {
   const RoundRecord& chosen = data.rounds[data.best];
-  // Curves at every confinement, the calibration's and the predictions (the design's own cloud).
-  std::vector<StoredPoint> curves = {chosen.verification};
+  // Curves at every confinement, the calibration's and the predictions (the first cloud seed's).
+  std::vector<StoredPoint> curves = {chosen.replicates.runs.empty() ? chosen.verification
+                                                                    : chosen.replicates.runs.front()};
   for (const auto& p : data.predictions)
     if (!p.runs.empty()) curves.push_back(p.runs.front());
   viz::XYPlot q{"deviator at every confinement (DEM, calibrated parameters)", "axial strain [%]",
@@ -260,8 +261,8 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
   const std::map<std::string, double>& mean = chosen.verification.outputs;
   const double n_ok = double(chosen.replicates.n_ok);
   auto se_of = [&](const std::string& name) {
-    auto it = data.noise.find(name);
-    return it == data.noise.end() || n_ok == 0 ? NAN : it->second.sd / std::sqrt(n_ok);
+    auto it = data.noise_at_estimates.find(name);
+    return it == data.noise_at_estimates.end() || n_ok == 0 ? NAN : it->second.sd / std::sqrt(n_ok);
   };
   md << "\n## At the calibration confinement (" << fmt(conf, "%.0f") << " kPa)\n\n"
      << "DEM: the mean of " << chosen.replicates.n_ok << " runs on clouds of different seeds, "
@@ -358,7 +359,8 @@ void write_report(const std::string& dir, const ReportData& data, bool plots) {
   md << "\n## Files\n\n- `calibration.json` (everything above), `surrogates.json` (the reported "
         "surrogates), `round-R/` (each round's surrogates, inversion and DEM runs), `sweep/` "
         "(the designed sweep), `noise/` (the replicates at the design centre), `predict/`, "
-        "`sample.h5` (the design's cloud) and `sample-seedS.h5` (the replicates' clouds)\n";
+        "`sample.h5` (the design's cloud; with `samples = \"shared\"` also `sample-seedS.h5`, the "
+        "replicates' clouds)\n";
   for (const auto& name : plot.made) md << "- ![" << name << "](" << name << ")\n";
   if (!plots) md << "- plots were not requested\n";
   for (const auto& p : plot.problems) md << "- plot skipped: " << p << "\n";

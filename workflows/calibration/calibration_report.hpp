@@ -29,12 +29,16 @@ struct RoundRecord {
   ReplicateSet replicates;           // the DEM at the estimate, one run per cloud seed
   StoredPoint verification;  // their mean (status ok when one or more ran), judged on
   std::map<std::string, double> verification_se;  // standard error of that mean, per property
-  // mean - the run's own cloud at the estimate: what the next round's inversion corrects for,
-  // since the design's points all share that cloud.
+  // mean - the estimate's run on the design's cloud: what the next round's inversion corrects
+  // for, since the design's points all share that cloud (and, with samples of their own, its
+  // preparation).
   std::map<std::string, double> cloud_bias;
   double max_error_sd = 0;   // max over targets of |mean - target| / sd (inf when all failed)
   std::string max_error_property;
-  bool verified = false;
+  // The verdict stands above the noise: every target inside the tolerance by more than two
+  // standard errors of the mean, or one outside it by more (VerificationSettings::max_replicates).
+  bool decided = true;
+  bool verified = false;  // within the tolerance, and decided
   std::vector<std::string> notes;
 };
 
@@ -53,6 +57,9 @@ struct ReportData {
   std::size_t best = 0;                   // the round reported
   ReplicateSet noise_replicates;          // at the design centre
   std::map<std::string, NoiseEstimate> noise;  // pooled over every replicate set
+  // Pooled over the verifications' replicates only (noise_at_estimates): the standard errors of
+  // their means and the verdict's margin.
+  std::map<std::string, NoiseEstimate> noise_at_estimates;
   std::vector<ReplicateSet> predictions;  // DEM at the other confinements, one set each
   std::vector<Attainability> attainability;
   SurrogateSet global;                   // round 0's surrogates over the whole box

@@ -11,6 +11,7 @@
 #include <set>
 #include <sstream>
 #include <stdexcept>
+#include <omp.h>
 
 #include "viz/files.hpp"
 #include "workflows/calibration/side_by_side.hpp"
@@ -903,24 +904,47 @@ void ensure_samples_of_plan(const RunConfig& run, const std::string& sample_path
   for (std::uint64_t seed : seeds) {
     RunConfig r = run;
     r.sample.seed = seed;
+    // Nothing else runs before a stage's first point, so the preparation takes every core; it
+    // is bit-identical at any thread count (ThreadIdentity tests).
+    r.threads = std::max(1, omp_get_num_procs());
     ensure_shared_sample(r, sample_path_for_seed(sample_path, run, seed), quiet);
   }
 }
 
+namespace {
+// `run` with the point's local parameters, confinement and cloud seed.
+RunConfig point_config(const RunConfig& run, const SweepPoint& point) {
+  RunConfig c = run;
+  c.sample.seed = point.seed_or(run);
+  c.triaxial.confinement_kPa = point.confinement_kPa;
+  for (std::size_t i = 0; i < point.names.size(); ++i)
+    set_local_parameter(c.material, point.names[i], point.physical[i]);
+  return c;
+}
+
+PointResult run_point(const RunConfig& c) {
+  TriaxialRun tr = run_triaxial(c, {}, /*quiet=*/true);
+  PointResult r;
+  r.outputs = point_outputs(tr.result);
+  r.curve = std::move(tr.result.curve);
+  r.steps = tr.result.steps;
+  return r;
+}
+}  // namespace
+
 PointEvaluator dem_evaluator(const RunConfig& run, const std::string& sample_path) {
   return [run, sample_path](const SweepPoint& point) {
-    RunConfig c = run;
-    c.sample.seed = point.seed_or(run);
+    RunConfig c = point_config(run, point);
     c.sample.load_from = sample_path_for_seed(sample_path, run, c.sample.seed);
-    c.triaxial.confinement_kPa = point.confinement_kPa;
-    for (std::size_t i = 0; i < point.names.size(); ++i)
-      set_local_parameter(c.material, point.names[i], point.physical[i]);
-    TriaxialRun tr = run_triaxial(c, {}, /*quiet=*/true);
-    PointResult r;
-    r.outputs = point_outputs(tr.result);
-    r.curve = std::move(tr.result.curve);
-    r.steps = tr.result.steps;
-    return r;
+    return run_point(c);
+  };
+}
+
+PointEvaluator own_sample_evaluator(const RunConfig& run) {
+  return [run](const SweepPoint& point) {
+    RunConfig c = point_config(run, point);
+    c.sample.load_from.clear();
+    return run_point(c);
   };
 }
 

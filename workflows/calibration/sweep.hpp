@@ -226,6 +226,13 @@ void ensure_samples_of_plan(const RunConfig& run, const std::string& sample_path
 // scatter, and the surrogates see a smooth map.
 PointEvaluator dem_evaluator(const RunConfig& run, const std::string& sample_path);
 
+// One triaxial run per point on a sample of its own: `run` with the point's local parameters,
+// confinement and cloud seed, prepared with those parameters to the run's porosity, as
+// `demcal triaxial` does. A preparation per point costs more than the run itself at 6000
+// spheres, but the fabric is the one those parameters make: porosity alone does not fix it
+// (workflows/calibration/README.md, samples).
+PointEvaluator own_sample_evaluator(const RunConfig& run);
+
 // The properties of a triaxial result, by kPointProperties name.
 std::map<std::string, double> point_outputs(const TriaxialResult& result);
 

@@ -59,6 +59,9 @@ struct LoopRun {
     // configured, so a soft set is not pinned to the space's K^n floor.
     cal.noise.replicates = 0;
     cal.verification.replicates = 1;
+    cal.verification.max_replicates = 1;
+    // The loop's tests run on the calibration's cloud, and so does its one verification run.
+    cal.verification.own_samples = false;
     calibration_hooks.quiet = hooks.quiet;
     calibration_hooks.plots = hooks.plots;
     calibration_hooks.side_by_side = hooks.side_by_side;

@@ -268,9 +268,10 @@ TEST(Calibration, CalibrateRefinesAroundTheEstimateUntilTheSimulatorMatches) {
   EXPECT_NEAR(p300["dem"]["E_MPa"].get<double>() / cal["dem"]["E_MPa"].get<double>(),
               std::sqrt(3.0), 1e-9);
   // 4 noise replicates, 12 design points, 8 per refinement round, 3 replicates per verification
-  // and per prediction confinement (the defaults).
+  // and per prediction confinement (the defaults), and each verification's estimate on the
+  // design cloud (samples of their own, the default).
   EXPECT_EQ(d["dem_runs"].get<std::size_t>(),
-            4 + 12 + 8 * (d["rounds"].size() - 1) + 3 * d["rounds"].size() + 3 * 2);
+            4 + 12 + 8 * (d["rounds"].size() - 1) + (3 + 1) * d["rounds"].size() + 3 * 2);
   EXPECT_TRUE(fs::exists(dir / "report" / "summary.md"));
   EXPECT_TRUE(fs::exists(dir / "calibration.json"));
   EXPECT_TRUE(fs::exists(dir / "surrogates.json"));
@@ -354,8 +355,11 @@ max_rounds = 0
   const auto out = calibrate_with(toml, "noise", noisy_sand({{"phi_peak_deg", sd_phi}, {"psi_deg", sd_psi}}));
   const auto& noise = out.document["noise"];
   ASSERT_TRUE(noise.contains("phi_peak_deg")) << noise.dump(1);
-  // 20 at the centre and 3 at the estimate: 21 degrees of freedom; the sd to within 30 %.
-  EXPECT_EQ(noise["phi_peak_deg"]["dof"].get<std::size_t>(), 19u + 2u);
+  // 20 at the centre and R at the estimate (3, or more while the verdict is undecided): 19 +
+  // R - 1 degrees of freedom; the sd to within 30 %.
+  const auto at_estimate = out.document["rounds"][0]["replicates"].get<std::size_t>();
+  EXPECT_GE(at_estimate, 3u);
+  EXPECT_EQ(noise["phi_peak_deg"]["dof"].get<std::size_t>(), 19u + at_estimate - 1);
   EXPECT_EQ(noise["phi_peak_deg"]["particles"].get<int>(), 300);
   EXPECT_NEAR(noise["phi_peak_deg"]["sd"].get<double>() / sd_phi, 1.0, 0.3) << noise.dump(1);
   EXPECT_NEAR(noise["psi_deg"]["sd"].get<double>() / sd_psi, 1.0, 0.3) << noise.dump(1);
@@ -363,8 +367,10 @@ max_rounds = 0
 }
 
 TEST(CalibrationNoise, VerificationJudgesTheMeanNotTheDesignsOwnCloud) {
-  // The design's cloud (seed 1) is exact; the next two clouds sit 5 sd above in phi: one run on
-  // the design's cloud meets the target, the mean of three misses it by 3.3 sd.
+  // The design's cloud (seed 1) is exact; every other cloud sits 5 sd above in phi: one run on
+  // the design's cloud meets the target. The mean of three misses it by 3.3 sd, but their own
+  // scatter (sd 2.9) leaves that within two standard errors of the tolerance, so three more
+  // seeds run: the mean of six misses by 4.2 sd, beyond 2 sd by more than two standard errors.
   const PointEvaluator evaluate = [](const SweepPoint& p) {
     PointResult r;
     r.outputs = sand_map(p.physical);
@@ -383,10 +389,11 @@ tolerance_sd = 2.0
   const auto once = calibrate_with(sand_config("low = 20\nhigh = 40", targets + "max_rounds = 0\n"),
                                    "mean-once", evaluate);
   const auto& check = once.document["checks"][0];
-  ASSERT_EQ(check["replicates"]["n_ok"].get<int>(), 3);
+  ASSERT_EQ(check["replicates"]["n_ok"].get<int>(), 6);
   const double own = check["replicates"]["runs"][0]["dem"]["phi_peak_deg"].get<double>();
   EXPECT_NEAR(own, 34.0, 0.05) << "the single run on the design's cloud passes";
-  EXPECT_NEAR(check["dem"]["phi_peak_deg"].get<double>(), 34.0 + 10.0 / 3, 0.05);
+  EXPECT_NEAR(check["dem"]["phi_peak_deg"].get<double>(), 34.0 + 25.0 / 6, 0.05);
+  EXPECT_TRUE(once.document["rounds"][0]["decided_above_noise"].get<bool>());
   EXPECT_FALSE(once.verified) << "the mean misses by 3.3 sd";
   EXPECT_NE(once.document["verdict"].get<std::string>().find("NOT verified"), std::string::npos);
   // With a round more, the cloud bias (mean - own cloud) is taken off the targets: the mean hits.
@@ -394,6 +401,35 @@ tolerance_sd = 2.0
                                     "mean-twice", evaluate);
   EXPECT_TRUE(twice.verified) << twice.document["rounds"].dump(1);
   EXPECT_NEAR(twice.document["checks"][0]["dem"]["phi_peak_deg"].get<double>(), 34.0, 2.0);
+}
+
+TEST(CalibrationNoise, AVerdictWithinTheNoiseOfTheToleranceIsUndecidedNotVerified) {
+  // The design's cloud (seed 1) is exact, so the estimate is right; every other cloud's phi is
+  // off by a deviate of 3 target sds: even the mean of nine seeds (se 1 target sd) cannot tell
+  // a mean near the target from one 2 sd off, so no verdict is a finding.
+  const PointEvaluator noisy = noisy_sand({{"phi_peak_deg", 1.5}});
+  const PointEvaluator evaluate = [noisy](const SweepPoint& p) {
+    if (p.seed.value_or(1) != 1) return noisy(p);
+    PointResult r;
+    r.outputs = sand_map(p.physical);
+    return r;
+  };
+  const std::string toml = sand_config("low = 20\nhigh = 40", R"(
+[targets.phi_peak_deg]
+value = 34.0
+standard_deviation = 0.5
+[noise]
+replicates = 0
+[verification]
+max_rounds = 0
+)");
+  const auto out = calibrate_with(toml, "undecided", evaluate);
+  const auto& round = out.document["rounds"][0];
+  EXPECT_EQ(round["replicates"].get<int>(), 9) << "3, then 3 more twice: max_replicates";
+  EXPECT_FALSE(round["decided_above_noise"].get<bool>()) << round.dump(1);
+  EXPECT_FALSE(out.verified);
+  const std::string verdict = out.document["verdict"].get<std::string>();
+  EXPECT_EQ(verdict.rfind("NOT verified (undecided", 0), 0u) << verdict;
 }
 
 // The sand map with mu's box `mu_box`, a phi_peak target and `rounds` refinement rounds, no noise
@@ -538,6 +574,10 @@ TEST(CalibrationConfig, BadInputIsAnErrorNamingTheKey) {
   EXPECT_NE(e.find("unknown property 'E'"), std::string::npos) << e;
   e = config_error(free + "[verification]\nshrink = 0.7\n");
   EXPECT_NE(e.find("shrink = 0.7"), std::string::npos) << e;
+  e = config_error(free + "[verification]\nsamples = \"mine\"\n");
+  EXPECT_NE(e.find("[verification] samples must be \"own\" or \"shared\""), std::string::npos) << e;
+  e = config_error(free + "[verification]\nreplicates = 4\nmax_replicates = 3\n");
+  EXPECT_NE(e.find("max_replicates"), std::string::npos) << e;
   e = config_error("run = \"no/such/run.toml\"\n" + free);
   EXPECT_NE(e.find("no/such/run.toml"), std::string::npos) << e;
   e = config_error("set = [\"material.kn = 1\"]\n" + free);
