@@ -1195,15 +1195,15 @@ bool decided_above_noise(const std::vector<surrogate::Target>& targets, const Re
 }
 
 // The round's replicates at its estimate: `replicates` cloud seeds, then as many more at a time
-// while their mean's verdict is not decided above the noise (pooled with the noise floor and
-// the earlier rounds), up to max_replicates. Returns the first stage's store.
+// while their mean's verdict is not decided above the noise at the estimates, up to
+// max_replicates. Returns the first stage's store.
 SweepStore run_replicates_at_estimate(CalibrationRun& run, RoundRecord& round) {
   const CalibrationConfig& config = run.config;
   const std::string r = std::to_string(round.index);
   const std::size_t n = config.verification.replicates;
   std::vector<StoredPoint> runs;
   SweepStore first;
-  for (std::size_t batch = 0; batch == 0 || (batch + 1) * n <= config.verification.max_replicates; ++batch) {
+  for (std::size_t batch = 0;; ++batch) {
     const std::string sub = batch == 0 ? "verify" : "verify-" + std::to_string(batch + 1);
     const SweepStore store = run.run_stage(
         "round-" + r + "/" + sub,
@@ -1219,7 +1219,7 @@ SweepStore run_replicates_at_estimate(CalibrationRun& run, RoundRecord& round) {
     round.decided = decided_above_noise(
         config.targets.targets, round.replicates,
         noise_at_estimates(run.report.noise_replicates, verifications), config.verification.tolerance_sd);
-    if (round.decided) break;
+    if (round.decided || (batch + 2) * n > config.verification.max_replicates) break;
     run.say("round " + r + ": the verdict on the mean of " + std::to_string(round.replicates.n_ok) +
             " seeds is within two standard errors of the tolerance; " + std::to_string(n) +
             " more seeds");
