@@ -1173,9 +1173,20 @@ std::map<std::string, NoiseEstimate> noise_at_estimates(
   return out;
 }
 
+// The two-sided 95 % quantile of Student's t at `dof` degrees of freedom: "about twice the
+// standard error" for a mean whose noise is itself estimated from a few runs (at 5 dof, 2.57;
+// 1.96 as dof grows). A table to 9, then the Cornish-Fisher series (within 0.003 from 10 on).
+double t_quantile_95(std::size_t dof) {
+  static constexpr double kTable[] = {12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262};
+  if (dof == 0) return std::numeric_limits<double>::infinity();
+  if (dof <= 9) return kTable[dof - 1];
+  const double n = double(dof);
+  return 1.96 + 2.37 / n + 2.82 / (n * n);
+}
+
 // Whether the verdict on `set`'s mean stands above the noise: every target inside the
-// tolerance by more than two standard errors of the mean (pooled noise / sqrt(n_ok)), or one
-// outside it by more. A property without a mean or a noise estimate decides nothing more.
+// tolerance by more than t_quantile_95 standard errors of the mean (pooled noise / sqrt(n_ok)),
+// or one outside it by more. A property without a mean or a noise estimate decides nothing more.
 bool decided_above_noise(const std::vector<surrogate::Target>& targets, const ReplicateSet& set,
                          const std::map<std::string, NoiseEstimate>& noise, double tolerance_sd) {
   if (set.n_ok == 0) return true;
@@ -1184,10 +1195,12 @@ bool decided_above_noise(const std::vector<surrogate::Target>& targets, const Re
     const auto mean = set.mean.find(t.property);
     if (mean == set.mean.end()) return true;
     const auto e = noise.find(t.property);
-    const double se = e != noise.end() && std::isfinite(e->second.sd)
-                          ? e->second.sd / std::sqrt(double(set.n_ok)) : 0;
+    const bool known = e != noise.end() && std::isfinite(e->second.sd) && e->second.dof > 0;
+    const double margin =
+        known ? t_quantile_95(e->second.dof) * e->second.sd / std::sqrt(double(set.n_ok)) /
+                    t.standard_deviation
+              : 0;
     const double miss = std::abs(mean->second - t.value) / t.standard_deviation;
-    const double margin = 2 * se / t.standard_deviation;
     if (miss - margin > tolerance_sd) return true;  // missed above the noise
     if (miss + margin > tolerance_sd) all_inside = false;
   }
@@ -1221,7 +1234,7 @@ SweepStore run_replicates_at_estimate(CalibrationRun& run, RoundRecord& round) {
         noise_at_estimates(run.report.noise_replicates, verifications), config.verification.tolerance_sd);
     if (round.decided || (batch + 2) * n > config.verification.max_replicates) break;
     run.say("round " + r + ": the verdict on the mean of " + std::to_string(round.replicates.n_ok) +
-            " seeds is within two standard errors of the tolerance; " + std::to_string(n) +
+            " seeds leaves the tolerance inside a target's 95 % interval; " + std::to_string(n) +
             " more seeds");
   }
   return first;
@@ -1259,7 +1272,7 @@ void verify_estimate(CalibrationRun& run, RoundRecord& round) {
                           " verification runs failed; the mean is of the others");
   if (!round.decided)
     round.notes.push_back("undecided: after " + std::to_string(n) + " seeds a target is still "
-                          "within two standard errors of the tolerance");
+                          "inside a target mean's 95 % interval of the tolerance");
   round.verified = round.decided && round.max_error_sd <= config.verification.tolerance_sd;
   run.say("round " + r + ": largest |mean - target| = " + format_number(round.max_error_sd) +
           " sd (" + round.max_error_property + "; tolerance " +
@@ -1574,7 +1587,7 @@ void add_stage_totals(const json& stages, json& doc) {
 std::string verdict_line(const CalibrationConfig& config, const RoundRecord& chosen) {
   std::ostringstream s;
   s << (chosen.verified ? "verified" : "NOT verified")
-    << (chosen.decided ? "" : " (undecided: within two standard errors of the tolerance)")
+    << (chosen.decided ? "" : " (undecided: the tolerance lies inside a target mean's 95 % interval)")
     << ": largest |mean - target| "
     << std::setprecision(3) << chosen.max_error_sd << " sd (" << chosen.max_error_property
     << ") against a tolerance of " << config.verification.tolerance_sd << " sd, mean of "

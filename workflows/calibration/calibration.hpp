@@ -88,8 +88,8 @@ struct VerificationSettings {
   // target's sd the mean is known to 0.3 target sd, well inside a 2 sd tolerance; and each
   // verification adds 2 degrees of freedom to the noise estimate.
   std::size_t replicates = 3;
-  // While the mean's verdict is not decided above the noise (a target within two standard
-  // errors of the tolerance), `replicates` more seeds at a time, up to this many runs in all.
+  // While the mean's verdict is not decided above the noise (the tolerance inside a target
+  // mean's 95 % interval), `replicates` more seeds at a time, up to this many runs in all.
   std::size_t max_replicates = 9;
   int max_rounds = 2;             // refinement rounds after the first inversion (0: none)
   std::size_t refine_points = 0;  // DEM points per refinement round; 0: 2 (n_free + 1)

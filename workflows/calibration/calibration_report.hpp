@@ -35,8 +35,8 @@ struct RoundRecord {
   std::map<std::string, double> cloud_bias;
   double max_error_sd = 0;   // max over targets of |mean - target| / sd (inf when all failed)
   std::string max_error_property;
-  // The verdict stands above the noise: every target inside the tolerance by more than two
-  // standard errors of the mean, or one outside it by more (VerificationSettings::max_replicates).
+  // The verdict stands above the noise: every target inside the tolerance by more than its
+  // mean's 95 % interval, or one outside it by more (VerificationSettings::max_replicates).
   bool decided = true;
   bool verified = false;  // within the tolerance, and decided
   std::vector<std::string> notes;

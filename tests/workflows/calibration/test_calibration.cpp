@@ -369,8 +369,8 @@ max_rounds = 0
 TEST(CalibrationNoise, VerificationJudgesTheMeanNotTheDesignsOwnCloud) {
   // The design's cloud (seed 1) is exact; every other cloud sits 5 sd above in phi: one run on
   // the design's cloud meets the target. The mean of three misses it by 3.3 sd, but their own
-  // scatter (sd 2.9) leaves that within two standard errors of the tolerance, so three more
-  // seeds run: the mean of six misses by 4.2 sd, beyond 2 sd by more than two standard errors.
+  // scatter (sd 2.9, 2 dof) leaves the tolerance inside its 95 % interval, so three more seeds
+  // run: the mean of six misses by 4.2 sd, beyond 2 sd by more than its interval (2.57 se).
   const PointEvaluator evaluate = [](const SweepPoint& p) {
     PointResult r;
     r.outputs = sand_map(p.physical);

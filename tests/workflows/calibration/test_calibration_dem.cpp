@@ -88,8 +88,8 @@ TEST(CalibrationDem, SyntheticTwinRecoversPropertiesOfHiddenParameters) {
   const std::string context = d["rounds"].dump(1);
 
   // "NOT verified" only as "undecided": at 250 spheres one run's phi_peak scatters by more than
-  // the 0.5 deg target sd, so even nine seeds may leave the mean within two standard errors of
-  // the tolerance. A decided miss is a failure; the properties are checked below either way.
+  // the 0.5 deg target sd, so even nine seeds may leave the tolerance inside the mean's 95 %
+  // interval. A decided miss is a failure; the properties are checked below either way.
   const nlohmann::json& chosen = d["rounds"][d["best_round"].get<std::size_t>()];
   EXPECT_TRUE(out.verified || !chosen["decided_above_noise"].get<bool>()) << context;
   const auto& check = d["checks"][0];
