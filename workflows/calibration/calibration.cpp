@@ -1271,8 +1271,8 @@ void verify_estimate(CalibrationRun& run, RoundRecord& round) {
     round.notes.push_back(std::to_string(n - round.replicates.n_ok) + " of " + std::to_string(n) +
                           " verification runs failed; the mean is of the others");
   if (!round.decided)
-    round.notes.push_back("undecided: after " + std::to_string(n) + " seeds a target is still "
-                          "inside a target mean's 95 % interval of the tolerance");
+    round.notes.push_back("undecided: after " + std::to_string(n) + " seeds the tolerance still "
+                          "lies inside a target mean's 95 % interval");
   round.verified = round.decided && round.max_error_sd <= config.verification.tolerance_sd;
   run.say("round " + r + ": largest |mean - target| = " + format_number(round.max_error_sd) +
           " sd (" + round.max_error_property + "; tolerance " +

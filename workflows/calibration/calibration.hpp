@@ -204,8 +204,8 @@ struct NoiseEstimate {
 };
 std::map<std::string, NoiseEstimate> pooled_noise(const std::vector<const ReplicateSet*>& sets);
 
-// The seeds of R replicates: the run's own, then the next R - 1.
-// sample.seed + first, ..., sample.seed + first + replicates - 1.
+// The seeds of R replicates from the first-th on: sample.seed + first, ..., + first + R - 1 (by
+// default the run's own, then the next R - 1).
 std::vector<std::uint64_t> replicate_seeds(const RunConfig& run, std::size_t replicates,
                                            std::size_t first = 0);
 

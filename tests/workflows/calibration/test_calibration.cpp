@@ -291,21 +291,23 @@ TEST(Calibration, CalibrateRefinesAroundTheEstimateUntilTheSimulatorMatches) {
 
 // A cloud's own deviation: every property of every run on the cloud of `seed` is offset by a
 // normal deviate of sd `sd[property]` (the same at every point: what one cloud does), zero for
-// the design's own cloud when `own_cloud_exact`.
-std::map<std::string, double> cloud_offsets(std::uint64_t seed, const std::map<std::string, double>& sd) {
+// the design's own cloud (seed 1) when `design_cloud_exact`.
+std::map<std::string, double> cloud_offsets(std::uint64_t seed, const std::map<std::string, double>& sd,
+                                            bool design_cloud_exact) {
   std::map<std::string, double> out;
   std::mt19937_64 rng(seed * 7919 + 13);
   std::normal_distribution<double> normal(0.0, 1.0);
-  for (const auto& [name, s] : sd) out[name] = s * normal(rng);
+  for (const auto& [name, s] : sd) out[name] = design_cloud_exact && seed == 1 ? 0.0 : s * normal(rng);
   return out;
 }
 
 // sand_map on the point, plus the cloud's offsets.
-PointEvaluator noisy_sand(std::map<std::string, double> sd) {
-  return [sd](const SweepPoint& p) {
+PointEvaluator noisy_sand(std::map<std::string, double> sd, bool design_cloud_exact = false) {
+  return [sd, design_cloud_exact](const SweepPoint& p) {
     PointResult r;
     r.outputs = sand_map(p.physical);
-    for (const auto& [name, off] : cloud_offsets(p.seed.value_or(1), sd)) r.outputs[name] += off;
+    for (const auto& [name, off] : cloud_offsets(p.seed.value_or(1), sd, design_cloud_exact))
+      r.outputs[name] += off;
     return r;
   };
 }
@@ -407,13 +409,6 @@ TEST(CalibrationNoise, AVerdictWithinTheNoiseOfTheToleranceIsUndecidedNotVerifie
   // The design's cloud (seed 1) is exact, so the estimate is right; every other cloud's phi is
   // off by a deviate of 3 target sds: even the mean of nine seeds (se 1 target sd) cannot tell
   // a mean near the target from one 2 sd off, so no verdict is a finding.
-  const PointEvaluator noisy = noisy_sand({{"phi_peak_deg", 1.5}});
-  const PointEvaluator evaluate = [noisy](const SweepPoint& p) {
-    if (p.seed.value_or(1) != 1) return noisy(p);
-    PointResult r;
-    r.outputs = sand_map(p.physical);
-    return r;
-  };
   const std::string toml = sand_config("low = 20\nhigh = 40", R"(
 [targets.phi_peak_deg]
 value = 34.0
@@ -423,7 +418,8 @@ replicates = 0
 [verification]
 max_rounds = 0
 )");
-  const auto out = calibrate_with(toml, "undecided", evaluate);
+  const auto out = calibrate_with(toml, "undecided",
+                                  noisy_sand({{"phi_peak_deg", 1.5}}, /*design_cloud_exact=*/true));
   const auto& round = out.document["rounds"][0];
   EXPECT_EQ(round["replicates"].get<int>(), 9) << "3, then 3 more twice: max_replicates";
   EXPECT_FALSE(round["decided_above_noise"].get<bool>()) << round.dump(1);
