@@ -881,8 +881,10 @@ struct CalibrationRun {
   fs::path dir;
   const CalibrationHooks& hooks;
   PointEvaluator evaluate;      // on the shared clouds
-  PointEvaluator evaluate_own;  // each run on a sample of its own (VerificationSettings::own_samples)
   std::string sample_path;  // the design's cloud; the replicates' clouds beside it
+  // The preparation friction the last stage of own samples found (median), where the next one's
+  // friction search starts ([sample] preparation_mu_guess_deg; 0 = from 0, as the first stage).
+  double preparation_mu_guess_deg = 0;
   json stages = json::array();
   // Wall time by kind of work [s]: the clouds' preparation, the DEM runs (re-equilibration and
   // shear; each point's own time is in its store), fitting and inversion, the report.
@@ -894,8 +896,14 @@ struct CalibrationRun {
   CalibrationRun(const CalibrationConfig& c, const fs::path& d, const CalibrationHooks& h)
       : config(c), dir(d), hooks(h), sample_path((d / "sample.h5").string()) {
     evaluate = hooks.evaluate ? hooks.evaluate : dem_evaluator(config.run, sample_path);
-    evaluate_own = hooks.evaluate ? hooks.evaluate : own_sample_evaluator(config.run);
     report.config = &config;
+  }
+
+  // The run config of a replicate stage's runs (and so of its plan's identity).
+  RunConfig replicate_run() const {
+    RunConfig r = config.run;
+    if (own_samples()) r.sample.preparation_mu_guess_deg = preparation_mu_guess_deg;
+    return r;
   }
 
   void say(const std::string& text) const {
@@ -922,10 +930,14 @@ struct CalibrationRun {
         preparation_s = seconds_since(t0);
       };
     options.side_by_side = hooks.evaluate ? 1 : hooks.side_by_side;  // a test's evaluator: serial
-    const SweepSummary summary = run_sweep((dir / sub).string(), plan, config.run,
+    const RunConfig stage_run = own_samples ? replicate_run() : config.run;
+    const PointEvaluator evaluate_own =
+        hooks.evaluate ? hooks.evaluate : own_sample_evaluator(stage_run);
+    const SweepSummary summary = run_sweep((dir / sub).string(), plan, stage_run,
                                            own_samples ? evaluate_own : evaluate, options);
     if (summary.interrupted) throw StageInterrupted{};
     SweepStore store = read_sweep_store((dir / sub).string());
+    if (own_samples) start_next_search_from(store);
     double dem_wall = 0;
     for (const auto& p : store.points) dem_wall += p.wall_s;
     wall_s["preparation"] += preparation_s;
@@ -940,6 +952,19 @@ struct CalibrationRun {
                       {"evaluated_now", summary.n_evaluated},
                       {"dem_wall_s", dem_wall}});
     return store;
+  }
+
+  // The median of the frictions a stage's own preparations found: the next stage's runs are at
+  // nearby parameters, so their searches start there and mostly need one compaction.
+  void start_next_search_from(const SweepStore& store) {
+    std::vector<double> found;
+    for (const auto& p : store.points)
+      if (p.status == PointStatus::kOk && p.outputs.count("preparation_mu_deg"))
+        found.push_back(p.outputs.at("preparation_mu_deg"));
+    if (found.empty()) return;
+    std::sort(found.begin(), found.end());
+    const std::size_t m = found.size() / 2;
+    preparation_mu_guess_deg = found.size() % 2 ? found[m] : (found[m - 1] + found[m]) / 2;
   }
 
   void add_ok(const SweepStore& s) {
@@ -968,7 +993,7 @@ SweepPlan replicate_plan(const CalibrationRun& run, const surrogate::ParameterSp
       conf.push_back(confinements_kPa[i]);
       seeds.push_back(seed);
     }
-  return make_point_plan(space, at, conf, run.config.run, label, seeds);
+  return make_point_plan(space, at, conf, run.replicate_run(), label, seeds);
 }
 
 // The ReplicateSet of each block of `replicates` consecutive points of a stage's store.

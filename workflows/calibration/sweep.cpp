@@ -45,6 +45,10 @@ json result_relevant_config(const json& config) {
   j.erase("output");
   if (j.contains("engine")) j["engine"].erase("threads");
   if (j.contains("sample")) j["sample"].erase("load_from");
+  // 0 is no guess, the search as it was before the key existed: stores and samples made then
+  // keep their identity.
+  if (j.contains("sample") && j["sample"].value("preparation_mu_guess_deg", 0.0) == 0)
+    j["sample"].erase("preparation_mu_guess_deg");
   return j;
 }
 
@@ -843,6 +847,8 @@ std::map<std::string, double> point_outputs(const TriaxialResult& r) {
   const nlohmann::json macro = to_json(r.macro);  // items() must not outlive it
   for (const auto& [name, value] : macro.items()) out[name] = value.get<double>();
   out["porosity"] = r.porosity_before_shear;
+  // A loaded sample's preparation is not this run's.
+  if (!r.preparation.loaded) out["preparation_mu_deg"] = r.preparation.preparation_mu_deg;
   return out;
 }
 

@@ -69,6 +69,7 @@ Registry registry(RunConfig& c) {
   s["preparation_mu_deg"] = {&c.sample.preparation_mu_deg, 0, 90, false, true};
   s["target_porosity"] = {&c.sample.target_porosity, 0, 0.9};
   s["porosity_tolerance"] = {&c.sample.porosity_tolerance, 0, 0.05, true, false};
+  s["preparation_mu_guess_deg"] = {&c.sample.preparation_mu_guess_deg, 0, kMaxPreparationMuDeg, false, true};
   s["equilibrium_unbalanced"] = {&c.sample.equilibrium_unbalanced, 0, 0.5, true, false};
   s["preparation_damping"] = {&c.sample.preparation_damping, 0, 1, false, true};
   s["preparation_unbalanced"] = {&c.sample.preparation_unbalanced, 0, 0.5, true, false};

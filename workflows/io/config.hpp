@@ -13,6 +13,9 @@
 
 namespace workflows {
 
+// The search range of prepare_sample's preparation friction: [0, kMaxPreparationMuDeg].
+inline constexpr double kMaxPreparationMuDeg = 40;
+
 struct SampleSpec {
   std::int64_t particles = 10000;
   double mean_radius_m = 1e-3;
@@ -21,6 +24,9 @@ struct SampleSpec {
   double preparation_mu_deg = 0;         // friction during compaction (lower = denser)
   double target_porosity = 0;            // > 0: the preparation friction is searched to reach it
   double porosity_tolerance = 0.002;     // how near target_porosity the search must come
+  // > 0: the search's first try. It changes only which friction within the tolerance is found
+  // (so the sample), and how fast: a calibration sets it from its earlier runs' frictions.
+  double preparation_mu_guess_deg = 0;
   double equilibrium_unbalanced = 0.01;  // unbalanced-force ratio that counts as equilibrium
   double preparation_damping = 0.7;      // Cundall damping while compacting (not in the test)
   double preparation_unbalanced = 0.05;  // unbalanced-force ratio that ends the compaction

@@ -212,11 +212,22 @@ std::string porosity_text(double x) {
   return buf;
 }
 
+// The ends of the preparation-friction range that a search evaluated, for its error.
+std::string reached_range(const FrictionForPorosity& found) {
+  std::string text;
+  if (found.densest_porosity > 0)
+    text = "porosity " + porosity_text(found.densest_porosity) + " at preparation friction 0 deg";
+  if (found.loosest_porosity > 0)
+    text += (text.empty() ? "porosity " : " to ") + porosity_text(found.loosest_porosity) + " at " +
+            porosity_text(kMaxPreparationMuDeg) + " deg";
+  return text;
+}
+
 }  // namespace
 
 FrictionForPorosity find_preparation_friction(double target, double tolerance, double mu_max_deg,
                                               const std::function<double(double)>& porosity_at,
-                                              int max_evaluations) {
+                                              int max_evaluations, double guess_deg) {
   FrictionForPorosity best;
   double best_miss = std::numeric_limits<double>::infinity();
   auto miss_at = [&](double mu) {
@@ -227,22 +238,45 @@ FrictionForPorosity find_preparation_friction(double target, double tolerance, d
       best.mu_deg = mu;
       best.porosity = n;
     }
+    if (mu == 0) best.densest_porosity = n;
+    if (mu == mu_max_deg) best.loosest_porosity = n;
     return n - target;
   };
   auto done = [&] {
     best.reached = best_miss <= tolerance;
     return best;
   };
-  double a = 0, fa = miss_at(a);
-  best.densest_porosity = fa + target;
-  if (fa >= -tolerance || best.evaluations >= max_evaluations) return done();  // dense enough
-  double b = mu_max_deg, fb = miss_at(b);
-  best.loosest_porosity = fb + target;
-  if (fb <= tolerance) return done();  // reached, or the target is looser than mu_max gives
+  auto out_of_tries = [&] { return best.evaluations >= max_evaluations || best_miss <= tolerance; };
+  // The bracket [a, b]: fa < 0 < fb, each end a friction evaluated.
+  double a = 0, fa = 0, b = mu_max_deg, fb = 0;
+  if (guess_deg > 0 && guess_deg < mu_max_deg) {
+    // From the guess, steps towards the target until two tries bracket it: the first sized by
+    // the typical slope, the next by the secant of the last two (aimed half as far again past
+    // the target), an end of the range once the secant points away or runs past it.
+    auto within_range = [&](double mu) { return std::clamp(mu, 0.0, mu_max_deg); };
+    double x0 = guess_deg, f0 = miss_at(x0);
+    if (out_of_tries()) return done();
+    double x1 = within_range(x0 - f0 / kTypicalPorosityPerPreparationDeg), f1 = miss_at(x1);
+    while ((f0 < 0) == (f1 < 0) && !out_of_tries()) {
+      if (x1 == 0 || x1 == mu_max_deg) return done();  // the target is beyond this end
+      const double slope = (f1 - f0) / (x1 - x0);
+      const double next = slope > 0 ? x1 - 1.5 * f1 / slope : (f1 < 0 ? mu_max_deg : 0);
+      x0 = x1, f0 = f1;
+      x1 = within_range(next), f1 = miss_at(x1);
+    }
+    if (out_of_tries()) return done();
+    if (x0 > x1) std::swap(x0, x1), std::swap(f0, f1);
+    a = x0, fa = f0, b = x1, fb = f1;
+  } else {
+    fa = miss_at(a);
+    if (fa >= -tolerance || out_of_tries()) return done();  // dense enough
+    fb = miss_at(b);
+    if (fb <= tolerance) return done();  // reached, or the target is looser than mu_max gives
+  }
   // Illinois: the end that stays put twice running has its miss halved, so the bracket closes
   // from both sides even on a curved porosity(mu).
   int kept = 0;  // +1: a kept twice in a row, -1: b
-  while (best.evaluations < max_evaluations && best_miss > tolerance) {
+  while (!out_of_tries()) {
     const double c = (a * fb - b * fa) / (fb - fa);
     const double fc = miss_at(c);
     if (fc > 0) {
@@ -282,18 +316,14 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
           const double n = dem::porosity(*sim);
           if (std::abs(n - target) < kept_miss) kept_miss = std::abs(n - target), kept = std::move(sim), steps = n_steps;
           return n;
-        });
+        },
+        /*max_evaluations=*/10, config.sample.preparation_mu_guess_deg);
     if (!found.reached) {
       const bool too_dense = target < found.densest_porosity;
       const bool too_loose = found.loosest_porosity > 0 && target > found.loosest_porosity;
       if (too_dense || too_loose)
         throw ConfigError("[sample] target_porosity = " + porosity_text(target) +
-                          " is outside what this cloud reaches: porosity " +
-                          porosity_text(found.densest_porosity) + " at preparation friction 0 deg" +
-                          (found.loosest_porosity > 0
-                               ? " to " + porosity_text(found.loosest_porosity) + " at " +
-                                     porosity_text(kMaxPreparationMuDeg) + " deg"
-                               : std::string()) +
+                          " is outside what this cloud reaches: " + reached_range(found) +
                           "; allowed within [sample] porosity_tolerance = " +
                           porosity_text(config.sample.porosity_tolerance) + " of that range");
       if (!quiet)
@@ -425,8 +455,8 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
   PreparationReport prep;
   if (!config.sample.load_from.empty()) {
     run.sim = std::make_unique<dem::Simulation>(load_sample(config.sample.load_from, config));
+    prep.loaded = true;
     prep.porosity = dem::porosity(*run.sim);
-    prep.preparation_mu_deg = run.sim->law().material().mu_deg;
   } else {
     run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet, hooks.stop_requested));
     if (hooks.prepared) hooks.prepared(*run.sim);

@@ -23,6 +23,7 @@ double strain_rate_per_s(const RunConfig& config);
 struct PreparationReport {
   double porosity = 0;
   double coordination = 0;
+  bool loaded = false;            // from [sample] load_from: the rest is of the loaded state
   double preparation_mu_deg = 0;  // the friction the sample was finally compacted with
   int compactions = 1;            // more than one when a target porosity was searched
   std::int64_t steps = 0;         // of the compaction kept
@@ -38,8 +39,8 @@ struct Interrupted : std::runtime_error {
 
 // A cloud compacted to the confinement at the preparation friction (not yet at the test
 // friction). With [sample] target_porosity > 0 the preparation friction is searched instead
-// (find_preparation_friction, each try a fresh compaction of the same cloud) and
-// preparation_mu_deg is not used. Throws if equilibrium is not reached, or if the target lies
+// (find_preparation_friction, each try a fresh compaction of the same cloud, starting from
+// [sample] preparation_mu_guess_deg when it is > 0) and preparation_mu_deg is not used. Throws if equilibrium is not reached, or if the target lies
 // outside what the search range reaches (naming both ends). `stop_requested` (may be null) is
 // polled every 200 steps of a compaction: when it turns true, throws Interrupted (nothing saved).
 dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report,
@@ -48,23 +49,30 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
 
 // The preparation friction that gives a target porosity. `porosity_at(mu_deg)` grows with the
 // friction (a rougher compaction jams looser), up to noise. Regula falsi with the Illinois
-// correction on [0, mu_max_deg]: stops once within `tolerance`, after `max_evaluations`, or at
-// once when the target is outside [porosity_at(0), porosity_at(mu_max_deg)]. Returns the closest
-// friction evaluated.
+// correction on a bracket: stops once within `tolerance`, after `max_evaluations`, or at once
+// when the target is outside [porosity_at(0), porosity_at(mu_max_deg)]. Returns the closest
+// friction evaluated. Without a guess (guess_deg 0) the bracket is [0, mu_max_deg]. With one,
+// the first try is the guess, the second a step aimed at the target with the slope
+// kTypicalPorosityPerPreparationDeg, then secant steps past it until two tries bracket it; an
+// end of the range only when those do not: the frictionless compaction is the slowest to
+// settle (59-74 s of a 6000-sphere search's 130-165 s at the Labenne estimate), and a guess
+// from a sibling run usually lands within the tolerance at once.
 struct FrictionForPorosity {
   double mu_deg = 0;
   double porosity = 0;
   int evaluations = 0;
   bool reached = false;           // |porosity - target| <= tolerance
-  double densest_porosity = 0;    // at mu = 0
+  double densest_porosity = 0;    // at mu = 0 (0 when not evaluated)
   double loosest_porosity = 0;    // at mu_max_deg (0 when not evaluated)
 };
 FrictionForPorosity find_preparation_friction(double target_porosity, double tolerance,
                                               double mu_max_deg,
                                               const std::function<double(double mu_deg)>& porosity_at,
-                                              int max_evaluations = 10);
-// The search range of prepare_sample's preparation friction.
-inline constexpr double kMaxPreparationMuDeg = 40;
+                                              int max_evaluations = 10, double guess_deg = 0);
+// d porosity / d preparation friction near a dense packing, to size the step from a guess:
+// 0.0047-0.0085 per degree between 0 and 2 deg at the Labenne estimate (6000 spheres, seeds
+// 1, 2 and 4); aimed with the middle value, a first miss of up to 0.006 lands within 0.002.
+inline constexpr double kTypicalPorosityPerPreparationDeg = 0.0065;
 
 // Runs the servo (all walls at the confinement, or lateral only) until the unbalanced-force
 // ratio is below `unbalanced` and every servo stress is within 1 % of its target.

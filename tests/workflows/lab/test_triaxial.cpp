@@ -192,6 +192,46 @@ TEST(PreparationFriction, TargetsOutsideTheRangeStopAtOnceWithTheNearestEnd) {
   EXPECT_TRUE(workflows::find_preparation_friction(0.4175, 1e-3, 40, curved_porosity).reached);
 }
 
+// From a guess the search needs neither end of the range when the guess and one step bracket
+// the target: the frictionless compaction is the slowest of all.
+TEST(PreparationFriction, AGuessNearTheAnswerSkipsTheEndsOfTheRange) {
+  std::vector<double> tried;
+  auto porosity = [&](double mu) { tried.push_back(mu); return curved_porosity(mu); };
+  const double target = curved_porosity(2.0);  // 0.4381
+  const auto at_once = workflows::find_preparation_friction(target, 1e-3, 40, porosity, 10, 2.1);
+  EXPECT_TRUE(at_once.reached);
+  EXPECT_EQ(at_once.evaluations, 1);
+  EXPECT_EQ(at_once.mu_deg, 2.1);
+  for (const double guess : {1.0, 3.5}) {  // too dense, too loose
+    tried.clear();
+    const auto found = workflows::find_preparation_friction(target, 1e-3, 40, porosity, 10, guess);
+    EXPECT_TRUE(found.reached) << guess;
+    EXPECT_NEAR(curved_porosity(found.mu_deg), target, 1e-3) << guess;
+    EXPECT_LE(found.evaluations, 4) << guess;
+    for (const double mu : tried) {
+      EXPECT_GT(mu, 0) << "guess " << guess;
+      EXPECT_LT(mu, 40) << "guess " << guess;
+    }
+    EXPECT_EQ(found.densest_porosity, 0) << "not evaluated";
+    EXPECT_EQ(found.loosest_porosity, 0) << "not evaluated";
+  }
+}
+
+// A guess far off, or a target out of reach, still ends at the range's ends like a cold start.
+TEST(PreparationFriction, AGuessThatDoesNotBracketFallsBackToTheEnds) {
+  const auto far = workflows::find_preparation_friction(0.50, 1e-3, 40, curved_porosity, 10, 0.01);
+  EXPECT_TRUE(far.reached);
+  EXPECT_NEAR(far.porosity, 0.50, 1e-3);
+  const auto dense = workflows::find_preparation_friction(0.40, 1e-3, 40, curved_porosity, 10, 5);
+  EXPECT_FALSE(dense.reached);
+  EXPECT_EQ(dense.mu_deg, 0);
+  EXPECT_NEAR(dense.densest_porosity, 0.418, 1e-15);
+  const auto loose = workflows::find_preparation_friction(0.55, 1e-3, 40, curved_porosity, 10, 5);
+  EXPECT_FALSE(loose.reached);
+  EXPECT_EQ(loose.mu_deg, 40);
+  EXPECT_NEAR(loose.loosest_porosity, 0.508, 1e-15);
+}
+
 TEST(PreparationFriction, SampleIsPreparedAtTheTargetPorosityOrTheErrorNamesTheRange) {
   RunConfig c = workflows::parse_config("", "test", {"sample.particles=200", "sample.seed=5",
                                                      "engine.threads=1"});
@@ -208,6 +248,17 @@ TEST(PreparationFriction, SampleIsPreparedAtTheTargetPorosityOrTheErrorNamesTheR
   EXPECT_GT(report.preparation_mu_deg, 0);
   EXPECT_GE(report.compactions, 3);
   EXPECT_EQ(sim.particles().size(), 200u);
+
+  // Started from the friction that search found, the search compacts once, at that friction:
+  // the same sample, bit for bit.
+  RunConfig warm = c;
+  warm.sample.preparation_mu_guess_deg = report.preparation_mu_deg;
+  workflows::PreparationReport warm_report;
+  const dem::Simulation again = workflows::prepare_sample(warm, warm_report, /*quiet=*/true);
+  EXPECT_EQ(warm_report.compactions, 1);
+  EXPECT_EQ(warm_report.preparation_mu_deg, report.preparation_mu_deg);
+  for (std::size_t i = 0; i < sim.particles().size(); ++i)
+    ASSERT_EQ(again.particles().position[i], sim.particles().position[i]) << "particle " << i;
 
   c.sample.target_porosity = densest.porosity - 0.03;
   try {
