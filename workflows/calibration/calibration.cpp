@@ -944,6 +944,7 @@ struct CalibrationRun {
     wall_s["dem_runs"] += summary.wall_s - preparation_s;
     stages.push_back({{"stage", label},
                       {"wall_s", summary.wall_s},
+                      {"wall_s_all_calls", summary.wall_s_all_calls},
                       {"preparation_wall_s", preparation_s},
                       {"store", (dir / sub).string()},
                       {"points", summary.n_points},
@@ -1714,6 +1715,12 @@ CalibrationOutcome calibrate(const CalibrationConfig& config, const std::string&
   for (const auto& [work, seconds] : run.wall_s) accounted += seconds;
   by_work["other"] = std::max(0.0, doc["wall_s"].get<double>() - accounted);
   doc["wall_s_by_work"] = by_work;
+  // A resumed calibration: this call's time outside its stages, plus every stage's time over
+  // all the calls that ran it.
+  double stages_now = 0, stages_all = 0;
+  for (const auto& s : doc["stages"])
+    stages_now += s["wall_s"].get<double>(), stages_all += s["wall_s_all_calls"].get<double>();
+  doc["wall_s_all_calls"] = doc["wall_s"].get<double>() - stages_now + stages_all;
   viz::write_file_atomically((run.dir / "calibration.json").string(), doc.dump(2) + "\n");
 
   CalibrationOutcome out;

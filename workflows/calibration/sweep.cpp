@@ -364,9 +364,26 @@ void commit_point(const fs::path& path, const StoredPoint& p, const SweepPlan& p
   });
 }
 
+// The wall time the earlier calls on this store spent (0 if none was recorded, or the file is
+// not this plan's or unreadable: it is rewritten from the points' files either way).
+double earlier_calls_wall_s(const std::string& path, const SweepPlan& plan) {
+  if (!fs::exists(path)) return 0;
+  try {
+    H5File f(path, H5File::Mode::read);
+    if (!f.has_attribute("/", "design_hash") || f.string_attribute("/", "design_hash") != plan.hash ||
+        !f.has_attribute("/", "wall_s_all_calls"))
+      return 0;
+    const double s = f.number_attribute("/", "wall_s_all_calls");
+    return std::isfinite(s) && s > 0 ? s : 0;
+  } catch (const std::exception&) {
+    return 0;
+  }
+}
+
 void write_store(const fs::path& dir, const SweepPlan& plan, const RunConfig& run,
                  const std::vector<StoredPoint>& points, SweepSummary& summary) {
   const std::string path = (dir / "sweep.h5").string();
+  summary.wall_s_all_calls = earlier_calls_wall_s(path, plan) + summary.wall_s;
   const std::vector<std::string> names = names_of(plan.space);
   std::vector<std::string> properties;
   for (const StoredPoint& p : points)
@@ -385,6 +402,7 @@ void write_store(const fs::path& dir, const SweepPlan& plan, const RunConfig& ru
     f.set_attribute("/", "n_ok", double(summary.n_ok));
     f.set_attribute("/", "n_failed", double(summary.n_failed));
     f.set_attribute("/", "n_missing", double(summary.n_missing));
+    f.set_attribute("/", "wall_s_all_calls", summary.wall_s_all_calls);
     // Column tables beside the per-point groups, for h5py/pandas readers.
     std::vector<double> unit, physical, wall;
     std::vector<std::int64_t> status;
@@ -776,8 +794,8 @@ SweepSummary run_sweep(const std::string& dir_text, const SweepPlan& plan, const
       ++summary.n_failed;
     }
   }
+  summary.wall_s = seconds_since(t0);  // the store's writing itself is not counted
   write_store(dir, plan, run, points, summary);
-  summary.wall_s = seconds_since(t0);
   return summary;
 }
 

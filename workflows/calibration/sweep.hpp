@@ -153,6 +153,9 @@ struct SweepSummary {
   std::size_t n_points = 0, n_ok = 0, n_failed = 0, n_missing = 0;
   std::size_t n_evaluated = 0;  // by this call (the rest were already in the store)
   double wall_s = 0;            // of this call
+  // Of this call and the earlier ones on the same store (sweep.h5 keeps the sum): what the
+  // stage cost, however often it was resumed. Stores written before the sum was kept start at 0.
+  double wall_s_all_calls = 0;
   bool interrupted = false;
 };
 

@@ -2,6 +2,9 @@
 // crash (an escaping exception and a real abort), interruption, foreign and corrupt stores,
 // design limits.
 #include <gtest/gtest.h>
+
+#include <chrono>
+#include <thread>
 #include <omp.h>
 #include <unistd.h>
 
@@ -329,6 +332,31 @@ TEST(Sweep, InterruptionStopsBetweenPointsAndTheRerunCompletes) {
   const SweepSummary done = run_sweep(dir.string(), plan, run_config(), analytic, quiet());
   EXPECT_EQ(done.n_evaluated, 3u);
   EXPECT_EQ(done.n_ok, 5u);
+}
+
+// A resumed stage's cost is that of all its calls: the store keeps the sum, and a store of
+// another plan in the folder (superseded) does not add to it.
+TEST(Sweep, TheStoreSumsTheWallTimeOfEveryCallOnIt) {
+  const fs::path dir = fresh_dir("wall_time");
+  const SweepPlan plan = plan_of(4);
+  const SweepSummary first = interrupted_during_point(dir, plan, 2);
+  ASSERT_TRUE(first.interrupted);
+  EXPECT_EQ(first.wall_s_all_calls, first.wall_s);
+  auto slow = [](const SweepPoint& p) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    return analytic(p);
+  };
+  const SweepSummary second = run_sweep(dir.string(), plan, run_config(), slow, quiet());
+  EXPECT_EQ(second.n_evaluated, 2u);
+  EXPECT_GE(second.wall_s, 0.04);
+  EXPECT_DOUBLE_EQ(second.wall_s_all_calls, first.wall_s + second.wall_s);
+  const SweepSummary third = run_sweep(dir.string(), plan, run_config(), slow, quiet());
+  EXPECT_EQ(third.n_evaluated, 0u);
+  EXPECT_DOUBLE_EQ(third.wall_s_all_calls, second.wall_s_all_calls + third.wall_s);
+  SweepOptions supersede = quiet();
+  supersede.supersede_foreign = true;
+  const SweepSummary other = run_sweep(dir.string(), plan_of(3, 7), run_config(), slow, supersede);
+  EXPECT_EQ(other.wall_s_all_calls, other.wall_s);
 }
 
 TEST(Sweep, AFullDiskStopsTheSweepNamingTheFileAndLosesNoPoint) {

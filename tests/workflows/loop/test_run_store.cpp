@@ -145,7 +145,7 @@ TEST(RunStore, ATornOrForeignFileIsRunAgainAndOverwritten) {
   const Parameters p = {{"kn_Pa", 1e9}};
   const fs::path file = dir / (fnv1a_hex(by_inputs()(p, t, {})) + ".json");
   fs::create_directories(dir);
-  for (const std::string text : {std::string("{\"identity\": \"tru"),
+  for (const std::string& text : {std::string("{\"identity\": \"tru"),
                                   std::string("{\"identity\": \"another run\", \"status\": \"ok\"}")}) {
     std::ofstream(file) << text;
     CountingSimulator dem;
