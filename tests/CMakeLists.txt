@@ -6,7 +6,7 @@ function(demcal_test_suite name)
   if(NOT sources)
     return()
   endif()
-  add_executable(test_${name} ${sources})
+  add_executable(test_${name} ${sources} ${CMAKE_CURRENT_SOURCE_DIR}/scratch_cleanup.cpp)
   target_link_libraries(test_${name} PRIVATE ${ARGN} GTest::gtest GTest::gtest_main)
   target_include_directories(test_${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})  # shared helpers
   target_compile_definitions(test_${name} PRIVATE

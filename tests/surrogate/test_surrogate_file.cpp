@@ -36,7 +36,7 @@ ResponseSurface fitted_surface() {
 
 // Per process, so concurrent ctest runs (other build dirs included) cannot collide.
 fs::path temp_file(const std::string& name) {
-  return fs::path(testing::TempDir()) / (std::to_string(::getpid()) + "_" + name);
+  return fs::temp_directory_path() / ("demcal_test_surrogate_" + std::to_string(::getpid()) + "_" + name);
 }
 
 void write(const fs::path& path, const std::string& text) {
