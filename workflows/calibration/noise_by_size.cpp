@@ -101,6 +101,30 @@ json size_json(const SizeNoise& s) {
           {"dem_wall_s", s.dem_wall_s},     {"properties", props}};
 }
 
+// noise.md's second table: each target's mean per size and its shift from the largest size.
+std::string means_table(const std::vector<SizeNoise>& sizes, const std::vector<surrogate::Target>& targets) {
+  if (targets.empty() || sizes.size() < 2) return "";
+  std::ostringstream o;
+  o << "\nMeans, and their shift from " << sizes.back().particles
+    << " spheres in target sds (+- its standard error):\n\n| spheres |";
+  for (const auto& t : targets) o << " " << t.property << " |";
+  o << "\n|---|";
+  for (std::size_t i = 0; i < targets.size(); ++i) o << "---|";
+  o << "\n";
+  for (const auto& s : sizes) {
+    o << "| " << s.particles << " |";
+    for (const auto& t : targets) {
+      const auto mean = s.replicates.mean.find(t.property);
+      o << " " << (mean == s.replicates.mean.end() ? "-" : formatted(mean->second, "%.4g"));
+      if (const auto shift = shift_between_sizes(s, sizes.back(), t); shift && &s != &sizes.back())
+        o << " (" << formatted(shift->shift_sd, "%+.2f") << " +- " << formatted(shift->se_sd, "%.2f") << ")";
+      o << " |";
+    }
+    o << "\n";
+  }
+  return o.str();
+}
+
 // The table of noise.md: one row per size, one column per property.
 std::string noise_table(const std::vector<SizeNoise>& sizes, const std::vector<surrogate::Target>& targets,
                         double share) {
@@ -147,7 +171,41 @@ std::string noise_table(const std::vector<SizeNoise>& sizes, const std::vector<s
   return o.str();
 }
 
+// The sentence QuietSize::bias: each target whose mean at `s` is off the largest size's.
+std::string bias_sentence(const SizeNoise& s, const SizeNoise& largest,
+                          const std::vector<surrogate::Target>& targets, double share) {
+  std::vector<std::string> moved;
+  for (const auto& t : targets) {
+    const auto shift = shift_between_sizes(s, largest, t);
+    if (shift && std::abs(shift->shift_sd) > std::max(2 * shift->se_sd, share))
+      moved.push_back(t.property + " " + formatted(shift->shift_sd, "%+.2f") + " +- " +
+                      formatted(shift->se_sd, "%.2f"));
+  }
+  if (moved.empty()) return "";
+  std::string list;
+  for (const auto& m : moved) list += (list.empty() ? "" : ", ") + m;
+  return "the means at " + std::to_string(s.particles) + " spheres are not those at " +
+         std::to_string(largest.particles) + " (in target sds, with the standard error: " + list +
+         "): a size bias larger than the noise, which the noise rule does not judge";
+}
+
 }  // namespace
+
+std::optional<SizeShift> shift_between_sizes(const SizeNoise& size, const SizeNoise& reference,
+                                             const surrogate::Target& target) {
+  const auto& a = size.replicates;
+  const auto& b = reference.replicates;
+  const std::string& p = target.property;
+  if (!a.sd.count(p) || !b.sd.count(p) || a.n_ok < 2 || b.n_ok < 2 || target.standard_deviation <= 0)
+    return std::nullopt;
+  const double se = std::sqrt(a.sd.at(p) * a.sd.at(p) / double(a.n_ok) +
+                              b.sd.at(p) * b.sd.at(p) / double(b.n_ok));
+  const bool relative = relative_property(p) && target.value != 0 && b.mean.at(p) != 0;
+  // In target sds: relative to the reference mean, against the target's relative sd.
+  const double unit = relative ? std::abs(b.mean.at(p)) * target.standard_deviation / std::abs(target.value)
+                               : target.standard_deviation;
+  return SizeShift{(a.mean.at(p) - b.mean.at(p)) / unit, se / unit};
+}
 
 QuietSize smallest_quiet_size(const std::vector<SizeNoise>& sizes,
                               const std::vector<surrogate::Target>& targets, double share) {
@@ -167,6 +225,7 @@ QuietSize smallest_quiet_size(const std::vector<SizeNoise>& sizes,
       q.why = std::to_string(s.particles) + " spheres is the smallest measured size whose one-run "
               "scatter is at most " + formatted(share, "%.2g") + " of every target's sd (" +
               q.limiting_property + " at " + formatted(ratios->at(q.limiting_property), "%.2f") + " of it)";
+      if (&s != &sizes.back()) q.bias = bias_sentence(s, sizes.back(), targets, share);
       return q;
     }
     largest = &s, largest_ratios = *ratios;
@@ -182,6 +241,7 @@ QuietSize smallest_quiet_size(const std::vector<SizeNoise>& sizes,
           " spheres " + q.limiting_property + " scatters by " + formatted(ratio, "%.2f") + " x " +
           formatted(share, "%.2g") + " of its target's sd; with sd ~ 1/sqrt(N), about " +
           std::to_string(*q.extrapolated) + " spheres would (extrapolated, not measured)";
+  if (sizes.size() >= 2) q.bias = bias_sentence(sizes[sizes.size() - 2], sizes.back(), targets, share);
   return q;
 }
 
@@ -215,10 +275,18 @@ json measure_noise_by_size(const CalibrationConfig& config, const NoiseBySizeSet
               {"share_of_target_sd", settings.share},
               {"sizes", json::array()},
               {"targets", json::array()}};
-  for (const auto& s : sizes) doc["sizes"].push_back(size_json(s));
+  for (const auto& s : sizes) {
+    json j = size_json(s);
+    json shifts = json::object();
+    for (const auto& t : targets)
+      if (const auto shift = shift_between_sizes(s, sizes.back(), t); shift && &s != &sizes.back())
+        shifts[t.property] = {{"shift_sd", shift->shift_sd}, {"se_sd", shift->se_sd}};
+    j["mean_shift_from_largest_in_target_sd"] = shifts;
+    doc["sizes"].push_back(j);
+  }
   for (const auto& t : targets)
     doc["targets"].push_back({{"property", t.property}, {"value", t.value}, {"sd", t.standard_deviation}});
-  json quiet = {{"limiting_property", q.limiting_property}, {"why", q.why}};
+  json quiet = {{"limiting_property", q.limiting_property}, {"why", q.why}, {"size_bias", q.bias}};
   quiet["measured_particles"] = q.measured ? json(*q.measured) : json(nullptr);
   quiet["extrapolated_particles"] = q.extrapolated ? json(*q.extrapolated) : json(nullptr);
   doc["quiet_size"] = quiet;
@@ -232,7 +300,8 @@ json measure_noise_by_size(const CalibrationConfig& config, const NoiseBySizeSet
           std::to_string(settings.replicates) + " cloud seeds per size, the base run's parameters at " +
           formatted(config.run.triaxial.confinement_kPa, "%g") + " kPa, sheared to " +
           formatted(100 * config.run.triaxial.max_axial_strain, "%g") + " % (" + config.source + ").\n\n" +
-          noise_table(sizes, targets, settings.share) + "\n" + q.why + ".\n");
+          noise_table(sizes, targets, settings.share) + "\n" + q.why + ".\n" +
+          means_table(sizes, targets) + (q.bias.empty() ? "" : "\nNote: " + q.bias + ".\n"));
   return doc;
 }
 

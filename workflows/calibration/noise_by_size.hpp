@@ -30,7 +30,20 @@ struct QuietSize {
   std::optional<std::size_t> extrapolated;
   std::string limiting_property;  // the target needing the most spheres
   std::string why;                // one sentence
+  // When the means at the quiet size (or, with none, at the second largest) differ from the
+  // largest size's by more than 2 standard errors and more than `share` of a target's sd: the
+  // noise rule does not see a size bias, so it is said apart (else empty).
+  std::string bias;
 };
+
+// A target property's mean at one size against another's (the largest measured), in target sds
+// (a stiffness or strength relative to its value, as its scatter is judged), with the standard
+// error of that difference in the same units; nullopt without an sd at both sizes.
+struct SizeShift {
+  double shift_sd = 0, se_sd = 0;
+};
+std::optional<SizeShift> shift_between_sizes(const SizeNoise& size, const SizeNoise& reference,
+                                             const surrogate::Target& target);
 
 // `sizes` ordered by particles. A property meets its target at a size when its sd there is at
 // most `share` of the target's standard deviation; stiffnesses and strengths (E, q) relative to

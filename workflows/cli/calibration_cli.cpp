@@ -223,8 +223,10 @@ int noise_command(const NoiseOptions& o) {
         std::printf("  sd %s %.3g", p, s["properties"][p]["sd"].get<double>());
     std::printf("\n");
   }
-  std::printf("%s\noutputs: %s/{noise.json, noise.md}\n",
-              doc["quiet_size"]["why"].get<std::string>().c_str(), o.run.out.c_str());
+  const std::string bias = doc["quiet_size"]["size_bias"].get<std::string>();
+  std::printf("%s\n%s%soutputs: %s/{noise.json, noise.md}\n",
+              doc["quiet_size"]["why"].get<std::string>().c_str(), bias.empty() ? "" : "note: ",
+              bias.empty() ? "" : (bias + "\n").c_str(), o.run.out.c_str());
   return 0;
 }
 

@@ -58,6 +58,28 @@ TEST(NoiseBySize, AStiffnessIsJudgedRelativeToItsValue) {
   EXPECT_EQ(q.limiting_property, "E_MPa");
 }
 
+// The noise rule sees the scatter, not the mean: a quiet size whose mean E50 is 30 % off the
+// largest size's is said apart, with the shift in target sds and its standard error.
+TEST(NoiseBySize, AMeanThatMovesWithSizeIsSaidApartFromTheNoiseRule) {
+  auto with_runs = [](SizeNoise s, std::size_t n) { s.replicates.n_ok = n; return s; };
+  // 6000: quiet (2.4 < 2.5 MPa); its mean 100 against 24000's 70: (100 / 70 - 1) / (5 / 96)
+  // = 8.2 target sds, se sqrt(2.4^2 / 6 + 2 ^ 2 / 4) / 70 / (5 / 96) = 0.40.
+  const std::vector<SizeNoise> sizes = {with_runs(size_with(6000, 2.4, 0.4, 100), 6),
+                                        with_runs(size_with(24000, 2.0, 0.3, 70), 4)};
+  const QuietSize q = smallest_quiet_size(sizes, kTargets);
+  ASSERT_TRUE(q.measured.has_value()) << q.why;
+  EXPECT_EQ(*q.measured, 6000u);
+  const auto shift = shift_between_sizes(sizes[0], sizes[1], kTargets[0]);
+  ASSERT_TRUE(shift.has_value());
+  EXPECT_NEAR(shift->shift_sd, (100.0 / 70 - 1) / (5.0 / 96), 1e-12);
+  EXPECT_NEAR(shift->se_sd, std::sqrt(2.4 * 2.4 / 6 + 2.0 * 2.0 / 4) / 70 / (5.0 / 96), 1e-12);
+  EXPECT_NE(q.bias.find("E_MPa +8.23"), std::string::npos) << q.bias;
+  EXPECT_EQ(q.bias.find("psi_deg"), std::string::npos) << "psi's mean is the same: " << q.bias;
+  // The same means: nothing to say.
+  const QuietSize same = smallest_quiet_size({with_runs(size_with(6000, 2.4, 0.4, 70), 6), sizes[1]}, kTargets);
+  EXPECT_TRUE(same.bias.empty()) << same.bias;
+}
+
 TEST(NoiseBySize, ASizeWithoutTheTargetsPropertyIsNotJudged) {
   SizeNoise no_psi = size_with(2000, 1.0, 0.1);
   no_psi.replicates.sd.erase("psi_deg");
