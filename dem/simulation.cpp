@@ -675,6 +675,26 @@ double porosity(const Simulation& sim) {
   return 1.0 - solid_volume_m3(sim.particles()) / sim.walls().volume_m3();
 }
 
+double core_porosity(const Simulation& sim, double margin_m) {
+  const WallBox& w = sim.walls();
+  Vec3 low, high;
+  double volume_m3 = 1;
+  for (int k = 0; k < 3; ++k) {
+    low[k] = w.low(k).position_m + margin_m;
+    high[k] = w.high(k).position_m - margin_m;
+    volume_m3 *= std::max(0.0, high[k] - low[k]);
+  }
+  if (volume_m3 <= 0) return std::numeric_limits<double>::quiet_NaN();
+  const Particles& p = sim.particles();
+  double solid_m3 = 0;
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    const Vec3& x = p.position[i];
+    if (x[0] > low[0] && x[0] < high[0] && x[1] > low[1] && x[1] < high[1] && x[2] > low[2] && x[2] < high[2])
+      solid_m3 += 4.0 / 3.0 * std::numbers::pi * p.radius[i] * p.radius[i] * p.radius[i];
+  }
+  return 1.0 - solid_m3 / volume_m3;
+}
+
 std::int64_t contact_count(const Simulation& sim) {
   const Particles& p = sim.particles();
   const PairList& pl = sim.pairs();

@@ -231,6 +231,10 @@ double elastic_energy_J(const Simulation& sim);
 double dissipated_energy_J(const Simulation& sim);
 double solid_volume_m3(const Particles& p);
 double porosity(const Simulation& sim);
+// Porosity of the box shrunk by `margin_m` on every side, each sphere counted in whole by where
+// its centre lies (the spheres the inner faces cut count in or out by chance, so their volume
+// balances on average): the packing away from the walls, which order the first layers.
+double core_porosity(const Simulation& sim, double margin_m);
 // Mean number of sphere-sphere contacts per sphere, 2 N_c / N.
 double coordination_number(const Simulation& sim);
 // Force-weighted mean overlap over sphere-sphere contacts, sum(F_n delta / r) / sum(F_n), with r

@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 
 #include <array>
+#include <cmath>
+#include <numbers>
 #include <string>
 #include <vector>
 
@@ -147,6 +149,30 @@ TEST(ServoWalls, SmallSampleReachesTargetStress) {
   EXPECT_EQ(runs[0].positions, runs[1].positions) << "1 and 2 threads: positions differ";
   EXPECT_EQ(runs[0].wall_forces, runs[1].wall_forces) << "1 and 2 threads: wall forces differ";
   EXPECT_EQ(runs[0].wall_positions, runs[1].wall_positions) << "1 and 2 threads: walls differ";
+}
+
+// A simple cubic lattice of n^3 touching spheres fills pi/6 of any box cut along its cell
+// planes. Taking away the outer layer loosens the box, not its core.
+TEST(CorePorosity, ALatticeCoreIsOneMinusPiOverSixWhateverTheLayerAlongTheWalls) {
+  const double r = 1e-3;
+  const int n = 8;
+  auto lattice = [&](int skip_outer) {
+    Particles p;
+    for (int i = skip_outer; i < n - skip_outer; ++i)
+      for (int j = skip_outer; j < n - skip_outer; ++j)
+        for (int k = skip_outer; k < n - skip_outer; ++k)
+          p.add(Vec3(r + 2 * r * i, r + 2 * r * j, r + 2 * r * k), r, 2650);
+    return Simulation(std::move(p), cubic_box(2 * r * n), Material{}, EngineSettings{});
+  };
+  const Simulation full = lattice(0), hollow = lattice(1);
+  EXPECT_NEAR(porosity(full), 1 - std::numbers::pi / 6, 1e-12);
+  EXPECT_GT(porosity(hollow), porosity(full) + 0.2);
+  for (const int cells : {1, 2, 3}) {
+    EXPECT_NEAR(core_porosity(full, 2 * r * cells), 1 - std::numbers::pi / 6, 1e-12) << cells;
+    EXPECT_NEAR(core_porosity(hollow, 2 * r * cells), 1 - std::numbers::pi / 6, 1e-12) << cells;
+  }
+  EXPECT_NEAR(core_porosity(hollow, 0), porosity(hollow), 1e-12) << "no margin: the box";
+  EXPECT_TRUE(std::isnan(core_porosity(full, r * n))) << "a margin of half the box leaves no core";
 }
 
 }  // namespace

@@ -865,6 +865,7 @@ std::map<std::string, double> point_outputs(const TriaxialResult& r) {
   const nlohmann::json macro = to_json(r.macro);  // items() must not outlive it
   for (const auto& [name, value] : macro.items()) out[name] = value.get<double>();
   out["porosity"] = r.porosity_before_shear;
+  out["core_porosity"] = r.preparation.core_porosity;  // as prepared or loaded, before the test friction
   // A loaded sample's preparation is not this run's.
   if (!r.preparation.loaded) out["preparation_mu_deg"] = r.preparation.preparation_mu_deg;
   return out;

@@ -338,6 +338,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   dem::Simulation sim = std::move(*kept);
   sim.set_damping(config.engine.damping);
   report.porosity = dem::porosity(sim);
+  report.core_porosity = dem::core_porosity(sim, kCoreMarginRadii * config.sample.mean_radius_m);
   report.coordination = dem::coordination_number(sim);
   report.steps = steps;
   report.wall_s = seconds_since(t0);
@@ -457,6 +458,7 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
     run.sim = std::make_unique<dem::Simulation>(load_sample(config.sample.load_from, config));
     prep.loaded = true;
     prep.porosity = dem::porosity(*run.sim);
+    prep.core_porosity = dem::core_porosity(*run.sim, kCoreMarginRadii * config.sample.mean_radius_m);
   } else {
     run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet, hooks.stop_requested));
     if (hooks.prepared) hooks.prepared(*run.sim);

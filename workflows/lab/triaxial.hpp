@@ -20,8 +20,15 @@ namespace workflows {
 // Strain rate of the shear from the inertial number I = rate * d_mean * sqrt(rho / p).
 double strain_rate_per_s(const RunConfig& config);
 
+// The core of a sample: its box without kCoreMarginRadii mean radii along every wall
+// (dem::core_porosity). At the Labenne estimate, porosity 0.40 in the box, it is 0.381 at 6000
+// spheres, 0.386 at 12 000 and 0.390 at 24 000 (4 seeds each): the box's porosity does not fix
+// the state the bulk of a sample is in.
+inline constexpr double kCoreMarginRadii = 4;
+
 struct PreparationReport {
   double porosity = 0;
+  double core_porosity = 0;       // kCoreMarginRadii from the walls
   double coordination = 0;
   bool loaded = false;            // from [sample] load_from: the rest is of the loaded state
   double preparation_mu_deg = 0;  // the friction the sample was finally compacted with

@@ -67,9 +67,11 @@ nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std:
   // A loaded sample was prepared elsewhere: its file holds that preparation's provenance.
   j["preparation"] = r.preparation.loaded
                          ? nlohmann::json{{"porosity", r.preparation.porosity},
+                                          {"core_porosity", r.preparation.core_porosity},
                                           {"loaded_from", config.sample.load_from},
                                           {"steps", r.preparation.steps}}
                          : nlohmann::json{{"porosity", r.preparation.porosity},
+                                          {"core_porosity", r.preparation.core_porosity},
                                           {"preparation_mu_deg", r.preparation.preparation_mu_deg},
                                           {"compactions", r.preparation.compactions},
                                           {"steps", r.preparation.steps}};
