@@ -22,7 +22,7 @@ Particles random_cloud(const CloudSpec& spec, double density_kg_m3, double& box_
   double solid = 0;
   for (double& r : radii) {
     r = spec.mean_radius_m * (1 - spec.radius_spread + 2 * spec.radius_spread * uniform01(rng));
-    solid += 4.0 / 3.0 * std::numbers::pi * r * r * r;
+    solid += sphere_volume_m3(r);
   }
   // Largest first: small spheres fill the gaps left by large ones.
   std::sort(radii.begin(), radii.end(), std::greater<>());

@@ -10,6 +10,9 @@
 
 namespace dem {
 
+// Volume of a sphere of radius r [m^3].
+inline double sphere_volume_m3(double r) { return 4.0 / 3.0 * std::numbers::pi * r * r * r; }
+
 struct Particles {
   std::vector<Vec3> position;          // [m]
   std::vector<Vec3> velocity;          // [m/s], at the half step (leapfrog)

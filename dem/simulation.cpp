@@ -667,7 +667,7 @@ double dissipated_energy_J(const Simulation& sim) {
 
 double solid_volume_m3(const Particles& p) {
   double v = 0;
-  for (double r : p.radius) v += 4.0 / 3.0 * std::numbers::pi * r * r * r;
+  for (double r : p.radius) v += sphere_volume_m3(r);
   return v;
 }
 
@@ -690,7 +690,7 @@ double core_porosity(const Simulation& sim, double margin_m) {
   for (std::size_t i = 0; i < p.size(); ++i) {
     const Vec3& x = p.position[i];
     if (x[0] > low[0] && x[0] < high[0] && x[1] > low[1] && x[1] < high[1] && x[2] > low[2] && x[2] < high[2])
-      solid_m3 += 4.0 / 3.0 * std::numbers::pi * p.radius[i] * p.radius[i] * p.radius[i];
+      solid_m3 += sphere_volume_m3(p.radius[i]);
   }
   return 1.0 - solid_m3 / volume_m3;
 }

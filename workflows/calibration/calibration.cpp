@@ -899,10 +899,11 @@ struct CalibrationRun {
     report.config = &config;
   }
 
-  // The run config of a replicate stage's runs (and so of its plan's identity).
+  // The run config of a replicate stage's runs (and so of its plan's identity): the guess stays
+  // 0 unless a stage of own samples has run.
   RunConfig replicate_run() const {
     RunConfig r = config.run;
-    if (own_samples()) r.sample.preparation_mu_guess_deg = preparation_mu_guess_deg;
+    r.sample.preparation_mu_guess_deg = preparation_mu_guess_deg;
     return r;
   }
 
@@ -931,10 +932,9 @@ struct CalibrationRun {
       };
     options.side_by_side = hooks.evaluate ? 1 : hooks.side_by_side;  // a test's evaluator: serial
     const RunConfig stage_run = own_samples ? replicate_run() : config.run;
-    const PointEvaluator evaluate_own =
-        hooks.evaluate ? hooks.evaluate : own_sample_evaluator(stage_run);
-    const SweepSummary summary = run_sweep((dir / sub).string(), plan, stage_run,
-                                           own_samples ? evaluate_own : evaluate, options);
+    const SweepSummary summary = run_sweep(
+        (dir / sub).string(), plan, stage_run,
+        own_samples && !hooks.evaluate ? own_sample_evaluator(stage_run) : evaluate, options);
     if (summary.interrupted) throw StageInterrupted{};
     SweepStore store = read_sweep_store((dir / sub).string());
     if (own_samples) start_next_search_from(store);

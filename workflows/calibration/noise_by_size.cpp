@@ -101,6 +101,16 @@ json size_json(const SizeNoise& s) {
           {"dem_wall_s", s.dem_wall_s},     {"properties", props}};
 }
 
+// Each target's shift (shift_between_sizes) from the largest size's mean; none for the largest.
+std::map<std::string, SizeShift> shifts_from_largest(const SizeNoise& s, const std::vector<SizeNoise>& sizes,
+                                                     const std::vector<surrogate::Target>& targets) {
+  std::map<std::string, SizeShift> out;
+  if (&s == &sizes.back()) return out;
+  for (const auto& t : targets)
+    if (const auto shift = shift_between_sizes(s, sizes.back(), t)) out[t.property] = *shift;
+  return out;
+}
+
 // noise.md's second table: each target's mean per size and its shift from the largest size.
 std::string means_table(const std::vector<SizeNoise>& sizes, const std::vector<surrogate::Target>& targets) {
   if (targets.empty() || sizes.size() < 2) return "";
@@ -113,11 +123,12 @@ std::string means_table(const std::vector<SizeNoise>& sizes, const std::vector<s
   o << "\n";
   for (const auto& s : sizes) {
     o << "| " << s.particles << " |";
+    const auto shifts = shifts_from_largest(s, sizes, targets);
     for (const auto& t : targets) {
       const auto mean = s.replicates.mean.find(t.property);
       o << " " << (mean == s.replicates.mean.end() ? "-" : formatted(mean->second, "%.4g"));
-      if (const auto shift = shift_between_sizes(s, sizes.back(), t); shift && &s != &sizes.back())
-        o << " (" << formatted(shift->shift_sd, "%+.2f") << " +- " << formatted(shift->se_sd, "%.2f") << ")";
+      if (const auto it = shifts.find(t.property); it != shifts.end())
+        o << " (" << formatted(it->second.shift_sd, "%+.2f") << " +- " << formatted(it->second.se_sd, "%.2f") << ")";
       o << " |";
     }
     o << "\n";
@@ -278,9 +289,8 @@ json measure_noise_by_size(const CalibrationConfig& config, const NoiseBySizeSet
   for (const auto& s : sizes) {
     json j = size_json(s);
     json shifts = json::object();
-    for (const auto& t : targets)
-      if (const auto shift = shift_between_sizes(s, sizes.back(), t); shift && &s != &sizes.back())
-        shifts[t.property] = {{"shift_sd", shift->shift_sd}, {"se_sd", shift->se_sd}};
+    for (const auto& [property, shift] : shifts_from_largest(s, sizes, targets))
+      shifts[property] = {{"shift_sd", shift.shift_sd}, {"se_sd", shift.se_sd}};
     j["mean_shift_from_largest_in_target_sd"] = shifts;
     doc["sizes"].push_back(j);
   }

@@ -212,6 +212,11 @@ std::string porosity_text(double x) {
   return buf;
 }
 
+// dem::core_porosity kCoreMarginRadii mean radii in from the walls.
+double core_porosity_of(const dem::Simulation& sim, const RunConfig& config) {
+  return dem::core_porosity(sim, kCoreMarginRadii * config.sample.mean_radius_m);
+}
+
 // The ends of the preparation-friction range that a search evaluated, for its error.
 std::string reached_range(const FrictionForPorosity& found) {
   std::string text;
@@ -264,7 +269,6 @@ FrictionForPorosity find_preparation_friction(double target, double tolerance, d
       x0 = x1, f0 = f1;
       x1 = within_range(next), f1 = miss_at(x1);
     }
-    if (out_of_tries()) return done();
     if (x0 > x1) std::swap(x0, x1), std::swap(f0, f1);
     a = x0, fa = f0, b = x1, fb = f1;
   } else {
@@ -338,7 +342,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   dem::Simulation sim = std::move(*kept);
   sim.set_damping(config.engine.damping);
   report.porosity = dem::porosity(sim);
-  report.core_porosity = dem::core_porosity(sim, kCoreMarginRadii * config.sample.mean_radius_m);
+  report.core_porosity = core_porosity_of(sim, config);
   report.coordination = dem::coordination_number(sim);
   report.steps = steps;
   report.wall_s = seconds_since(t0);
@@ -458,7 +462,7 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
     run.sim = std::make_unique<dem::Simulation>(load_sample(config.sample.load_from, config));
     prep.loaded = true;
     prep.porosity = dem::porosity(*run.sim);
-    prep.core_porosity = dem::core_porosity(*run.sim, kCoreMarginRadii * config.sample.mean_radius_m);
+    prep.core_porosity = core_porosity_of(*run.sim, config);
   } else {
     run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet, hooks.stop_requested));
     if (hooks.prepared) hooks.prepared(*run.sim);

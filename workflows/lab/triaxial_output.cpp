@@ -64,17 +64,17 @@ nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std:
   j["time_step_s"] = r.time_step_s;
   j["mean_time_step_s"] = r.mean_time_step_s;
   j["confinement_kPa"] = config.triaxial.confinement_kPa;
+  nlohmann::json& prep = j["preparation"];
+  prep = {{"porosity", r.preparation.porosity},
+          {"core_porosity", r.preparation.core_porosity},
+          {"steps", r.preparation.steps}};
   // A loaded sample was prepared elsewhere: its file holds that preparation's provenance.
-  j["preparation"] = r.preparation.loaded
-                         ? nlohmann::json{{"porosity", r.preparation.porosity},
-                                          {"core_porosity", r.preparation.core_porosity},
-                                          {"loaded_from", config.sample.load_from},
-                                          {"steps", r.preparation.steps}}
-                         : nlohmann::json{{"porosity", r.preparation.porosity},
-                                          {"core_porosity", r.preparation.core_porosity},
-                                          {"preparation_mu_deg", r.preparation.preparation_mu_deg},
-                                          {"compactions", r.preparation.compactions},
-                                          {"steps", r.preparation.steps}};
+  if (r.preparation.loaded) {
+    prep["loaded_from"] = config.sample.load_from;
+  } else {
+    prep["preparation_mu_deg"] = r.preparation.preparation_mu_deg;
+    prep["compactions"] = r.preparation.compactions;
+  }
   j["provenance"] = {{"demcal_version", demcal_version()},
                      {"seed", config.sample.seed},
                      {"config", to_json(config)}};
