@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "dem/contact_batch.hpp"
+#include "dem/sphere_box.hpp"
 
 namespace dem {
 using namespace detail;
@@ -687,12 +688,27 @@ double core_porosity(const Simulation& sim, double margin_m) {
   if (volume_m3 <= 0) return std::numeric_limits<double>::quiet_NaN();
   const Particles& p = sim.particles();
   double solid_m3 = 0;
-  for (std::size_t i = 0; i < p.size(); ++i) {
-    const Vec3& x = p.position[i];
-    if (x[0] > low[0] && x[0] < high[0] && x[1] > low[1] && x[1] < high[1] && x[2] > low[2] && x[2] < high[2])
-      solid_m3 += sphere_volume_m3(p.radius[i]);
-  }
+  for (std::size_t i = 0; i < p.size(); ++i) solid_m3 += sphere_in_box_m3(p.position[i], p.radius[i], low, high);
   return 1.0 - solid_m3 / volume_m3;
+}
+
+std::vector<double> porosity_by_depth(const Simulation& sim, double shell_m) {
+  const WallBox& w = sim.walls();
+  const double side_m = std::min({w.length_m(0), w.length_m(1), w.length_m(2)});
+  auto box_m3 = [&](double margin_m) {
+    return (w.length_m(0) - 2 * margin_m) * (w.length_m(1) - 2 * margin_m) * (w.length_m(2) - 2 * margin_m);
+  };
+  std::vector<double> shells;
+  double margin_m = 0, outer_m3 = box_m3(0), outer_solid_m3 = outer_m3 * (1 - core_porosity(sim, 0));
+  // Shells while the box inside is at least two shells wide; then that centre as a whole.
+  while (side_m - 2 * (margin_m + shell_m) >= 2 * shell_m) {
+    margin_m += shell_m;
+    const double inner_m3 = box_m3(margin_m), inner_solid_m3 = inner_m3 * (1 - core_porosity(sim, margin_m));
+    shells.push_back(1 - (outer_solid_m3 - inner_solid_m3) / (outer_m3 - inner_m3));
+    outer_m3 = inner_m3, outer_solid_m3 = inner_solid_m3;
+  }
+  shells.push_back(1 - outer_solid_m3 / outer_m3);
+  return shells;
 }
 
 std::int64_t contact_count(const Simulation& sim) {

@@ -231,10 +231,12 @@ double elastic_energy_J(const Simulation& sim);
 double dissipated_energy_J(const Simulation& sim);
 double solid_volume_m3(const Particles& p);
 double porosity(const Simulation& sim);
-// Porosity of the box shrunk by `margin_m` on every side, each sphere counted in whole by where
-// its centre lies (the spheres the inner faces cut count in or out by chance, so their volume
-// balances on average): the packing away from the walls, which order the first layers.
+// Porosity of the box shrunk by `margin_m` on every side, with the part of each sphere inside it
+// (sphere_in_box_m3): the packing away from the walls, which order the first layers.
 double core_porosity(const Simulation& sim, double margin_m);
+// Porosity of successive shells `shell_m` thick, from the walls inwards, the last the central
+// box left (two to four shells wide): a density gradient shows as a trend.
+std::vector<double> porosity_by_depth(const Simulation& sim, double shell_m);
 // Mean number of sphere-sphere contacts per sphere, 2 N_c / N.
 double coordination_number(const Simulation& sim);
 // Force-weighted mean overlap over sphere-sphere contacts, sum(F_n delta / r) / sum(F_n), with r

@@ -173,6 +173,12 @@ TEST(CorePorosity, ALatticeCoreIsOneMinusPiOverSixWhateverTheLayerAlongTheWalls)
   }
   EXPECT_NEAR(core_porosity(hollow, 0), porosity(hollow), 1e-12) << "no margin: the box";
   EXPECT_TRUE(std::isnan(core_porosity(full, r * n))) << "a margin of half the box leaves no core";
+  // By depth in shells one cell thick: the hollow lattice's empty outer layer, then the lattice;
+  // the 16-radius box leaves a centre 4 radii wide after three shells.
+  const std::vector<double> shells = porosity_by_depth(hollow, 2 * r);
+  ASSERT_EQ(shells.size(), 4u);
+  EXPECT_NEAR(shells[0], 1, 1e-12);
+  for (std::size_t k = 1; k < shells.size(); ++k) EXPECT_NEAR(shells[k], 1 - std::numbers::pi / 6, 1e-12) << k;
 }
 
 }  // namespace

@@ -45,10 +45,16 @@ json result_relevant_config(const json& config) {
   j.erase("output");
   if (j.contains("engine")) j["engine"].erase("threads");
   if (j.contains("sample")) j["sample"].erase("load_from");
-  // 0 is no guess, the search as it was before the key existed: stores and samples made then
+  // Keys at values that behave as before the keys existed (no guess; the box's porosity, or no
+  // target to measure; compaction by the walls) are dropped, so the stores and samples made then
   // keep their identity.
-  if (j.contains("sample") && j["sample"].value("preparation_mu_guess_deg", 0.0) == 0)
-    j["sample"].erase("preparation_mu_guess_deg");
+  if (j.contains("sample")) {
+    json& s = j["sample"];
+    if (s.value("preparation_mu_guess_deg", 0.0) == 0) s.erase("preparation_mu_guess_deg");
+    if (s.value("compaction", "walls") == "walls") s.erase("compaction");
+    if (s.value("porosity_region", "box") == "box" || s.value("target_porosity", 0.0) == 0)
+      s.erase("porosity_region");
+  }
   return j;
 }
 

@@ -67,8 +67,10 @@ Registry registry(RunConfig& c) {
   s["radius_spread"] = {&c.sample.radius_spread, 0, 0.9};
   s["initial_solid_fraction"] = {&c.sample.initial_solid_fraction, 0.01, 0.3};
   s["preparation_mu_deg"] = {&c.sample.preparation_mu_deg, 0, 90, false, true};
+  s["compaction"] = {&c.sample.compaction};
   s["target_porosity"] = {&c.sample.target_porosity, 0, 0.9};
   s["porosity_tolerance"] = {&c.sample.porosity_tolerance, 0, 0.05, true, false};
+  s["porosity_region"] = {&c.sample.porosity_region};
   s["preparation_mu_guess_deg"] = {&c.sample.preparation_mu_guess_deg, 0, kMaxPreparationMuDeg, false, true};
   s["equilibrium_unbalanced"] = {&c.sample.equilibrium_unbalanced, 0, 0.5, true, false};
   s["preparation_damping"] = {&c.sample.preparation_damping, 0, 1, false, true};
@@ -305,6 +307,12 @@ void validate(const RunConfig& c) {
   if (c.sample.target_porosity > 0 && c.sample.target_porosity < 0.25)
     throw ConfigError("[sample] target_porosity = " + std::to_string(c.sample.target_porosity) +
                       " is below what random sphere packings reach; allowed [0.25, 0.9] or 0");
+  if (c.sample.compaction != "walls" && c.sample.compaction != "uniform")
+    throw ConfigError("[sample] compaction = \"" + c.sample.compaction +
+                      "\" is not a way to compact; allowed \"walls\" or \"uniform\"");
+  if (c.sample.porosity_region != "box" && c.sample.porosity_region != "core")
+    throw ConfigError("[sample] porosity_region = \"" + c.sample.porosity_region +
+                      "\" is not a region; allowed \"box\" or \"core\"");
 }
 
 nlohmann::json to_json(const RunConfig& c) {

@@ -22,8 +22,15 @@ struct SampleSpec {
   double radius_spread = 0.3;            // radii uniform within +-30 % of the mean
   double initial_solid_fraction = 0.25;  // of the loose cloud before compaction
   double preparation_mu_deg = 0;         // friction during compaction (lower = denser)
+  // How the cloud is compacted: "walls" (servo walls close in on it) or "uniform" (the walls
+  // and every centre close in on the box's centre together until the cloud jams, then the
+  // servo walls), which leaves no density gradient from the walls inwards.
+  std::string compaction = "walls";
   double target_porosity = 0;            // > 0: the preparation friction is searched to reach it
   double porosity_tolerance = 0.002;     // how near target_porosity the search must come
+  // Where target_porosity is measured: "box" (between the walls) or "core" (the box without
+  // workflows::kCoreMarginRadii mean radii along each wall, which the walls' layering loosens).
+  std::string porosity_region = "box";
   // > 0: the search's first try. It changes only which friction within the tolerance is found
   // (so the sample), and how fast: a calibration sets it from its earlier runs' frictions.
   double preparation_mu_guess_deg = 0;

@@ -133,6 +133,41 @@ namespace {
 // Compaction steps between renumberings of a large cloud (Simulation::sort_spatially_if_large).
 constexpr std::int64_t kSortEverySteps = 10'000;
 
+// The servo walls' speed cap while compacting, as a strain rate over the test's: the sample is
+// re-equilibrated afterwards, so the rate only has to keep the compaction from ringing.
+constexpr double kCompactionRatePerTestRate = 20;
+
+// Moves every sphere's centre and every wall towards the box's centre by the factor `scale`.
+void scale_about_centre(dem::Simulation& sim, double scale) {
+  dem::WallBox& box = sim.walls();
+  dem::Vec3 centre;
+  for (int k = 0; k < 3; ++k) centre[k] = 0.5 * (box.low(k).position_m + box.high(k).position_m);
+  for (dem::Vec3& x : sim.particles().position) x = centre + scale * (x - centre);
+  for (dem::Wall& w : box.walls) w.position_m = centre[w.axis] + scale * (w.position_m - centre[w.axis]);
+}
+
+// [sample] compaction = "uniform": the walls (fixed) and every centre close in on the box's
+// centre together, a step at a time, at `strain_rate_per_s` times the walls' miss of
+// `stress_Pa` (a servo on the whole cloud, which backs off as it overshoots), until the miss is
+// within kStressTolerance and the unbalanced-force ratio below `unbalanced`. The cloud jams
+// everywhere at once. Walls closing in alone compact it from the outside in, and a rough cloud
+// arches: at the Labenne estimate, 24 000 spheres so prepared held a centre at porosity 0.71
+// under a shell at 0.38 (data/labenne/README.md). The step's own check of how far the spheres
+// moved since the last list build sees the shift, as it sees the walls'. Counts the steps in
+// `steps`.
+void close_in_uniformly(dem::Simulation& sim, double strain_rate_per_s, double stress_Pa,
+                        double unbalanced, std::int64_t max_steps, std::int64_t& steps,
+                        const std::function<void()>& every_200_steps) {
+  while (steps < max_steps) {
+    const double miss = 1 - mean_wall_stress_Pa(sim) / stress_Pa;
+    scale_about_centre(sim, 1 - std::clamp(miss, -1.0, 1.0) * strain_rate_per_s * sim.time_step_s());
+    sim.step();
+    if (++steps % 200 != 0) continue;
+    every_200_steps();
+    if (std::abs(miss) < kStressTolerance && dem::unbalanced_force_ratio(sim) < unbalanced) return;
+  }
+}
+
 // The cloud of `config` compacted at the preparation friction `mu_deg`; `steps` gets the count.
 // Throws Interrupted (state_saved false) once `*stop_requested` turns true.
 dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std::int64_t& steps,
@@ -156,20 +191,19 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
   engine.damping = config.sample.preparation_damping;
   dem::Simulation sim(std::move(particles), box, prep, engine);
 
-  // Compaction: servo walls at a strain rate 20x the test's (the sample is re-equilibrated
-  // afterwards, so the rate only has to keep the compaction from ringing). The walls close in
+  // Compaction: servo walls at kCompactionRatePerTestRate times the test's strain rate, after a
+  // uniform closing when [sample] compaction says so. The walls close in
   // on the loose cloud at their cap, which grows with sqrt(stress) and the box, and hit the
   // grains at it: a cloud is compacted at no more than kMaxCompactionStressPerKn K^n, then
   // brought to the confinement gradually.
   const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
   const double compaction_Pa =
       std::min(confinement_Pa, kMaxCompactionStressPerKn * config.material.kn_Pa);
-  for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, compaction_Pa);
   // The walls close in on the cloud at their cap, so the grains they meet are hit at that speed:
   // the cap is that of the compaction stress.
   RunConfig at_compaction = config;
   if (compaction_Pa < confinement_Pa) at_compaction.triaxial.confinement_kPa = compaction_Pa / 1e3;
-  set_servo_speed(sim, 20 * strain_rate_per_s(at_compaction));
+  set_servo_speed(sim, kCompactionRatePerTestRate * strain_rate_per_s(at_compaction));
   char label[64];
   std::snprintf(label, sizeof label, "compaction (friction %.3g deg)", mu_deg);
   Progress progress(label, quiet);
@@ -179,20 +213,29 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
   const double v_dense = solid / 0.62;
   const std::int64_t max_steps = 4'000'000;
   steps = 0;
+  // Every 200 steps: renumber a large cloud now and then, answer a stop, show the progress.
+  auto after_block = [&] {
+    // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
+    // done, so that its spheres stay near their neighbours in memory (dem/README.md, cost against size).
+    if (steps % kSortEverySteps == 0) sim.sort_spatially_if_large();
+    if (stop_requested && *stop_requested) {
+      Interrupted stop(std::string("interrupted during the ") + label + ", before the shear");
+      stop.state_saved = false;
+      throw stop;
+    }
+    const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
+    progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
+  };
+  if (config.sample.compaction == "uniform")
+    close_in_uniformly(sim, 2 * kCompactionRatePerTestRate * strain_rate_per_s(at_compaction),
+                       compaction_Pa, config.sample.preparation_unbalanced, max_steps, steps,
+                       after_block);
+  for (int axis = 0; axis < 3; ++axis) set_servo(sim, axis, compaction_Pa);
   for (bool at_confinement = compaction_Pa == confinement_Pa;; at_confinement = true) {
     while (steps < max_steps) {
       sim.run(200);
       steps += 200;
-      // The cloud shrinks and mixes: a large one is renumbered in space now and then, and once
-      // done, so that its spheres stay near their neighbours in memory (dem/README.md, cost against size).
-      if (steps % kSortEverySteps == 0) sim.sort_spatially_if_large();
-      if (stop_requested && *stop_requested) {
-        Interrupted stop(std::string("interrupted during the ") + label + ", before the shear");
-        stop.state_saved = false;
-        throw stop;
-      }
-      const double frac = (v0 - sim.walls().volume_m3()) / (v0 - v_dense);
-      progress.update(std::min(frac, 0.99), "porosity " + std::to_string(dem::porosity(sim)).substr(0, 5));
+      after_block();
       if (servo_error(sim) < kStressTolerance &&
           dem::unbalanced_force_ratio(sim) < config.sample.preparation_unbalanced)
         break;
@@ -215,6 +258,13 @@ std::string porosity_text(double x) {
 // dem::core_porosity kCoreMarginRadii mean radii in from the walls.
 double core_porosity_of(const dem::Simulation& sim, const RunConfig& config) {
   return dem::core_porosity(sim, kCoreMarginRadii * config.sample.mean_radius_m);
+}
+
+// The porosities of a prepared or loaded sample: the box's, the core's and by depth.
+void measure_porosities(const dem::Simulation& sim, const RunConfig& config, PreparationReport& report) {
+  report.porosity = dem::porosity(sim);
+  report.core_porosity = core_porosity_of(sim, config);
+  report.porosity_by_depth = dem::porosity_by_depth(sim, kDepthShellRadii * config.sample.mean_radius_m);
 }
 
 // The ends of the preparation-friction range that a search evaluated, for its error.
@@ -303,6 +353,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
   if (config.threads > 0) omp_set_num_threads(config.threads);
   const auto t0 = std::chrono::steady_clock::now();
   const double target = config.sample.target_porosity;
+  const bool in_core = config.sample.porosity_region == "core";
   std::int64_t steps = 0;
   std::unique_ptr<dem::Simulation> kept;
   if (target <= 0) {
@@ -317,7 +368,7 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
         target, config.sample.porosity_tolerance, kMaxPreparationMuDeg, [&](double mu) {
           std::int64_t n_steps = 0;
           auto sim = std::make_unique<dem::Simulation>(compact(config, mu, quiet, n_steps, stop_requested));
-          const double n = dem::porosity(*sim);
+          const double n = in_core ? core_porosity_of(*sim, config) : dem::porosity(*sim);
           if (std::abs(n - target) < kept_miss) kept_miss = std::abs(n - target), kept = std::move(sim), steps = n_steps;
           return n;
         },
@@ -326,23 +377,23 @@ dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& repor
       const bool too_dense = target < found.densest_porosity;
       const bool too_loose = found.loosest_porosity > 0 && target > found.loosest_porosity;
       if (too_dense || too_loose)
-        throw ConfigError("[sample] target_porosity = " + porosity_text(target) +
-                          " is outside what this cloud reaches: " + reached_range(found) +
+        throw ConfigError("[sample] target_porosity = " + porosity_text(target) + " (" +
+                          config.sample.porosity_region + ") is outside what this cloud reaches: " +
+                          reached_range(found) +
                           "; allowed within [sample] porosity_tolerance = " +
                           porosity_text(config.sample.porosity_tolerance) + " of that range");
       if (!quiet)
-        std::fprintf(stderr, "warning: [sample] target_porosity = %.4f not met within %.4f after "
-                     "%d compactions; keeping porosity %.4f (preparation friction %.3g deg)\n",
-                     target, config.sample.porosity_tolerance, found.evaluations, found.porosity,
-                     found.mu_deg);
+        std::fprintf(stderr, "warning: [sample] target_porosity = %.4f (%s) not met within %.4f "
+                     "after %d compactions; keeping porosity %.4f (preparation friction %.3g deg)\n",
+                     target, config.sample.porosity_region.c_str(), config.sample.porosity_tolerance,
+                     found.evaluations, found.porosity, found.mu_deg);
     }
     report.preparation_mu_deg = found.mu_deg;
     report.compactions = found.evaluations;
   }
   dem::Simulation sim = std::move(*kept);
   sim.set_damping(config.engine.damping);
-  report.porosity = dem::porosity(sim);
-  report.core_porosity = core_porosity_of(sim, config);
+  measure_porosities(sim, config, report);
   report.coordination = dem::coordination_number(sim);
   report.steps = steps;
   report.wall_s = seconds_since(t0);
@@ -461,8 +512,7 @@ TriaxialRun run_triaxial(const RunConfig& config, const ShearHooks& hooks, bool 
   if (!config.sample.load_from.empty()) {
     run.sim = std::make_unique<dem::Simulation>(load_sample(config.sample.load_from, config));
     prep.loaded = true;
-    prep.porosity = dem::porosity(*run.sim);
-    prep.core_porosity = core_porosity_of(*run.sim, config);
+    measure_porosities(*run.sim, config, prep);
   } else {
     run.sim = std::make_unique<dem::Simulation>(prepare_sample(config, prep, quiet, hooks.stop_requested));
     if (hooks.prepared) hooks.prepared(*run.sim);

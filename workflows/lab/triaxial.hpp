@@ -21,14 +21,18 @@ namespace workflows {
 double strain_rate_per_s(const RunConfig& config);
 
 // The core of a sample: its box without kCoreMarginRadii mean radii along every wall
-// (dem::core_porosity). At the Labenne estimate, porosity 0.40 in the box, it is 0.381 at 6000
-// spheres, 0.386 at 12 000 and 0.390 at 24 000 (4 seeds each): the box's porosity does not fix
-// the state the bulk of a sample is in.
+// (dem::core_porosity), which leaves out the walls' looser first layers. A smaller box holds
+// more of them: prepared uniformly at the Labenne estimate to a core porosity of 0.40, the box's
+// is 0.429 at 6000 spheres and 0.418 at 24 000, and the response agrees within about half a
+// target sd (data/labenne/noise-at-estimate-by-size-uniform/).
 inline constexpr double kCoreMarginRadii = 4;
+inline constexpr double kDepthShellRadii = 2;
 
 struct PreparationReport {
   double porosity = 0;
   double core_porosity = 0;       // kCoreMarginRadii from the walls
+  // Shells kDepthShellRadii mean radii thick, from the walls inwards (dem::porosity_by_depth).
+  std::vector<double> porosity_by_depth;
   double coordination = 0;
   bool loaded = false;            // from [sample] load_from: the rest is of the loaded state
   double preparation_mu_deg = 0;  // the friction the sample was finally compacted with
@@ -47,7 +51,9 @@ struct Interrupted : std::runtime_error {
 // A cloud compacted to the confinement at the preparation friction (not yet at the test
 // friction). With [sample] target_porosity > 0 the preparation friction is searched instead
 // (find_preparation_friction, each try a fresh compaction of the same cloud, starting from
-// [sample] preparation_mu_guess_deg when it is > 0) and preparation_mu_deg is not used. Throws if equilibrium is not reached, or if the target lies
+// [sample] preparation_mu_guess_deg when it is > 0, the porosity measured in the box or its core
+// as [sample] porosity_region says) and preparation_mu_deg is not used. Throws if equilibrium is
+// not reached, or if the target lies
 // outside what the search range reaches (naming both ends). `stop_requested` (may be null) is
 // polled every 200 steps of a compaction: when it turns true, throws Interrupted (nothing saved).
 dem::Simulation prepare_sample(const RunConfig& config, PreparationReport& report,

@@ -67,6 +67,8 @@ nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std:
   nlohmann::json& prep = j["preparation"];
   prep = {{"porosity", r.preparation.porosity},
           {"core_porosity", r.preparation.core_porosity},
+          {"porosity_by_depth", {{"shell_radii", kDepthShellRadii},
+                                 {"from_the_walls_in", r.preparation.porosity_by_depth}}},
           {"steps", r.preparation.steps}};
   // A loaded sample was prepared elsewhere: its file holds that preparation's provenance.
   if (r.preparation.loaded) {

@@ -285,12 +285,13 @@ TEST(Calibration, CalibrateRefinesAroundTheEstimateUntilTheSimulatorMatches) {
   const CalibrationOutcome again = calibrate(config, dir.string(), hooks);
   EXPECT_EQ(calls, 0);
   EXPECT_EQ(again.document["parameters"], d["parameters"]);
-  // Its wall time is its own; the time of all calls adds the first call's stages.
+  // Its wall time is its own; the time of all calls adds the first call's stages (to 1 ns: the
+  // document sums them in another order, so a >= on the sums failed by an ulp now and then).
   double first_stages = 0;
   for (const auto& stage : d["stages"]) first_stages += stage["wall_s"].get<double>();
   EXPECT_DOUBLE_EQ(d["wall_s_all_calls"].get<double>(), d["wall_s"].get<double>());
-  EXPECT_GE(again.document["wall_s_all_calls"].get<double>(),
-            again.document["wall_s"].get<double>() + first_stages);
+  EXPECT_NEAR(again.document["wall_s_all_calls"].get<double>() - again.document["wall_s"].get<double>(),
+              first_stages, 1e-9);
 }
 
 // ---- replicates, noise, a box that follows the estimate, attainability ------------------------

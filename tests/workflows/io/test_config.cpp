@@ -45,6 +45,21 @@ TEST(Config, UnknownKeyIsAnErrorNamingIt) {
   EXPECT_NE(error_of("[materials]\nkn_Pa = 1e9\n").find("unknown section"), std::string::npos);
 }
 
+// The two words-valued keys of the preparation take only their words, and say which.
+TEST(Config, CompactionAndPorosityRegionTakeTheirWordsOnly) {
+  const auto c = parse_config("[sample]\ncompaction = \"uniform\"\nporosity_region = \"core\"\n", "t");
+  EXPECT_EQ(c.sample.compaction, "uniform");
+  EXPECT_EQ(c.sample.porosity_region, "core");
+  EXPECT_EQ(parse_config("", "t").sample.compaction, "walls") << "the default, as before the key";
+  EXPECT_EQ(parse_config("", "t").sample.porosity_region, "box");
+  const std::string compaction = error_of("[sample]\ncompaction = \"radius\"\n");
+  EXPECT_NE(compaction.find("[sample] compaction = \"radius\""), std::string::npos) << compaction;
+  EXPECT_NE(compaction.find("allowed \"walls\" or \"uniform\""), std::string::npos) << compaction;
+  const std::string region = error_of("", {"sample.porosity_region=centre"});
+  EXPECT_NE(region.find("[sample] porosity_region = \"centre\""), std::string::npos) << region;
+  EXPECT_NE(region.find("allowed \"box\" or \"core\""), std::string::npos) << region;
+}
+
 TEST(Config, OutOfRangeValuesNameKeyAndRange) {
   struct Case {
     std::string toml, key, range;

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <string>
+#include <utility>
 
 #include "workflows/io/state_io.hpp"
 #include "workflows/lab/triaxial.hpp"
@@ -232,17 +233,24 @@ TEST(PreparationFriction, AGuessThatDoesNotBracketFallsBackToTheEnds) {
   EXPECT_NEAR(loose.loosest_porosity, 0.508, 1e-15);
 }
 
+// `c` prepared frictionless (the densest packing, into `densest`), then to a target 0.02 looser
+// in the region c says, within 0.003 (into `report`).
+dem::Simulation prepared_looser_than_densest(RunConfig& c, workflows::PreparationReport& densest,
+                                             workflows::PreparationReport& report) {
+  workflows::prepare_sample(c, densest, /*quiet=*/true);
+  const bool in_core = c.sample.porosity_region == "core";
+  c.sample.target_porosity = (in_core ? densest.core_porosity : densest.porosity) + 0.02;
+  c.sample.porosity_tolerance = 0.003;
+  return workflows::prepare_sample(c, report, /*quiet=*/true);
+}
+
 TEST(PreparationFriction, SampleIsPreparedAtTheTargetPorosityOrTheErrorNamesTheRange) {
   RunConfig c = workflows::parse_config("", "test", {"sample.particles=200", "sample.seed=5",
                                                      "engine.threads=1"});
-  workflows::PreparationReport densest;
-  workflows::prepare_sample(c, densest, /*quiet=*/true);
   // A target a third of the way to a loose packing: the search lands within the tolerance,
   // with a friction above zero, and the cloud is the same (same number of spheres).
-  c.sample.target_porosity = densest.porosity + 0.02;
-  c.sample.porosity_tolerance = 0.003;
-  workflows::PreparationReport report;
-  const dem::Simulation sim = workflows::prepare_sample(c, report, /*quiet=*/true);
+  workflows::PreparationReport densest, report;
+  const dem::Simulation sim = prepared_looser_than_densest(c, densest, report);
   EXPECT_NEAR(dem::porosity(sim), c.sample.target_porosity, 0.003);
   EXPECT_NEAR(report.porosity, dem::porosity(sim), 1e-15);
   EXPECT_GT(report.preparation_mu_deg, 0);
@@ -269,6 +277,57 @@ TEST(PreparationFriction, SampleIsPreparedAtTheTargetPorosityOrTheErrorNamesTheR
     EXPECT_NE(what.find("[sample] target_porosity"), std::string::npos) << what;
     EXPECT_NE(what.find("at preparation friction 0 deg"), std::string::npos) << what;
   }
+}
+
+// Porosity of the box's central half (a cube of half its side) and of the shell between it and
+// the core (kCoreMarginRadii radii from the walls): equal in a packing without a gradient.
+std::pair<double, double> inner_half_and_shell_porosity(const dem::Simulation& sim, double margin_m) {
+  double core_m3 = 1, inner_m3 = 1;
+  for (int k = 0; k < 3; ++k) {
+    core_m3 *= sim.walls().length_m(k) - 2 * margin_m;
+    inner_m3 *= sim.walls().length_m(k) / 2;
+  }
+  const double inner = dem::core_porosity(sim, sim.walls().length_m(0) / 4);
+  const double core = dem::core_porosity(sim, margin_m);
+  const double shell = 1 - ((1 - core) * core_m3 - (1 - inner) * inner_m3) / (core_m3 - inner_m3);
+  return {inner, shell};
+}
+
+// A rough cloud (rolling resistance, some friction) compacted by its walls closing in arches:
+// its centre stays looser than the layers the walls pushed together (at 4000 spheres, seeds 1
+// and 2: +0.025 and +0.018). Closed in on the centre uniformly, it is as dense inside as out
+// (-0.0015 and -0.0013).
+TEST(Preparation, AUniformClosingLeavesNoDensityGradientWhereTheWallsLeaveOne) {
+  RunConfig c = workflows::parse_config(
+      "", "test", {"sample.particles=4000", "engine.threads=2", "material.kn_Pa=2.48e9",
+                   "material.alpha=0.1", "material.mu_deg=14", "material.beta_r=0.25",
+                   "material.eta_r=1.4", "sample.preparation_mu_deg=1.2"});
+  const double margin_m = workflows::kCoreMarginRadii * c.sample.mean_radius_m;
+  workflows::PreparationReport report;
+  const dem::Simulation walls = workflows::prepare_sample(c, report, /*quiet=*/true);
+  const auto [walls_inner, walls_shell] = inner_half_and_shell_porosity(walls, margin_m);
+  EXPECT_GT(walls_inner - walls_shell, 0.012) << "the gradient the uniform closing removes";
+  c.sample.compaction = "uniform";
+  const dem::Simulation uniform = workflows::prepare_sample(c, report, /*quiet=*/true);
+  const auto [inner, shell] = inner_half_and_shell_porosity(uniform, margin_m);
+  EXPECT_NEAR(inner, shell, 0.006) << "centre " << inner << ", shell " << shell;
+  EXPECT_NEAR(report.core_porosity, dem::core_porosity(uniform, margin_m), 1e-15);
+  EXPECT_LT(uniform.walls().stress_Pa(0), 1.01 * c.triaxial.confinement_kPa * 1e3) << "at the confinement";
+  EXPECT_GT(uniform.walls().stress_Pa(0), 0.99 * c.triaxial.confinement_kPa * 1e3) << "at the confinement";
+}
+
+// With [sample] porosity_region = "core" the search meets the target in the core, which is
+// denser than the box: the walls' first layers are looser.
+TEST(PreparationFriction, ACoreTargetIsMetInTheCore) {
+  RunConfig c = workflows::parse_config("", "test", {"sample.particles=1000", "sample.seed=3",
+                                                     "engine.threads=1", "sample.compaction=uniform",
+                                                     "sample.porosity_region=core"});
+  workflows::PreparationReport densest, report;
+  const dem::Simulation sim = prepared_looser_than_densest(c, densest, report);
+  const double margin_m = workflows::kCoreMarginRadii * c.sample.mean_radius_m;
+  EXPECT_NEAR(dem::core_porosity(sim, margin_m), c.sample.target_porosity, 0.003);
+  EXPECT_GT(dem::porosity(sim), dem::core_porosity(sim, margin_m) + 0.01) << "the box is looser";
+  EXPECT_GT(report.preparation_mu_deg, 0);
 }
 
 // SIGTERM during a long compaction used to wait for the shear to start. A stop asked for
