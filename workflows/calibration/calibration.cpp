@@ -212,7 +212,7 @@ RunConfig parse_base_run(const Table& root, const std::string& name, const std::
 DesignSpec parse_design(const Table& d, const std::string& name) {
   const std::string where = name + ": [design]";
   as_table(d, where);
-  reject_unknown(d, where, {"kind", "points", "seed", "levels"});
+  reject_unknown(d, where, {"kind", "points", "seed", "levels", "samples"});
   DesignSpec design;
   if (const Table* v = find(d, "kind")) {
     try {
@@ -456,7 +456,15 @@ CalibrationConfig parse_calibration_config(const std::string& toml_text, const s
   CalibrationConfig c;
   c.source = name;
   c.run = parse_base_run(root, name, base_dir, run_overrides);
-  if (const Table* d = find(root, "design")) c.design = parse_design(*d, name);
+  if (const Table* d = find(root, "design")) {
+    c.design = parse_design(*d, name);
+    if (const Table* v = find(*d, "samples")) {
+      const std::string text = as_string(*v, name + ": [design] samples");
+      if (text != "own" && text != "shared")
+        throw ConfigError(name + ": [design] samples must be \"own\" or \"shared\"");
+      c.design_own_samples = text == "own";
+    }
+  }
   c.space = parse_space(root, name, c.run.material);
   if (const Table* f = find(root, "fit")) c.fit = parse_fit(*f, name);
   if (const Table* t = find(root, "targets"))
@@ -1027,7 +1035,7 @@ SweepStore run_design_sweep(CalibrationRun& run) {
           format_number(config.run.triaxial.confinement_kPa) + " kPa");
   const SweepStore sweep = run.run_stage(
       "sweep", make_design_plan(config.space, config.design, config.run, base_point(config)),
-      "sweep", false);
+      "sweep", false, config.design_own_samples);
   run.add_ok(sweep);
   if (run.pool.empty()) {
     std::string reason;
@@ -1103,7 +1111,7 @@ void refine_around(CalibrationRun& run, const RoundRecord& centre, int r, RoundR
   DesignSpec refine{DesignKind::kLatinHypercube, n_refine, config.design.seed + r, 2};
   run.add_ok(run.run_stage("round-" + std::to_string(r) + "/refine",
                            make_design_plan(box, refine, config.run),
-                           "refine " + std::to_string(r), true));
+                           "refine " + std::to_string(r), true, run.config.design_own_samples));
   std::vector<StoredPoint> local;
   for (const auto& p : run.pool)
     if (inside(box, p.physical)) local.push_back(p);
@@ -1171,11 +1179,12 @@ std::pair<double, std::string> max_error_sd(const std::vector<surrogate::Target>
 
 // The estimate's run on the design's own cloud: it joins the training pool, and the replicate
 // mean less it is the bias (that cloud's own deviation and, with samples of their own, the
-// preparation's) the next round's inversion corrects for. Without samples of their own it is
-// the verification's first replicate.
+// preparation's) the next round's inversion corrects for. Without samples of their own, or
+// with design points of their own too, it is the verification's first replicate (the seed the
+// design ran at).
 StoredPoint estimate_on_design_cloud(CalibrationRun& run, const RoundRecord& round,
                                      const SweepStore& verify) {
-  if (!run.own_samples()) return verify.points.at(0);
+  if (!run.own_samples() || run.config.design_own_samples) return verify.points.at(0);
   const std::string r = std::to_string(round.index);
   return run
       .run_stage("round-" + r + "/design-cloud",

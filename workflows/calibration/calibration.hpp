@@ -115,6 +115,13 @@ struct CalibrationConfig {
   RunConfig run;  // the calibration confinement is run.triaxial.confinement_kPa
   surrogate::ParameterSpace space;
   DesignSpec design;
+  // [design] samples = "own": the design and refinement points too prepare each its sample with
+  // its parameters (own_sample_evaluator), so the surrogates map what a verification runs and
+  // no design cloud's bias is left to correct. "shared" (the default): one design cloud,
+  // prepared with the base run's parameters. At Labenne with a uniform compaction, that cloud
+  // gave E50 12-32 MPa below an own sample at the same parameters, and the rounds that corrected
+  // for it oscillated (data/labenne/calibration-6000/).
+  bool design_own_samples = false;
   FitSettings fit;
   TargetSet targets;  // may be empty (sweep and fit need none)
   std::size_t inversion_starts = 16;

@@ -350,6 +350,30 @@ CalibrationOutcome calibrate_with(const std::string& toml, const std::string& di
   return calibrate(config, fresh_dir(dir).string(), hooks);
 }
 
+// [design] samples = "own": the design and refinement points prepare their own samples, so no
+// round runs its estimate on a design cloud (one DEM run fewer per round), and the verdict is
+// the same on this simulator, which has no cloud.
+TEST(Calibration, DesignPointsOfTheirOwnRunNoDesignCloud) {
+  SweepPoint truth;
+  truth.names = {"kn_Pa", "mu_deg"};
+  truth.physical = {kHiddenKn, kHiddenMu};
+  truth.confinement_kPa = 100;
+  std::string text = wiggly_config(truth);
+  text.replace(text.find("[design]\n"), 9, "[design]\nsamples = \"own\"\n");
+  const CalibrationConfig config = parse_calibration_config(text, "wiggly.toml", "");
+  ASSERT_TRUE(config.design_own_samples);
+  CalibrationHooks hooks;
+  hooks.quiet = true;
+  hooks.plots = false;
+  hooks.evaluate = wiggly;
+  const nlohmann::json d = calibrate(config, fresh_dir("calibrate_own_design").string(), hooks).document;
+  EXPECT_TRUE(d["verified"].get<bool>()) << d["rounds"].dump(1);
+  EXPECT_EQ(d["dem_runs"].get<std::size_t>(),
+            4 + 12 + 8 * (d["rounds"].size() - 1) + 3 * d["rounds"].size() + 3 * 2);
+  for (const auto& stage : d["stages"])
+    EXPECT_EQ(stage["stage"].get<std::string>().find("design cloud"), std::string::npos) << stage.dump();
+}
+
 TEST(CalibrationNoise, ReplicatesAtTheCentreRecoverTheCloudScatter) {
   const double sd_phi = 0.8, sd_psi = 1.5;
   const std::string toml = sand_config("low = 20\nhigh = 40", R"(
@@ -541,6 +565,8 @@ TEST(CalibrationConfig, BadInputIsAnErrorNamingTheKey) {
   const std::string free = "[parameters.mu_deg]\nlow = 10\nhigh = 40\n";
   std::string e = config_error(free + "[design]\npionts = 10\n");
   EXPECT_NE(e.find("[design]: unknown key 'pionts'"), std::string::npos) << e;
+  e = config_error(free + "[design]\nsamples = \"mine\"\n");
+  EXPECT_NE(e.find("[design] samples must be \"own\" or \"shared\""), std::string::npos) << e;
   e = config_error("[parameters.kn]\nlow = 1\nhigh = 2\n");
   EXPECT_NE(e.find("unknown key 'kn'"), std::string::npos) << e;
   EXPECT_NE(e.find("kn_Pa"), std::string::npos) << "names the known parameters: " << e;
