@@ -192,10 +192,10 @@ dem::Simulation compact(const RunConfig& config, double mu_deg, bool quiet, std:
   dem::Simulation sim(std::move(particles), box, prep, engine);
 
   // Compaction: servo walls at kCompactionRatePerTestRate times the test's strain rate, after a
-  // uniform closing when [sample] compaction says so. The walls close in
-  // on the loose cloud at their cap, which grows with sqrt(stress) and the box, and hit the
-  // grains at it: a cloud is compacted at no more than kMaxCompactionStressPerKn K^n, then
-  // brought to the confinement gradually.
+  // uniform closing when [sample] compaction says so. The walls close in on the loose cloud at
+  // their cap, which grows with sqrt(stress) and the box, and hit the grains at it: a cloud is
+  // compacted at no more than kMaxCompactionStressPerKn K^n, then brought to the confinement
+  // gradually.
   const double confinement_Pa = config.triaxial.confinement_kPa * 1e3;
   const double compaction_Pa =
       std::min(confinement_Pa, kMaxCompactionStressPerKn * config.material.kn_Pa);

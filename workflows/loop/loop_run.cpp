@@ -36,7 +36,10 @@ std::vector<std::string> prepare_samples(LoopRun& run, const std::vector<SampleJ
       [&](std::size_t j) -> Prepared {
         try {
           PreparationReport report;
-          return std::make_shared<dem::Simulation>(prepare_sample(jobs[j].config, report, true));
+          return std::make_shared<dem::Simulation>(
+              prepare_sample(jobs[j].config, report, true, run.hooks.stop_requested));
+        } catch (const Interrupted&) {
+          throw;  // a stop, not a failure of this sample: the rerun prepares it
         } catch (const std::exception& e) {
           failures[j] = std::string("its sample could not be prepared: ") + e.what();
           return nullptr;

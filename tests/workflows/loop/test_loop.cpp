@@ -315,6 +315,19 @@ TEST(Loop, GivesEachTestItsMeasuredDensity) {
                         "initial_void_ratio = " + std::to_string(t.e0) + "\n");
   }
   manifest.close();
+  // A stop asked for before the start ends the densest packing's compaction (the first work)
+  // within a poll, not after the preparations; the rerun below then does everything.
+  static volatile std::sig_atomic_t stop = 1;
+  LoopHooks stopping = quiet_hooks();
+  stopping.stop_requested = &stop;
+  EXPECT_THROW(run_loop((measured / "manifest.toml").string(), c, one_cheap_candidate(),
+                        (dir / "loop").string(), stopping),
+               Interrupted);
+  std::ifstream stopped(dir / "loop" / "loop.json");
+  const nlohmann::json said = nlohmann::json::parse(stopped);
+  EXPECT_EQ(said["status"], "interrupted");
+  EXPECT_NE(said["reason"].get<std::string>().find("during the compaction"), std::string::npos)
+      << said["reason"];
   const LoopHooks hooks = quiet_hooks();
   const nlohmann::json doc = run_loop((measured / "manifest.toml").string(), c, one_cheap_candidate(),
                                       (dir / "loop").string(), hooks);
