@@ -53,14 +53,27 @@ double disc_in_rectangle_area(double x0, double x1, double y0, double y1, double
 constexpr double kStep = 1.0 / 8;
 constexpr int kSteps = 24;
 
+struct TanhSinhNode {
+  double t, weight;
+};
+
+// The rule's nodes and weights, computed once (the same doubles a per-call loop gives).
+const std::array<TanhSinhNode, 2 * kSteps + 1>& tanh_sinh_nodes() {
+  static const auto nodes = [] {
+    std::array<TanhSinhNode, 2 * kSteps + 1> n{};
+    for (int k = -kSteps; k <= kSteps; ++k) {
+      const double u = k * kStep, s = std::numbers::pi / 2 * std::sinh(u);
+      n[k + kSteps] = {std::tanh(s), std::numbers::pi / 2 * std::cosh(u) / (std::cosh(s) * std::cosh(s))};
+    }
+    return n;
+  }();
+  return nodes;
+}
+
 template <class F>
 double tanh_sinh(double mid, double half, const F& f) {
   double sum = 0;
-  for (int k = -kSteps; k <= kSteps; ++k) {
-    const double u = k * kStep, s = std::numbers::pi / 2 * std::sinh(u);
-    const double t = std::tanh(s), w = std::numbers::pi / 2 * std::cosh(u) / (std::cosh(s) * std::cosh(s));
-    sum += w * f(mid + half * t);
-  }
+  for (const TanhSinhNode& n : tanh_sinh_nodes()) sum += n.weight * f(mid + half * n.t);
   return sum * kStep * half;
 }
 
@@ -76,7 +89,7 @@ double sphere_in_box_m3(const Vec3& centre, double radius_m, const Vec3& low, co
   }
   if (inside) return sphere_volume_m3(r);
   // The cut area A(z) is smooth between the heights where the section's circle meets an edge
-  // or a corner of the rectangle: split there, and integrate each piece by Gauss-Legendre.
+  // or a corner of the rectangle: split there, and integrate each piece by tanh-sinh.
   const double z0 = std::max(lo[2], -r), z1 = std::min(hi[2], r);
   std::vector<double> cuts = {z0, z1};
   auto add_cut_at_distance = [&](double d) {

@@ -372,18 +372,21 @@ std::size_t parse_inversion_starts(const Table& i, const std::string& name, std:
   return starts;
 }
 
+// A `samples` key ("own" or "shared"; `where` names its table): whether the runs prepare their
+// own samples.
+bool own_samples_of(const Table& x, const std::string& where) {
+  const std::string text = x.is_string() ? std::string(x.as_string()) : std::string();
+  if (text != "own" && text != "shared") throw ConfigError(where + " samples must be \"own\" or \"shared\"");
+  return text == "own";
+}
+
 VerificationSettings parse_verification(const Table& v, const std::string& name) {
   const std::string where = name + ": [verification]";
   as_table(v, where);
   reject_unknown(v, where, {"tolerance_sd", "max_rounds", "refine_points", "shrink", "replicates",
                             "follow_estimate", "samples", "max_replicates"});
   VerificationSettings s;
-  if (const Table* x = find(v, "samples")) {
-    const std::string text = x->is_string() ? std::string(x->as_string()) : std::string();
-    if (text != "own" && text != "shared")
-      throw ConfigError(where + " samples must be \"own\" or \"shared\"");
-    s.own_samples = text == "own";
-  }
+  if (const Table* x = find(v, "samples")) s.own_samples = own_samples_of(*x, where);
   if (const Table* x = find(v, "replicates"))
     s.replicates = static_cast<std::size_t>(as_integer(*x, where + " replicates", 1, 100));
   s.max_replicates = 3 * s.replicates;
@@ -458,12 +461,7 @@ CalibrationConfig parse_calibration_config(const std::string& toml_text, const s
   c.run = parse_base_run(root, name, base_dir, run_overrides);
   if (const Table* d = find(root, "design")) {
     c.design = parse_design(*d, name);
-    if (const Table* v = find(*d, "samples")) {
-      const std::string text = as_string(*v, name + ": [design] samples");
-      if (text != "own" && text != "shared")
-        throw ConfigError(name + ": [design] samples must be \"own\" or \"shared\"");
-      c.design_own_samples = text == "own";
-    }
+    if (const Table* v = find(*d, "samples")) c.design_own_samples = own_samples_of(*v, name + ": [design]");
   }
   c.space = parse_space(root, name, c.run.material);
   if (const Table* f = find(root, "fit")) c.fit = parse_fit(*f, name);

@@ -120,7 +120,7 @@ struct CalibrationConfig {
   // no design cloud's bias is left to correct. "shared" (the default): one design cloud,
   // prepared with the base run's parameters. At Labenne with a uniform compaction, that cloud
   // gave E50 12-32 MPa below an own sample at the same parameters, and the rounds that corrected
-  // for it oscillated (data/labenne/calibration-6000/).
+  // for it oscillated (data/labenne/calibration-6000-uniform-design-cloud/).
   bool design_own_samples = false;
   FitSettings fit;
   TargetSet targets;  // may be empty (sweep and fit need none)

@@ -45,15 +45,16 @@ json result_relevant_config(const json& config) {
   j.erase("output");
   if (j.contains("engine")) j["engine"].erase("threads");
   if (j.contains("sample")) j["sample"].erase("load_from");
-  // Keys at values that behave as before the keys existed (no guess; the box's porosity, or no
-  // target to measure; compaction by the walls) are dropped, so the stores and samples made then
-  // keep their identity.
+  // Sample keys added after stores existed are dropped at the value that behaves as before they
+  // did (no guess, the walls' compaction, the box's porosity), so the stores and samples made
+  // then keep their identity; where the porosity is measured does not matter without a target.
   if (j.contains("sample")) {
     json& s = j["sample"];
-    if (s.value("preparation_mu_guess_deg", 0.0) == 0) s.erase("preparation_mu_guess_deg");
-    if (s.value("compaction", "walls") == "walls") s.erase("compaction");
-    if (s.value("porosity_region", "box") == "box" || s.value("target_porosity", 0.0) == 0)
-      s.erase("porosity_region");
+    const std::pair<const char*, json> added_later[] = {
+        {"preparation_mu_guess_deg", 0.0}, {"compaction", "walls"}, {"porosity_region", "box"}};
+    for (const auto& [key, as_before] : added_later)
+      if (s.contains(key) && s[key] == as_before) s.erase(key);
+    if (s.value("target_porosity", 0.0) == 0) s.erase("porosity_region");
   }
   return j;
 }
