@@ -444,6 +444,22 @@ std::vector<double> parse_predict_confinements(const Table& p, const std::string
   return confinements_kPa;
 }
 
+// A test that ends once its features are known (end_after_features_strain) has no residual: a
+// fit or a target on it would use the few tests that happened to run to the end.
+void reject_residual_of_short_tests(const CalibrationConfig& c, const std::string& name) {
+  const double end_after = c.run.triaxial.end_after_features_strain;
+  if (!(end_after > 0)) return;
+  const char* residual = "q_residual_kPa";
+  const bool fitted = std::find(c.fit.properties.begin(), c.fit.properties.end(), residual) != c.fit.properties.end();
+  const bool target = std::any_of(c.targets.targets.begin(), c.targets.targets.end(),
+                                  [&](const surrogate::Target& t) { return t.property == residual; });
+  if (fitted || target)
+    throw ConfigError(name + ": " + (fitted ? "[fit] properties" : "[targets]") +
+                      " name q_residual_kPa, but [triaxial] end_after_features_strain = " +
+                      format_number(end_after) +
+                      " ends each test before its residual: leave q_residual_kPa out, or set it to 0");
+}
+
 }  // namespace
 
 CalibrationConfig parse_calibration_config(const std::string& toml_text, const std::string& name,
@@ -473,6 +489,7 @@ CalibrationConfig parse_calibration_config(const std::string& toml_text, const s
   if (const Table* v = find(root, "verification")) c.verification = parse_verification(*v, name);
   if (const Table* p = find(root, "predict"))
     c.predict_confinements_kPa = parse_predict_confinements(*p, name);
+  reject_residual_of_short_tests(c, name);
   return c;
 }
 

@@ -45,17 +45,24 @@ json result_relevant_config(const json& config) {
   j.erase("output");
   if (j.contains("engine")) j["engine"].erase("threads");
   if (j.contains("sample")) j["sample"].erase("load_from");
-  // Sample keys added after stores existed are dropped at the value that behaves as before they
-  // did (no guess, the walls' compaction, the box's porosity), so the stores and samples made
-  // then keep their identity; where the porosity is measured does not matter without a target.
-  if (j.contains("sample")) {
-    json& s = j["sample"];
-    const std::pair<const char*, json> added_later[] = {
-        {"preparation_mu_guess_deg", 0.0}, {"compaction", "walls"}, {"porosity_region", "box"}};
-    for (const auto& [key, as_before] : added_later)
-      if (s.contains(key) && s[key] == as_before) s.erase(key);
-    if (s.value("target_porosity", 0.0) == 0) s.erase("porosity_region");
-  }
+  // Keys added after stores existed are dropped at the value that behaves as before they did
+  // (no guess, the walls' compaction, the box's porosity, a test to its full strain), so the
+  // stores and samples made then keep their identity; where the porosity is measured does not
+  // matter without a target.
+  struct AddedLater {
+    const char* section;
+    const char* key;
+    json as_before;
+  };
+  const AddedLater added_later[] = {{"sample", "preparation_mu_guess_deg", 0.0},
+                                    {"sample", "compaction", "walls"},
+                                    {"sample", "porosity_region", "box"},
+                                    {"triaxial", "end_after_features_strain", 0.0}};
+  for (const auto& [section, key, as_before] : added_later)
+    if (j.contains(section) && j[section].contains(key) && j[section][key] == as_before)
+      j[section].erase(key);
+  if (j.contains("sample") && j["sample"].value("target_porosity", 0.0) == 0)
+    j["sample"].erase("porosity_region");
   return j;
 }
 
@@ -871,6 +878,8 @@ std::map<std::string, double> point_outputs(const TriaxialResult& r) {
   std::map<std::string, double> out;
   const nlohmann::json macro = to_json(r.macro);  // items() must not outlive it
   for (const auto& [name, value] : macro.items()) out[name] = value.get<double>();
+  // Its last quarter is not the residual, and a fit on the tests that ran to the end would be biased.
+  if (r.ended_once_features_known) out.erase("q_residual_kPa");
   out["porosity"] = r.porosity_before_shear;
   out["core_porosity"] = r.preparation.core_porosity;  // as prepared or loaded, before the test friction
   // A loaded sample's preparation is not this run's.

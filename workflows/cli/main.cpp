@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <iostream>
+#include <optional>
 
 #include "viz/plot.hpp"
 #include "viz/vtk_writer.hpp"
@@ -180,6 +181,22 @@ int run_triaxial_command(const TriaxialCommand& cmd) {
   return 0;
 }
 
+// `demcal macro --end-after-features S`: where a test would have ended, and what it gave there.
+nlohmann::json ended_early_json(const dem::Curve& curve, const workflows::MacroOptions& options,
+                                double margin_strain) {
+  nlohmann::json j = {{"margin_strain", margin_strain}};
+  const std::optional<std::size_t> rows = workflows::rows_when_features_known(curve, options, margin_strain);
+  if (!rows) {
+    j["ended_at_axial_strain"] = nullptr;  // it would have run to the curve's end
+    return j;
+  }
+  j["ended_at_axial_strain"] = curve.axial_strain[*rows - 1];
+  j["rows"] = *rows;
+  j["properties"] = workflows::to_json(
+      workflows::extract_macro_properties(dem::first_rows(curve, *rows), options));
+  return j;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -223,6 +240,11 @@ int main(int argc, char** argv) {
   macro->add_option("--format", macro_format, "csv | kfs | infer");
   macro->add_option("--confinement-kPa", macro_confinement_kPa,
                     "sigma3 [kPa] when the file has no sigma3 column");
+  double macro_end_after = 0;
+  macro->add_option("--end-after-features", macro_end_after,
+                    "also where a test with triaxial.end_after_features_strain = S would have "
+                    "ended, and its properties there")
+      ->check(CLI::Range(0.0, 0.5));
 
   // ---- bench ----
   CommonOptions bench_common;
@@ -277,6 +299,7 @@ int main(int argc, char** argv) {
         throw std::invalid_argument(macro_curve + ": " + e.what() +
                                     (no_sigma3 ? " (the file has no sigma3_kPa: give --confinement-kPa)" : ""));
       }
+      if (macro_end_after > 0) j["end_after_features"] = ended_early_json(m.curve, options, macro_end_after);
       j["source"] = macro_curve;
       std::cout << j.dump(2) << std::endl;
       return 0;

@@ -86,6 +86,7 @@ Registry registry(RunConfig& c) {
   t["servo_integral_gain"] = {&c.triaxial.servo_integral_gain, 0, 0.1};
   t["loading_ramp_strain"] = {&c.triaxial.loading_ramp_strain, 0, 0.05};
   t["wall_friction_deg"] = {&c.triaxial.wall_friction_deg, 0, 90, false, true};
+  t["end_after_features_strain"] = {&c.triaxial.end_after_features_strain, 0, 0.5};
   auto& e = r["engine"];
   e["damping"] = {&c.engine.damping, 0, 1, false, true};
   e["time_step_safety"] = {&c.engine.time_step_safety, 0, 1, true, false};

@@ -22,15 +22,16 @@ struct SampleSpec {
   double radius_spread = 0.3;            // radii uniform within +-30 % of the mean
   double initial_solid_fraction = 0.25;  // of the loose cloud before compaction
   double preparation_mu_deg = 0;         // friction during compaction (lower = denser)
-  // How the cloud is compacted: "walls" (servo walls close in on it) or "uniform" (the walls
-  // and every centre close in on the box's centre together until the cloud jams, then the
-  // servo walls), which leaves no density gradient from the walls inwards.
-  std::string compaction = "walls";
+  // How the cloud is compacted: "uniform" (the walls and every centre close in on the box's
+  // centre together until the cloud jams, then the servo walls), which leaves no density
+  // gradient from the walls inwards; or "walls" (servo walls alone close in on it), which
+  // compacts a rough cloud from the outside in and leaves its centre loose (workflows/lab/README.md).
+  std::string compaction = "uniform";
   double target_porosity = 0;            // > 0: the preparation friction is searched to reach it
   double porosity_tolerance = 0.002;     // how near target_porosity the search must come
-  // Where target_porosity is measured: "box" (between the walls) or "core" (the box without
-  // workflows::kCoreMarginRadii mean radii along each wall, which the walls' layering loosens).
-  std::string porosity_region = "box";
+  // Where target_porosity is measured: "core" (the box without workflows::kCoreMarginRadii mean
+  // radii along each wall, which the walls' layering loosens) or "box" (between the walls).
+  std::string porosity_region = "core";
   // > 0: the search's first try. It changes only which friction within the tolerance is found
   // (so the sample), and how fast: a calibration sets it from its earlier runs' frictions.
   double preparation_mu_guess_deg = 0;
@@ -50,6 +51,10 @@ struct TriaxialSpec {
   double servo_integral_gain = 2e-3;     // per step: how fast the servo learns a steady wall speed
   double loading_ramp_strain = 5e-3;     // platens accelerate smoothly over this axial strain
   double wall_friction_deg = 0;          // frictionless platens and side walls by default
+  // > 0: the test ends this much axial strain past the last of the deviator's peak, the stress
+  // ratio's peak and the steepest dilation (E50, nu, phi_peak and psi are then known; the
+  // residual deviator is not, and is marked unresolved). 0: it runs to max_axial_strain.
+  double end_after_features_strain = 0;
 };
 
 struct OutputSpec {

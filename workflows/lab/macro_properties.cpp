@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <numbers>
+#include <optional>
 #include <sstream>
 #include <stdexcept>
 
@@ -117,22 +118,25 @@ std::vector<double> stress_ratio(const dem::Curve& curve, const MacroOptions& op
 }
 
 // Most negative local slope d eps_v/d eps_a over windows of at least `min_strain` axial strain
-// and `min_rows` rows; the whole curve is one window when it is shorter than that.
-double steepest_dilation_rate(const std::vector<double>& eps_a, const std::vector<double>& eps_v,
-                              double min_strain, std::size_t min_rows) {
+// and `min_rows` rows, and the last row of its window; the whole curve is one window when it is
+// shorter than that.
+struct DilationWindow {
+  double rate = 0.0;
+  std::size_t last_row = 0;
+};
+DilationWindow steepest_dilation(const std::vector<double>& eps_a, const std::vector<double>& eps_v,
+                                 double min_strain, std::size_t min_rows) {
   const std::size_t rows = eps_a.size();
-  bool any_window = false;
-  double steepest = 0.0;
+  std::optional<DilationWindow> steepest;
   std::size_t last = 0;
   for (std::size_t first = 0; first + min_rows <= rows; ++first) {
     last = std::max(last, first + min_rows - 1);
     while (last < rows && eps_a[last] - eps_a[first] < min_strain) ++last;
     if (last >= rows) break;
     const double slope = least_squares_slope(eps_a, eps_v, first, last);
-    steepest = any_window ? std::min(steepest, slope) : slope;
-    any_window = true;
+    if (!steepest || slope < steepest->rate) steepest = DilationWindow{slope, last};
   }
-  return any_window ? steepest : least_squares_slope(eps_a, eps_v, 0, rows - 1);
+  return steepest ? *steepest : DilationWindow{least_squares_slope(eps_a, eps_v, 0, rows - 1), rows - 1};
 }
 
 // The median spacing of the axial strain between rows (0 for fewer than 2 rows).
@@ -388,14 +392,19 @@ MacroProperties extract_macro_properties(const dem::Curve& curve, const MacroOpt
       out.unresolved[p] = "the initial range's " + std::to_string(initial_last + 1) +
                           " rows reach above q_peak/2";
 
-  const double ratio_peak = *std::max_element(ratio.begin(), ratio.end());
-  out.phi_peak_deg = std::asin((ratio_peak - 1.0) / (ratio_peak + 1.0)) * kRadToDeg;
+  const auto ratio_peak = std::max_element(ratio.begin(), ratio.end());
+  out.phi_peak_deg = std::asin((*ratio_peak - 1.0) / (*ratio_peak + 1.0)) * kRadToDeg;
 
   const std::size_t dilation_rows =
       std::min(options.dilation_window_min_samples,
                std::max<std::size_t>(3, rows_within(options.dilation_window_max_axial_strain, h, rows, false)));
-  const double rate = steepest_dilation_rate(eps_a, eps_v, options.dilation_window_axial_strain, dilation_rows);
+  const DilationWindow dilation =
+      steepest_dilation(eps_a, eps_v, options.dilation_window_axial_strain, dilation_rows);
+  const double rate = dilation.rate;
   out.psi_deg = rate < 0.0 ? std::asin(-rate / (2.0 - rate)) * kRadToDeg : 0.0;
+  out.axial_strain_of_last_feature =
+      std::max({out.axial_strain_at_peak, eps_a[static_cast<std::size_t>(ratio_peak - ratio.begin())],
+                eps_a[dilation.last_row]});
 
   const auto [lo, hi] = std::minmax_element(eps_a.begin(), eps_a.end());
   const double residual_from = *lo + 0.75 * (*hi - *lo);
@@ -409,6 +418,28 @@ MacroProperties extract_macro_properties(const dem::Curve& curve, const MacroOpt
   }
   out.q_residual_kPa = q_sum / static_cast<double>(q_count);  // q_count >= 1: the max row
   return out;
+}
+
+bool features_known(const dem::Curve& curve, const MacroOptions& options, double margin_strain) {
+  if (curve.size() < options.min_samples || curve.axial_strain.back() < margin_strain) return false;
+  MacroProperties m;
+  try {
+    m = extract_macro_properties(curve, options);
+  } catch (const std::invalid_argument&) {
+    return false;  // e.g. no E50 crossing yet
+  }
+  // q now: the median of the last 5 rows, so that one noisy row neither ends nor holds the test.
+  std::vector<double> last(curve.q_kPa.end() - std::min<std::ptrdiff_t>(5, curve.size()), curve.q_kPa.end());
+  std::nth_element(last.begin(), last.begin() + last.size() / 2, last.end());
+  return curve.axial_strain.back() - m.axial_strain_of_last_feature >= margin_strain &&
+         last[last.size() / 2] <= (1 - kSofteningPastAKnownPeak) * m.q_peak_kPa;
+}
+
+std::optional<std::size_t> rows_when_features_known(const dem::Curve& curve, const MacroOptions& options,
+                                                    double margin_strain) {
+  for (std::size_t rows = options.min_samples; rows <= curve.size(); ++rows)
+    if (features_known(dem::first_rows(curve, rows), options, margin_strain)) return rows;
+  return std::nullopt;
 }
 
 double macro_value(const MacroProperties& m, std::string_view key) {

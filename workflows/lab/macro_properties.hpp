@@ -33,6 +33,7 @@
 // flanks of a kinked or narrow peak.
 #include <cstddef>
 #include <map>
+#include <optional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -110,6 +111,10 @@ struct MacroProperties {
   double q_residual_kPa = 0.0;
   double axial_strain_at_peak = 0.0;       // fraction
   double volumetric_strain_at_peak = 0.0;  // fraction, contraction positive
+  // The largest axial strain among the deviator's peak, the stress ratio's peak and the end of
+  // the steepest dilation window: the curve to here decides E50, E0, nu, phi_peak and psi, so a
+  // test may end some strain past it (TriaxialSpec::end_after_features_strain). Not a property.
+  double axial_strain_of_last_feature = 0.0;
   // Properties the curve's sampling cannot resolve (name -> why), e.g. E50 of a curve whose first
   // row past the start is already above q_peak/2. Their values above are still the formula's.
   std::map<std::string, std::string> unresolved;
@@ -142,6 +147,23 @@ double macro_value(const MacroProperties& m, std::string_view key);
 // backwards beyond the tolerance, no sigma3 (neither in the curve nor confinement_kPa), or a q
 // whose first value is already half its peak (no E50 crossing).
 MacroProperties extract_macro_properties(const dem::Curve& curve, const MacroOptions& options = {});
+
+// A peak is known once the test has softened past it: on a plateau or a hardening curve a later
+// row may still rise above it (a 400-sphere test still wandering up at 6 % strain, cut 1 % past
+// its peak so far, lost 0.35 deg of phi_peak).
+inline constexpr double kSofteningPastAKnownPeak = 0.05;  // of q_peak
+
+// True when `curve` reaches `margin_strain` of axial strain past its last feature
+// (MacroProperties::axial_strain_of_last_feature) and the median of its last 5 rows of q lies
+// kSofteningPastAKnownPeak below the peak, so that a longer test would not move its E50, nu,
+// phi_peak or psi; false while it is too short to extract them.
+bool features_known(const dem::Curve& curve, const MacroOptions& options, double margin_strain);
+
+// The rows a test of `curve` with TriaxialSpec::end_after_features_strain = `margin_strain` would
+// have recorded (the first row count at which features_known holds), or nullopt when it would
+// have run to the curve's end.
+std::optional<std::size_t> rows_when_features_known(const dem::Curve& curve, const MacroOptions& options,
+                                                    double margin_strain);
 
 // Replaces single-sample spikes of `values` (sampled at `axial_strain`) by the chord through
 // their neighbours; see MacroOptions::spike_threshold_sigmas. First and last rows are kept.

@@ -450,6 +450,10 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
     sp.next_record_strain = std::min(record_every, 1e-4);
     if (hooks.observer) hooks.observer(sim, c, false);
   }
+  MacroOptions mo;
+  mo.confinement_kPa = config.triaxial.confinement_kPa;
+  const double end_after = config.triaxial.end_after_features_strain;
+  bool known = false;  // end_after > 0 and the curve holds every feature the test must give
   const double every = hooks.checkpoint_every_strain;
   double next_checkpoint = every > 0 ? (std::floor(c.axial_strain.back() / every) + 1) * every : 2;
   Progress progress("shear", quiet);
@@ -463,7 +467,7 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
     sim.walls().walls[dem::WallBox::index(kAxial, 0)].velocity_m_s = 0.5 * speed;
     sim.walls().walls[dem::WallBox::index(kAxial, 1)].velocity_m_s = -0.5 * speed;
   };
-  while (eps_a < eps_max - 1e-12) {
+  while (eps_a < eps_max - 1e-12 && !known) {
     set_platen_speed();
     try {
       sim.step();
@@ -475,7 +479,8 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
       record(eps_a);
       // Finer rows over the first 1 % of strain, where E0 and nu are measured.
       sp.next_record_strain += eps_a < 0.01 ? std::min(record_every, 1e-4) : record_every;
-      const bool final = eps_a >= eps_max - 1e-12;
+      known = end_after > 0 && features_known(c, mo, end_after);
+      const bool final = known || eps_a >= eps_max - 1e-12;
       if (hooks.observer) hooks.observer(sim, c, final);
       if (hooks.checkpoint && eps_a >= next_checkpoint && !final) {
         hooks.checkpoint(sim, sp);
@@ -491,10 +496,13 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
     }
   }
   progress.finish();
-  MacroOptions mo;
-  mo.confinement_kPa = config.triaxial.confinement_kPa;
   r.curve = c;
   r.macro = extract_macro_properties(c, mo);
+  r.ended_once_features_known = known;
+  if (known)
+    r.macro.unresolved["q_residual_kPa"] =
+        "the test ended at axial strain " + std::to_string(eps_a) + ", " +
+        std::to_string(end_after) + " past its last feature (triaxial.end_after_features_strain)";
   r.max_sigma3_deviation = sp.max_sigma3_deviation;
   r.porosity_before_shear = sp.porosity_before_shear;
   r.coordination_before_shear = sp.coordination_before_shear;

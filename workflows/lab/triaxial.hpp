@@ -41,6 +41,11 @@ struct PreparationReport {
   double wall_s = 0;              // all compactions
 };
 
+// The porosity that [sample] target_porosity is measured by: the core's or the box's.
+inline double target_region_porosity(const PreparationReport& report, const SampleSpec& sample) {
+  return sample.porosity_region == "core" ? report.core_porosity : report.porosity;
+}
+
 // A stop asked for by a signal. `state_saved`: the shear checkpointed before it threw, so the
 // run resumes; a stop during the preparation has nothing to resume from.
 struct Interrupted : std::runtime_error {
@@ -167,6 +172,7 @@ struct TriaxialResult {
   double wall_s = 0;
   double shear_wall_s = 0;
   double particle_steps_per_s = 0;    // over the whole run
+  bool ended_once_features_known = false;  // triaxial.end_after_features_strain ended it
 };
 
 // Shears a prepared, equilibrated sample (or continues `resume`). `sim` is left in its final

@@ -14,13 +14,6 @@
 #include "workflows/io/whole_number.hpp"
 
 namespace workflows {
-const std::vector<CurveColumn>& curve_columns() {
-  static const std::vector<CurveColumn> columns = {
-      {"axial_strain", &dem::Curve::axial_strain}, {"volumetric_strain", &dem::Curve::volumetric_strain},
-      {"q_kPa", &dem::Curve::q_kPa},               {"sigma1_kPa", &dem::Curve::sigma1_kPa},
-      {"sigma3_kPa", &dem::Curve::sigma3_kPa}};
-  return columns;
-}
 
 void ensure_output_dir(const std::string& dir) {
   std::error_code ec;
@@ -64,6 +57,8 @@ nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std:
   j["time_step_s"] = r.time_step_s;
   j["mean_time_step_s"] = r.mean_time_step_s;
   j["confinement_kPa"] = config.triaxial.confinement_kPa;
+  j["ended_at_axial_strain"] = r.curve.axial_strain.empty() ? 0.0 : r.curve.axial_strain.back();
+  if (!r.macro.unresolved.empty()) j["unresolved"] = r.macro.unresolved;
   nlohmann::json& prep = j["preparation"];
   prep = {{"porosity", r.preparation.porosity},
           {"core_porosity", r.preparation.core_porosity},
@@ -95,7 +90,7 @@ void write_staged_outputs(const std::function<std::string(const std::string&)>& 
   write_hdf5_atomically(staged("run.h5"), [&](H5File& f) {
     write_provenance(f, config);
     f.set_attribute("/", "kind", "demcal triaxial run");
-    for (const auto& [name, column] : curve_columns()) f.write("/curve/" + name, r.curve.*column);
+    for (const auto& [name, column] : dem::kCurveColumns) f.write(std::string("/curve/") + name, r.curve.*column);
     f.set_attribute("/curve", "units", "strains as fractions (compression and contraction +); stresses kPa");
     f.create_group("/macro");
     for (const auto& [key, value] : macro.items())
@@ -129,7 +124,8 @@ void write_checkpoint(const std::string& dir, const RunConfig& config, const dem
     write_provenance(f, config);
     f.set_attribute("/", "kind", "demcal triaxial checkpoint");
     f.set_attribute("/", "complete", "no");
-    for (const auto& [name, column] : curve_columns()) f.write("/checkpoint/curve/" + name, p.curve.*column);
+    for (const auto& [name, column] : dem::kCurveColumns)
+      f.write(std::string("/checkpoint/curve/") + name, p.curve.*column);
     const std::string g = "/checkpoint";
     f.set_attribute(g, "initial_height_m", p.initial_height_m);
     f.set_attribute(g, "initial_volume_m3", p.initial_volume_m3);
@@ -152,7 +148,7 @@ Checkpoint read_checkpoint(const std::string& dir) {
   Checkpoint c;
   c.config = config_from_json(nlohmann::json::parse(f.string_attribute("/", "config_json")), path);
   const std::string g = "/checkpoint";
-  for (const auto& [name, column] : curve_columns())
+  for (const auto& [name, column] : dem::kCurveColumns)
     c.progress.curve.*column = f.read_doubles(g + "/curve/" + name);
   if (c.progress.curve.size() == 0) throw std::runtime_error(path + ": checkpoint curve is empty");
   c.progress.initial_height_m = f.number_attribute(g, "initial_height_m");

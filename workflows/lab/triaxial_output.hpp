@@ -12,9 +12,6 @@ namespace workflows {
 
 // Creates `dir` if needed; throws naming the folder when it cannot be written.
 void ensure_output_dir(const std::string& dir);
-// A curve's columns by the names its files give them (HDF5 datasets, kept runs).
-using CurveColumn = std::pair<std::string, std::vector<double> dem::Curve::*>;
-const std::vector<CurveColumn>& curve_columns();
 // The macro properties with their units in the key names (E_MPa, ...).
 nlohmann::json to_json(const MacroProperties& m);
 nlohmann::json macro_json(const TriaxialResult& r, const RunConfig& config, std::size_t particles);

@@ -211,7 +211,7 @@ InitialDensity map_initial_density(LoopRun& run) {
           c.sample.preparation_mu_deg = i == 0 ? 0.0 : kMaxPreparationMuDeg;
           PreparationReport report;
           prepare_sample(c, report, /*quiet=*/true, run.hooks.stop_requested);
-          return report.porosity;
+          return target_region_porosity(report, c.sample);
         });
     d.porosity_targets = dem_porosity_targets(run.set, scale[0], scale[1], why_not);
     d.document = {{"e_min", *run.set.e_min},

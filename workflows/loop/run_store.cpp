@@ -43,7 +43,7 @@ std::optional<json> kept_outcome(const fs::path& path, const std::string& identi
 
 json to_json(const SimulatedTest& s) {
   json curve = json::object();
-  for (const auto& [name, column] : curve_columns()) curve[name] = s.curve.*column;
+  for (const auto& [name, column] : dem::kCurveColumns) curve[name] = s.curve.*column;
   json macro = json::object();
   for (const auto& [name, value] : s.macro) macro[name] = number_or_null(value);
   return {{"curve", curve}, {"macro", macro}, {"loaded_overlap_ratio", s.loaded_overlap_ratio}};
@@ -52,7 +52,7 @@ json to_json(const SimulatedTest& s) {
 SimulatedTest simulated_test_from_json(const json& j, const std::string& source) {
   SimulatedTest s;
   try {
-    for (const auto& [name, column] : curve_columns())
+    for (const auto& [name, column] : dem::kCurveColumns)
       s.curve.*column = j.at("curve").at(name).get<std::vector<double>>();
     for (const auto& [name, value] : j.at("macro").items()) s.macro[name] = number_of(value);
     s.loaded_overlap_ratio = j.at("loaded_overlap_ratio").get<double>();

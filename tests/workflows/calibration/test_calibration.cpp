@@ -561,6 +561,20 @@ TEST(CalibrationConfig, LabenneConfigParses) {
   }
 }
 
+// A test ended once its features are known has no residual to fit or to match; without the
+// residual in [fit] or [targets] the early end is fine.
+TEST(CalibrationConfig, NoResidualIsFittedOrMatchedOnTestsThatEndEarly) {
+  const std::string early = "set = [\"triaxial.end_after_features_strain=0.02\"]\n"
+                            "[parameters.mu_deg]\nlow = 10\nhigh = 40\n";
+  std::string e = config_error(early);
+  EXPECT_NE(e.find("[fit] properties name q_residual_kPa, but [triaxial] end_after_features_strain = 0.02"),
+            std::string::npos) << e;
+  e = config_error(early + "[fit]\nproperties = [\"E_MPa\"]\n"
+                   "[targets.q_residual_kPa]\nvalue = 200\nstandard_deviation = 10\n");
+  EXPECT_NE(e.find("[targets] name q_residual_kPa"), std::string::npos) << e;
+  EXPECT_EQ(config_error(early + "[fit]\nproperties = [\"E_MPa\", \"psi_deg\"]\n"), "(no error)");
+}
+
 TEST(CalibrationConfig, BadInputIsAnErrorNamingTheKey) {
   const std::string free = "[parameters.mu_deg]\nlow = 10\nhigh = 40\n";
   std::string e = config_error(free + "[design]\npionts = 10\n");

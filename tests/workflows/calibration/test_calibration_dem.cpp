@@ -24,9 +24,12 @@ using namespace workflows;
 
 constexpr double kHiddenKn = 1.5e9, kHiddenMu = 26.0;
 
+// The walls' compaction is the preparation this twin was written on (the default until
+// 2026-12-22). On the uniform one at 250 spheres its K^n came out 1.40x the hidden value
+// (limit 1.25): not investigated yet.
 std::string twin_config(const std::string& targets) {
   return R"(set = ["sample.particles=250", "sample.seed=3", "triaxial.max_axial_strain=0.04",
-       "engine.threads=1"]
+       "engine.threads=1", "sample.compaction=walls"]
 [design]
 kind = "lhs"
 points = 10

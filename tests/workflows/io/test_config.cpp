@@ -50,8 +50,11 @@ TEST(Config, CompactionAndPorosityRegionTakeTheirWordsOnly) {
   const auto c = parse_config("[sample]\ncompaction = \"uniform\"\nporosity_region = \"core\"\n", "t");
   EXPECT_EQ(c.sample.compaction, "uniform");
   EXPECT_EQ(c.sample.porosity_region, "core");
-  EXPECT_EQ(parse_config("", "t").sample.compaction, "walls") << "the default, as before the key";
-  EXPECT_EQ(parse_config("", "t").sample.porosity_region, "box");
+  // The defaults since 2026-12-22 (before: "walls" and "box", which result identities still
+  // treat as the absence of the keys).
+  EXPECT_EQ(parse_config("", "t").sample.compaction, "uniform");
+  EXPECT_EQ(parse_config("", "t").sample.porosity_region, "core");
+  EXPECT_EQ(parse_config("[sample]\ncompaction = \"walls\"\n", "t").sample.compaction, "walls");
   const std::string compaction = error_of("[sample]\ncompaction = \"radius\"\n");
   EXPECT_NE(compaction.find("[sample] compaction = \"radius\""), std::string::npos) << compaction;
   EXPECT_NE(compaction.find("allowed \"walls\" or \"uniform\""), std::string::npos) << compaction;

@@ -384,6 +384,62 @@ TEST(MacroProperties, ContractiveSampleHasZeroDilatancy) {
   EXPECT_NEAR(p.nu, 0.2, 1e-9);
 }
 
+// The rows of `c` up to axial strain `eps`.
+dem::Curve prefix_to(const dem::Curve& c, double eps) {
+  dem::Curve p;
+  for (std::size_t i = 0; i < c.size() && c.axial_strain[i] <= eps; ++i) {
+    p.axial_strain.push_back(c.axial_strain[i]);
+    p.volumetric_strain.push_back(c.volumetric_strain[i]);
+    p.q_kPa.push_back(c.q_kPa[i]);
+    p.sigma1_kPa.push_back(c.sigma1_kPa[i]);
+    p.sigma3_kPa.push_back(c.sigma3_kPa[i]);
+  }
+  return p;
+}
+
+// A curve's features are known `margin` past the last of them, and not before; the curve cut
+// there gives the whole curve's E50, nu, phi_peak and psi.
+void expect_known_from(const AnalyticTest& t, double last_feature, double margin) {
+  const dem::Curve full = t.sample();
+  const MacroProperties whole = extract_macro_properties(full);
+  const double h = t.eps_max / (t.rows - 1);
+  EXPECT_NEAR(whole.axial_strain_of_last_feature, last_feature, 0.01);
+  const double known_at = whole.axial_strain_of_last_feature + margin;
+  EXPECT_FALSE(features_known(prefix_to(full, known_at - 1.5 * h), {}, margin));
+  const dem::Curve cut = prefix_to(full, known_at + 1.5 * h);
+  ASSERT_TRUE(features_known(cut, {}, margin)) << "known at " << known_at;
+  const MacroProperties p = extract_macro_properties(cut);
+  EXPECT_NEAR(p.E_MPa / whole.E_MPa, 1.0, 1e-3);
+  EXPECT_NEAR(p.nu, whole.nu, 1e-4);
+  EXPECT_NEAR(p.phi_peak_deg, whole.phi_peak_deg, 0.01);
+  EXPECT_NEAR(p.psi_deg, whole.psi_deg, 0.01);
+}
+
+TEST(FeaturesKnown, APeakAfterTheSteepestDilationIsTheLastFeature) {
+  AnalyticTest t;  // dilation steepest at 4 % (its window ends within 1 % past), peak at 5 %
+  t.eps_dilate_end = t.eps_dilate_start;
+  expect_known_from(t, t.eps_peak, 0.02);
+}
+
+TEST(FeaturesKnown, DilationSteepestAfterThePeakIsTheLastFeature) {
+  AnalyticTest t;  // peak at 3 %, dilation steepest at 6 %: its window ends about 0.7 % later
+  t.eps_peak = 0.03;
+  t.eps_soft_end = 0.08;
+  t.eps_dilate_start = t.eps_dilate_end = 0.06;
+  t.eps_critical = 0.12;
+  expect_known_from(t, 0.065, 0.02);
+}
+
+TEST(FeaturesKnown, AHardeningCurveIsNeverKnown) {
+  AnalyticTest t;  // q still rising at the last row
+  t.eps_peak = t.eps_max;
+  t.eps_soft_end = 2 * t.eps_max;
+  const dem::Curve c = t.sample();
+  EXPECT_NEAR(extract_macro_properties(c).axial_strain_of_last_feature, t.eps_max, 1e-12);
+  EXPECT_FALSE(features_known(c, {}, 0.01));
+  EXPECT_FALSE(features_known(prefix_to(c, 0.005), {}, 0.001)) << "too few rows to extract";
+}
+
 TEST(MacroProperties, SmallBackwardStepsInAxialStrainAreNoise) {
   const AnalyticTest t;
   const MacroProperties reference = extract_macro_properties(t.sample());

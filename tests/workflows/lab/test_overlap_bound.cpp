@@ -70,7 +70,9 @@ std::filesystem::path OverlapBound::dir_;
 // now raised gradually (ramp_servo_targets); the overlap never exceeds its settled value.
 TEST_F(OverlapBound, ReequilibrationAtFiveTimesTheCompactionStressHasNoShock) {
   RunConfig c = labenne(1000);
-  c.sample.load_from = sample(labenne(200), "at200kPa");
+  RunConfig at200 = labenne(200);
+  at200.sample.compaction = "walls";  // the sample these figures are of (the default until 2026-12-22)
+  c.sample.load_from = sample(at200, "at200kPa-walls");
   c.engine.max_overlap_ratio = 0.031;  // 0.0289 with the ramp, 0.0339 with the jump
   dem::Simulation sim = workflows::load_sample(c.sample.load_from, c);
   sim.set_friction_deg(c.material.mu_deg);  // as run_triaxial does before it re-equilibrates

@@ -10,6 +10,7 @@
 #include <string>
 #include <utility>
 
+#include "workflows/calibration/sweep.hpp"
 #include "workflows/io/state_io.hpp"
 #include "workflows/lab/triaxial.hpp"
 
@@ -121,6 +122,41 @@ TEST_F(Triaxial, OneAndTwoThreadsGiveTheSameCurve) {
     ASSERT_EQ(one.curve.q_kPa[i], two.curve.q_kPa[i]) << "row " << i;
     ASSERT_EQ(one.curve.volumetric_strain[i], two.curve.volumetric_strain[i]) << "row " << i;
   }
+}
+
+// Ending a test once its features are known (triaxial.end_after_features_strain). A softening
+// test ends early as the full test's first rows, bit for bit, with its E50, nu, phi_peak and psi,
+// and its residual marked unresolved. A test that has not softened runs to its end: at mu = 30
+// deg this one's q still wanders up at 6 %, and a rule without the softening condition cut it at
+// 5.3 %, 0.35 deg below its phi_peak.
+TEST_F(Triaxial, ASofteningTestEndsOnceItsFeaturesAreKnownAPlateauRunsToTheEnd) {
+  RunConfig plateau = on_sample(30, 0.12, 1.0);
+  plateau.triaxial.end_after_features_strain = 0.01;
+  EXPECT_EQ(run(plateau).curve.axial_strain.back(), run(on_sample(30, 0.12, 1.0)).curve.axial_strain.back());
+
+  RunConfig c = on_sample(45, 0.12, 1.0);
+  const auto full = run(c);
+  c.triaxial.end_after_features_strain = 0.01;
+  const auto cut = run(c);
+  ASSERT_LT(cut.curve.size(), full.curve.size()) << "ended at " << cut.curve.axial_strain.back();
+  EXPECT_GE(cut.curve.axial_strain.back(), cut.macro.axial_strain_of_last_feature + 0.01);
+  workflows::MacroOptions options;
+  options.confinement_kPa = 100;
+  EXPECT_EQ(workflows::rows_when_features_known(full.curve, options, 0.01), cut.curve.size())
+      << "where demcal macro --end-after-features says the test ends";
+  for (std::size_t i = 0; i < cut.curve.size(); ++i) {
+    ASSERT_EQ(cut.curve.q_kPa[i], full.curve.q_kPa[i]) << "row " << i;
+    ASSERT_EQ(cut.curve.volumetric_strain[i], full.curve.volumetric_strain[i]) << "row " << i;
+  }
+  // The spike filter's noise level is the curve's own, so a shorter curve may differ by a hair.
+  EXPECT_NEAR(cut.macro.E_MPa / full.macro.E_MPa, 1.0, 1e-3);
+  EXPECT_NEAR(cut.macro.nu, full.macro.nu, 1e-3);
+  EXPECT_NEAR(cut.macro.phi_peak_deg, full.macro.phi_peak_deg, 0.05);
+  EXPECT_NEAR(cut.macro.psi_deg, full.macro.psi_deg, 0.05);
+  EXPECT_EQ(cut.macro.unresolved.count("q_residual_kPa"), 1u);
+  EXPECT_EQ(full.macro.unresolved.count("q_residual_kPa"), 0u);
+  EXPECT_EQ(workflows::point_outputs(cut).count("q_residual_kPa"), 0u) << "what a store keeps";
+  EXPECT_EQ(workflows::point_outputs(full).count("q_residual_kPa"), 1u);
 }
 
 TEST_F(Triaxial, PreparedSampleRoundTripKeepsStateAndSprings) {
@@ -245,8 +281,10 @@ dem::Simulation prepared_looser_than_densest(RunConfig& c, workflows::Preparatio
 }
 
 TEST(PreparationFriction, SampleIsPreparedAtTheTargetPorosityOrTheErrorNamesTheRange) {
+  // The preparation this test was written on (the defaults until 2026-12-22): a box target.
   RunConfig c = workflows::parse_config("", "test", {"sample.particles=200", "sample.seed=5",
-                                                     "engine.threads=1"});
+                                                     "engine.threads=1", "sample.compaction=walls",
+                                                     "sample.porosity_region=box"});
   // A target a third of the way to a loose packing: the search lands within the tolerance,
   // with a friction above zero, and the cloud is the same (same number of spheres).
   workflows::PreparationReport densest, report;
@@ -303,6 +341,7 @@ TEST(Preparation, AUniformClosingLeavesNoDensityGradientWhereTheWallsLeaveOne) {
                    "material.alpha=0.1", "material.mu_deg=14", "material.beta_r=0.25",
                    "material.eta_r=1.4", "sample.preparation_mu_deg=1.2"});
   const double margin_m = workflows::kCoreMarginRadii * c.sample.mean_radius_m;
+  c.sample.compaction = "walls";
   workflows::PreparationReport report;
   const dem::Simulation walls = workflows::prepare_sample(c, report, /*quiet=*/true);
   const auto [walls_inner, walls_shell] = inner_half_and_shell_porosity(walls, margin_m);

@@ -290,6 +290,10 @@ TEST(Loop, GivesEachTestItsMeasuredDensity) {
   // At 150 spheres the porosity jumps by up to 0.01 between nearby preparation frictions; the
   // default tolerance (0.002) is for 1000 spheres and more.
   c.run.sample.porosity_tolerance = 0.006;
+  // The preparation it was written on (the defaults until 2026-12-22): at 150 spheres a core 4
+  // radii from every wall is about one diameter wide.
+  c.run.sample.compaction = "walls";
+  c.run.sample.porosity_region = "box";
   RunConfig prep = c.run;
   PreparationReport densest, loosest;
   prepare_sample(prep, densest, true);
