@@ -7,6 +7,7 @@
 #include <iomanip>
 #include <sstream>
 #include <stdexcept>
+#include <utility>
 
 #include "viz/files.hpp"
 #include "workflows/io/state_io.hpp"
@@ -29,10 +30,14 @@ void ensure_output_dir(const std::string& dir) {
 
 void write_curve_csv(const std::string& path, const dem::Curve& c) {
   std::ostringstream s;
-  s << "axial_strain,volumetric_strain,q_kPa,sigma1_kPa,sigma3_kPa\n" << std::setprecision(10);
-  for (std::size_t i = 0; i < c.size(); ++i)
-    s << c.axial_strain[i] << ',' << c.volumetric_strain[i] << ',' << c.q_kPa[i] << ','
-      << c.sigma1_kPa[i] << ',' << c.sigma3_kPa[i] << '\n';
+  const char* sep = "";
+  for (const auto& [name, column] : dem::kCurveColumns) s << std::exchange(sep, ",") << name;
+  s << '\n' << std::setprecision(10);
+  for (std::size_t i = 0; i < c.size(); ++i) {
+    sep = "";
+    for (const auto& [name, column] : dem::kCurveColumns) s << std::exchange(sep, ",") << (c.*column)[i];
+    s << '\n';
+  }
   viz::write_file_atomically(path, s.str());
 }
 

@@ -490,6 +490,11 @@ json loop_stages(LoopRun& run, const std::string& manifest_path, const LoopSetti
 json run_loop(const std::string& manifest_path, const CalibrationConfig& config,
               const LoopSettings& settings, const std::string& dir_text, const LoopHooks& hooks) {
   const auto t0 = std::chrono::steady_clock::now();
+  // The loop scores whole curves and residuals against the measured tests.
+  if (const double end_after = config.run.triaxial.end_after_features_strain; end_after > 0)
+    throw ConfigError(config.source + ": [triaxial] end_after_features_strain = " + formatted(end_after) +
+                      " would end each DEM test before the curve and residual the loop compares with "
+                      "the measured tests; the loop needs 0");
   ensure_output_dir(dir_text);
   LoopRun run(manifest_path, config, fs::path(dir_text), hooks);
   try {

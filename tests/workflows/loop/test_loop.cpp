@@ -535,6 +535,21 @@ TEST(Loop, ASetWithoutDiagnoseTestsChoosesNoneAndSaysWhy) {
   EXPECT_EQ(doc["predict_tests_judged"], 1);
 }
 
+// The loop compares whole curves and residuals: a DEM test ended once its features are known
+// would not have them, so the loop refuses the setting before it starts.
+TEST(Loop, RefusesDemTestsThatEndOnceTheirFeaturesAreKnown) {
+  CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  c.run.triaxial.end_after_features_strain = 0.02;
+  const fs::path dir = fresh_dir("ends_early");
+  try {
+    run_loop((dir / "manifest.toml").string(), c, one_cheap_candidate(), (dir / "loop").string(), quiet_hooks());
+    FAIL() << "expected a ConfigError";
+  } catch (const ConfigError& e) {
+    EXPECT_NE(std::string(e.what()).find("end_after_features_strain = 0.02"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(dir / "loop")) << "nothing written";
+}
+
 // Curves of 10 points 0.55 % of strain apart cannot resolve E50: it is no target, no test's
 // macro error uses it, the loop says so, and the report is still written.
 TEST(Loop, AnUnresolvedE50IsLeftOutAndSaid) {
