@@ -26,13 +26,13 @@ PY
 # Then the calibration: noise floor -> sweep -> fit -> invert -> DEM verification (replicate
 # mean) at 100 kPa -> DEM predictions at 200 and 300 kPa (data/labenne/calibrate.toml; runs side
 # by side). DEMO_CALIBRATE=0 skips it. Quick mode: DEMO_CALIBRATE_PARTICLES (1000) spheres on
-# the densest packing, not the config's noise-sized 6000 at Table A's porosity (a walled cloud of
+# the densest packing, not the config's noise-sized 12 000 at Table A's porosity (a walled cloud of
 # 1000 packs no denser than about 0.415), so that the demo takes minutes; its verdict is below the
 # noise and says so.
 if [ "${DEMO_CALIBRATE:-1}" != 0 ]; then
   cal_particles=${DEMO_CALIBRATE_PARTICLES:-1000}
   echo "calibration in quick mode: $cal_particles spheres on the densest packing (the config's" \
-       "default, sized by the noise, is 6000 at Table A's porosity 0.40)"
+       "default, sized by the noise, is 12 000 at Table A's porosity 0.40)"
   "$build/workflows/demcal" calibrate --config data/labenne/calibrate.toml --threads 1 \
     --particles "$cal_particles" --set sample.target_porosity=0 \
     --out "${DEMO_CALIBRATE_OUT:-out/demo-calibrate-labenne}"
