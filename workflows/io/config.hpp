@@ -25,7 +25,8 @@ struct SampleSpec {
   // How the cloud is compacted: "uniform" (the walls and every centre close in on the box's
   // centre together until the cloud jams, then the servo walls), which leaves no density
   // gradient from the walls inwards; or "walls" (servo walls alone close in on it), which
-  // compacts a rough cloud from the outside in and leaves its centre loose (workflows/lab/README.md).
+  // compacts a rough cloud from the outside in and leaves its centre loose
+  // (data/labenne/README.md).
   std::string compaction = "uniform";
   double target_porosity = 0;            // > 0: the preparation friction is searched to reach it
   double porosity_tolerance = 0.002;     // how near target_porosity the search must come

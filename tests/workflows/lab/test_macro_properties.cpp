@@ -386,15 +386,9 @@ TEST(MacroProperties, ContractiveSampleHasZeroDilatancy) {
 
 // The rows of `c` up to axial strain `eps`.
 dem::Curve prefix_to(const dem::Curve& c, double eps) {
-  dem::Curve p;
-  for (std::size_t i = 0; i < c.size() && c.axial_strain[i] <= eps; ++i) {
-    p.axial_strain.push_back(c.axial_strain[i]);
-    p.volumetric_strain.push_back(c.volumetric_strain[i]);
-    p.q_kPa.push_back(c.q_kPa[i]);
-    p.sigma1_kPa.push_back(c.sigma1_kPa[i]);
-    p.sigma3_kPa.push_back(c.sigma3_kPa[i]);
-  }
-  return p;
+  std::size_t rows = 0;
+  while (rows < c.size() && c.axial_strain[rows] <= eps) ++rows;
+  return dem::first_rows(c, rows);
 }
 
 // A curve's features are known `margin` past the last of them, and not before; the curve cut
