@@ -392,7 +392,8 @@ void add_calibration_commands(CLI::App& app) {
   loop->add_option("--set", loop_options->run.overrides, "override a run config value (repeatable)");
   loop->add_flag("--no-plots", loop_options->run.no_plots, "skip the PNG plots of the report");
   loop->add_option("--joint-points", loop_options->settings.joint_points,
-                   "design points of base_refit and of each effect's joint fit (0: a quadratic's terms + 2)")
+                   "design points of each effect's joint fit (0: twice a quadratic's terms); base_refit gets "
+                   "the same residual degrees of freedom")
       ->check(CLI::Range(0, 10000));
   loop->add_option("--seeds", loop_options->settings.noise_replicates,
                    "cloud seeds of each held-out run (the standard error of a gain needs 2 or more)")

@@ -7,6 +7,7 @@
 #include <numeric>
 #include <stdexcept>
 
+#include "surrogate/response_surface.hpp"
 #include "workflows/io/format.hpp"
 
 namespace workflows {
@@ -136,8 +137,13 @@ void choose_and_say_why(Confirmation& c, double min_se) {
 
 JointFitSettings joint_settings(const LoopRun& run, const LoopSettings& settings, std::size_t free_base) {
   JointFitSettings js;
-  const std::size_t d = free_base + 1;  // the effect's parameter too: both models get this many
-  js.points = settings.joint_points ? settings.joint_points : (d + 1) * (d + 2) / 2 + 2;
+  // The points are for a model with the effect's parameter; base_refit gets as many fewer as
+  // its surfaces have fewer terms (the same residual degrees of freedom). Default: twice a
+  // quadratic's terms, so that leave-one-out Q2 means something (23 points on 21 terms gave
+  // Q2 of -4 on the YADE twin).
+  const std::size_t d = free_base + 1;
+  js.points = settings.joint_points ? settings.joint_points : 2 * surrogate::PolynomialBasis{d, 2}.n_terms();
+  js.points_free = d;
   js.seed = run.cal.design.seed;
   js.degree = run.cal.fit.degree;
   for (const auto& t : run.targets.targets) js.properties.push_back(t.property);
@@ -158,7 +164,10 @@ struct JointSetup {
 // its held-out runs on every seed's clouds. False (with why_none) when it could not be fitted.
 bool refit_base(LoopRun& run, const JointSetup& setup, const TestSimulator& simulate, Confirmation& c) {
   run.say("base_refit: the base model on " + std::to_string(c.tests.size()) + " fitting tests, " +
-          std::to_string(setup.settings.points) + " points each");
+          std::to_string(points_for_model(setup.settings.points, setup.settings.points_free,
+                                          setup.box.free_count(), setup.settings.degree)) +
+          " points each (the effects' " + std::to_string(setup.settings.points) +
+          ", less their surfaces' extra terms)");
   if (const auto failure = failure_of([&] {
         c.base_refit = joint_fit("base_refit", setup.box, std::nullopt, c.tests, setup.settings, simulate,
                                  [&run](const std::string& text) { run.say(text); }, run.dem_runs);

@@ -9,6 +9,7 @@
 #include <stdexcept>
 
 #include "surrogate/design.hpp"
+#include "surrogate/response_surface.hpp"
 #include "workflows/calibration/calibration.hpp"
 #include "workflows/calibration/side_by_side.hpp"
 #include "workflows/io/format.hpp"
@@ -204,6 +205,17 @@ double target_cost(const FittingTest& test, const std::map<std::string, double>&
   return cost;
 }
 
+std::size_t points_for_model(std::size_t points, std::size_t points_free, std::size_t free, int degree) {
+  auto terms = [](std::size_t n, int d) { return surrogate::PolynomialBasis{n, d}.n_terms(); };
+  if (degree == 2 && points < terms(points_free, 2) + 2) degree = 1;
+  const std::size_t model_terms = terms(free, degree), reference_terms = terms(points_free, degree);
+  const std::size_t residual = points > reference_terms ? points - reference_terms : 0;
+  if (residual < 2)
+    throw std::invalid_argument(std::to_string(points) + " design points for " + std::to_string(points_free) +
+                                " parameters leave fewer than 2 residual degrees of freedom");
+  return model_terms + residual;
+}
+
 JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& base_box,
                    const std::optional<JointEffect>& effect, const std::vector<FittingTest>& tests,
                    const JointFitSettings& settings, const TestSimulator& simulate,
@@ -213,12 +225,14 @@ JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& ba
   out.model = model;
   out.space = base_box;
   if (effect) out.space.dimensions.push_back(effect->dimension);
-  out.points = settings.points;
+  const std::size_t free = out.space.free_count();
+  out.points = settings.points_free ? points_for_model(settings.points, settings.points_free, free, settings.degree)
+                                    : settings.points;
   std::map<std::string, double> base;  // fixed dimensions at their values
   for (const auto& d : out.space.dimensions)
     if (d.is_fixed()) base[d.name] = *d.fixed_value;
   surrogate::LatinHypercubeOptions lhs;
-  lhs.n_points = settings.points;
+  lhs.n_points = out.points;
   lhs.seed = settings.seed;
   const auto physical = surrogate::to_physical(out.space, surrogate::latin_hypercube(out.space, lhs));
   const auto by_test = run_design(out.space, physical, effect, tests, settings, simulate, base, model, say);
@@ -226,6 +240,8 @@ JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& ba
   for (const auto& runs : by_test)
     for (const auto& p : runs) out.failed_runs += p.status != PointStatus::kOk;
   const SurrogateSet surfaces = fit_every_test(out.space, by_test, settings, out, tests);
+  const std::size_t terms = surrogate::PolynomialBasis{free, out.degree}.n_terms();
+  out.residual_dof = out.points > terms ? out.points - terms : 0;
   const InversionReport inv =
       invert_targets(surfaces, targets_of(surfaces, tests, std::nullopt), settings.inversion_starts, &out.space);
   out.cost = 2 * inv.result.cost;
@@ -306,6 +322,7 @@ json to_json(const JointFit& fit) {
           {"effect_overrides", fit.effect_overrides},
           {"design_space", space},
           {"points", fit.points},
+          {"residual_dof", fit.residual_dof},
           {"failed_runs", fit.failed_runs},
           {"surrogate_degree", fit.degree},
           {"q2_loo", q2},

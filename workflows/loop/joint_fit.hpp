@@ -5,8 +5,10 @@
 // (property, test); one inversion on all the fitting tests' targets; and, for each fitting test,
 // the estimate of the inversion without that test's targets (leave one test out), where the
 // loop runs that test by DEM on clouds of several seeds. Two models given the same tests, the
-// same number of points and the same design seed have had the same data and the same effort,
-// so their held-out costs compare fairly.
+// same design seed and the same residual degrees of freedom (design points less their
+// surfaces' terms, points_for_model) have had the same data and the same effort, so their
+// held-out costs compare fairly. The same number of points would not be: a model with one
+// parameter more spends more of them on its surfaces' terms.
 #include <cstdint>
 #include <functional>
 #include <map>
@@ -46,7 +48,10 @@ surrogate::ParameterSpace box_around(const surrogate::ParameterSpace& space,
                                      double half_width);
 
 struct JointFitSettings {
-  std::size_t points = 0;  // design points (LHS); every model of one loop gets the same number
+  // Design points (LHS) of a model with `points_free` free parameters; a model with another
+  // number gets the same residual degrees of freedom (points_for_model). 0: this model's own.
+  std::size_t points = 0;
+  std::size_t points_free = 0;
   std::uint64_t seed = 1;  // LHS seed, shared by the models
   int degree = 2;          // lowered to 1 (said in `warnings`) when the points cannot carry it
   std::vector<std::string> properties;  // fitted and inverted, e.g. E_MPa, phi_peak_deg
@@ -54,6 +59,12 @@ struct JointFitSettings {
   std::size_t at_once = 1;  // DEM runs side by side, one OpenMP thread count each
   int omp_threads = 1;
 };
+
+// The design points of a model with `free` parameters that leave it the residual degrees of
+// freedom of `points` for `points_free` parameters: `points` less the difference of their
+// surfaces' terms, at the degree those points carry (2 when they are at least a quadratic's
+// terms + 2, else 1, as the fit lowers it). Throws std::invalid_argument when too few remain.
+std::size_t points_for_model(std::size_t points, std::size_t points_free, std::size_t free, int degree);
 
 struct JointFit {
   std::string model;  // "base_refit" or the effect's name
@@ -64,6 +75,7 @@ struct JointFit {
   int degree = 0;                             // the lowest degree among the surfaces
   std::map<std::string, double> q2;           // "<property>@<test file>" -> leave-one-out Q2
   std::size_t points = 0, failed_runs = 0;
+  std::size_t residual_dof = 0;  // points less the terms of its surfaces (at `degree`)
   double cost = 0;  // in sample: sum of squared residuals in sd units, every fitting test
   // Per fitting test (order of the tests given), left out of the inversion: the estimate
   // (base parameters, effect overrides) and the surfaces' residuals there in sd units. Empty

@@ -58,8 +58,9 @@ std::vector<EffectCandidate> default_candidates(double calibration_confinement_k
 
 struct LoopSettings {
   std::vector<EffectCandidate> candidates;  // empty: default_candidates()
-  // The joint fits (workflows/loop/joint_fit.hpp): design points per model (0: the terms of a
-  // quadratic in the base's free parameters and the effect's, plus 2), the base box's
+  // The joint fits (workflows/loop/joint_fit.hpp): design points of each effect's model (0:
+  // twice the terms of a quadratic in the base's free parameters and the effect's; base_refit
+  // gets the same residual degrees of freedom, points_for_model), the base box's
   // half-width around the calibrated estimate (unit coordinates), the cloud seeds of the
   // held-out runs (the loop's own and R - 1 more), and the held-out gain over base_refit an
   // effect needs, in standard errors.

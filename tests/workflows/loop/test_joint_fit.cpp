@@ -95,6 +95,44 @@ SimulatedTest closed_form(const std::map<std::string, double>& p, const Measured
   return s;
 }
 
+// The same effort for a model with one parameter less is the same residual degrees of freedom,
+// not the same number of points: the effect's model spends more of its points on terms.
+TEST(JointFit, EveryModelKeepsTheResidualDegreesOfFreedomOfThePointsGiven) {
+  EXPECT_EQ(points_for_model(42, 5, 5, 2), 42u);  // 21 quadratic terms + 21
+  EXPECT_EQ(points_for_model(42, 5, 4, 2), 36u);  // 15 + 21
+  EXPECT_EQ(points_for_model(12, 5, 4, 2), 11u);  // fewer than 21 + 2: linear, 5 + 6
+  EXPECT_EQ(points_for_model(8, 3, 2, 2), 7u);    // CI's: linear, 3 + 4
+  EXPECT_EQ(points_for_model(8, 3, 2, 1), 7u);
+  EXPECT_THROW(points_for_model(6, 5, 4, 2), std::invalid_argument);  // 6 on 6 linear terms
+
+  std::vector<MeasuredTest> tests(2);
+  std::vector<FittingTest> fit;
+  for (std::size_t k = 0; k < 2; ++k) {
+    tests[k].confinement_kPa = 100.0 * double(k + 1);
+    tests[k].file = "test_" + std::to_string(k) + ".csv";
+    fit.push_back({&tests[k], {{"E_MPa", 45, 2}, {"phi_peak_deg", 33, 0.75}}});
+  }
+  const auto box = box_around(base_space(), {{"kn_Pa", 1.2e9}, {"mu_deg", 25.0}}, 0.25);
+  JointFitSettings settings;
+  settings.points = 20;  // for K^n, mu and the exponent: 10 quadratic terms + 10
+  settings.points_free = 3;
+  settings.properties = {"E_MPa", "phi_peak_deg"};
+  int runs = 0;
+  const auto quiet = [](const std::string&) {};
+  const JointFit base = joint_fit("base_refit", box, std::nullopt, fit, settings, closed_form, quiet, runs);
+  const JointFit hertz =
+      joint_fit("pressure_dependent_stiffness", box,
+                joint_effect({"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {}}), fit,
+                settings, closed_form, quiet, runs);
+  EXPECT_EQ(base.points, 16u);  // 6 quadratic terms in K^n and mu + 10
+  EXPECT_EQ(hertz.points, 20u);
+  EXPECT_EQ(base.degree, 2);
+  EXPECT_EQ(hertz.degree, 2);
+  EXPECT_EQ(base.residual_dof, 10u);
+  EXPECT_EQ(hertz.residual_dof, 10u);
+  EXPECT_EQ(runs, (16 + 20) * 2);
+}
+
 TEST(JointFit, AJointFitRecoversAPlantedExponentWhereTheBaseModelCannot) {
   std::vector<MeasuredTest> tests(3);
   std::vector<FittingTest> fit;

@@ -180,8 +180,9 @@ LoopHooks quiet_hooks() {
   return hooks;
 }
 
-// CI's joint fits: 8 design points per model, so linear surfaces (4 terms in K^n, mu and the
-// effect's parameter; a quadratic would need 12), said in loop.json.
+// CI's joint fits: 8 design points for each effect's model, so linear surfaces (4 terms in K^n,
+// mu and the effect's parameter; a quadratic would need 12), said in loop.json; base_refit gets
+// 7, the same 4 residual degrees of freedom.
 LoopSettings ci_settings() {
   LoopSettings settings;
   settings.joint_points = 8;
