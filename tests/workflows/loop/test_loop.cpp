@@ -74,9 +74,13 @@ const std::string kTwinConfigText = [] {
 }();
 const char* const kTwinConfig = kTwinConfigText.c_str();
 
+// Under the temp dir, removed when every test passed; or, with DEMCAL_TWIN_OUT set (`make
+// loop-twins`), under that folder, kept: a twin's loop.json and report are its result.
 fs::path fresh_dir(const std::string& name) {
-  const fs::path dir =
-      fs::temp_directory_path() / ("demcal_test_loop_" + std::to_string(::getpid())) / name;
+  const char* kept = std::getenv("DEMCAL_TWIN_OUT");
+  const fs::path dir = kept && *kept ? fs::path(kept) / name
+                                     : fs::temp_directory_path() /
+                                           ("demcal_test_loop_" + std::to_string(::getpid())) / name;
   fs::remove_all(dir);
   fs::create_directories(dir);
   return dir;
