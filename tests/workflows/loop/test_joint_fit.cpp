@@ -95,6 +95,23 @@ SimulatedTest closed_form(const std::map<std::string, double>& p, const Measured
   return s;
 }
 
+// base_refit and the pressure-dependent stiffness (exponent 0.25-1) fitted on `fit` with the
+// closed-form simulator, in a box around K^n 1.2e9 Pa and mu 25 deg; `runs` counts both.
+struct BaseAndHertz {
+  JointFit base, hertz;
+  int runs = 0;
+};
+BaseAndHertz fit_base_and_hertz(const std::vector<FittingTest>& fit, const JointFitSettings& settings) {
+  const auto box = box_around(base_space(), {{"kn_Pa", 1.2e9}, {"mu_deg", 25.0}}, 0.25);
+  const auto quiet = [](const std::string&) {};
+  BaseAndHertz out;
+  out.base = joint_fit("base_refit", box, std::nullopt, fit, settings, closed_form, quiet, out.runs);
+  out.hertz = joint_fit("pressure_dependent_stiffness", box,
+                        joint_effect({"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {}}),
+                        fit, settings, closed_form, quiet, out.runs);
+  return out;
+}
+
 // The same effort for a model with one parameter less is the same residual degrees of freedom,
 // not the same number of points: the effect's model spends more of its points on terms.
 TEST(JointFit, EveryModelKeepsTheResidualDegreesOfFreedomOfThePointsGiven) {
@@ -112,18 +129,11 @@ TEST(JointFit, EveryModelKeepsTheResidualDegreesOfFreedomOfThePointsGiven) {
     tests[k].file = "test_" + std::to_string(k) + ".csv";
     fit.push_back({&tests[k], {{"E_MPa", 45, 2}, {"phi_peak_deg", 33, 0.75}}});
   }
-  const auto box = box_around(base_space(), {{"kn_Pa", 1.2e9}, {"mu_deg", 25.0}}, 0.25);
   JointFitSettings settings;
   settings.points = 20;  // for K^n, mu and the exponent: 10 quadratic terms + 10
   settings.points_free = 3;
   settings.properties = {"E_MPa", "phi_peak_deg"};
-  int runs = 0;
-  const auto quiet = [](const std::string&) {};
-  const JointFit base = joint_fit("base_refit", box, std::nullopt, fit, settings, closed_form, quiet, runs);
-  const JointFit hertz =
-      joint_fit("pressure_dependent_stiffness", box,
-                joint_effect({"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {}}), fit,
-                settings, closed_form, quiet, runs);
+  const auto [base, hertz, runs] = fit_base_and_hertz(fit, settings);
   EXPECT_EQ(base.points, 16u);  // 6 quadratic terms in K^n and mu + 10
   EXPECT_EQ(hertz.points, 20u);
   EXPECT_EQ(base.degree, 2);
@@ -143,17 +153,10 @@ TEST(JointFit, AJointFitRecoversAPlantedExponentWhereTheBaseModelCannot) {
     const double e = 45 * std::sqrt(conf[k] / 100);
     fit.push_back({&tests[k], {{"E_MPa", e, 0.05 * e}, {"phi_peak_deg", 33, 0.75}}});
   }
-  const auto box = box_around(base_space(), {{"kn_Pa", 1.2e9}, {"mu_deg", 25.0}}, 0.25);
   JointFitSettings settings;
   settings.points = 20;
   settings.properties = {"E_MPa", "phi_peak_deg"};
-  int runs = 0;
-  const auto quiet = [](const std::string&) {};
-  const JointFit base = joint_fit("base_refit", box, std::nullopt, fit, settings, closed_form, quiet, runs);
-  const JointFit hertz =
-      joint_fit("pressure_dependent_stiffness", box,
-                joint_effect({"pressure_dependent_stiffness", "exponent", {0.25, 0.5, 1.0}, {}, {}}), fit,
-                settings, closed_form, quiet, runs);
+  const auto [base, hertz, runs] = fit_base_and_hertz(fit, settings);
   EXPECT_EQ(runs, 2 * 20 * 3);
   EXPECT_EQ(hertz.degree, 2);
   ASSERT_TRUE(hertz.effect_value.has_value());
