@@ -150,6 +150,12 @@ JointFitSettings joint_settings(const LoopRun& run, const LoopSettings& settings
   js.inversion_starts = run.cal.inversion_starts;
   js.at_once = run.runs.at_once;
   js.omp_threads = run.runs.omp_threads;
+  try {  // base_refit's points: a message that names the key before any joint fit runs
+    points_for_model(js.points, d, free_base, js.degree);
+  } catch (const std::invalid_argument& e) {
+    throw std::invalid_argument("--joint-points = " + std::to_string(js.points) + ": " + e.what() +
+                                "; give 0 (the default) or at least " + std::to_string(d + 3));
+  }
   return js;
 }
 

@@ -540,6 +540,28 @@ TEST(Loop, ASetWithoutDiagnoseTestsChoosesNoneAndSaysWhy) {
   EXPECT_EQ(doc["predict_tests_judged"], 1);
 }
 
+// Too few joint-fit points for base_refit's residual degrees of freedom: an error naming
+// --joint-points and the least it takes, in the exception and in loop.json (after the
+// calibration, which is kept, and before any joint fit).
+TEST(Loop, TooFewJointPointsAreAnErrorNamingTheOption) {
+  const fs::path dir = fresh_dir("few_points");
+  fs::create_directories(dir / "measured");
+  const fs::path manifest = make_measured_set(dir / "measured", {}, {{100, "calibrate"}, {50, "diagnose"}});
+  const CalibrationConfig c = parse_calibration_config(kLoopConfig, "loop.toml", "");
+  LoopSettings settings = one_cheap_candidate();
+  settings.joint_points = 5;  // K^n, mu and the effect's parameter: linear needs 4 terms + 2
+  try {
+    run_loop(manifest.string(), c, settings, (dir / "loop").string(), quiet_hooks());
+    FAIL() << "5 joint points were accepted";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("--joint-points = 5"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("at least 6"), std::string::npos) << e.what();
+  }
+  const nlohmann::json doc = nlohmann::json::parse(std::ifstream(dir / "loop" / "loop.json"));
+  EXPECT_EQ(doc["status"], "failed");
+  EXPECT_NE(doc["reason"].get<std::string>().find("--joint-points"), std::string::npos) << doc.dump(1);
+}
+
 // The loop compares whole curves and residuals: a DEM test ended once its features are known
 // would not have them, so the loop refuses the setting before it starts.
 TEST(Loop, RefusesDemTestsThatEndOnceTheirFeaturesAreKnown) {
