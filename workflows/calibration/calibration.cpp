@@ -515,6 +515,10 @@ std::vector<double> base_point(const CalibrationConfig& config) {
 
 // ---- fit -----------------------------------------------------------------------------------
 
+std::size_t points_needed(std::size_t free, int degree) {
+  return surrogate::PolynomialBasis{free, degree}.n_terms() + 2;
+}
+
 SurrogateSet fit_surrogates(const surrogate::ParameterSpace& space,
                             const std::vector<StoredPoint>& points, const FitSettings& settings) {
   SurrogateSet set;
@@ -547,10 +551,7 @@ SurrogateSet fit_surrogates(const surrogate::ParameterSpace& space,
       set.warnings.push_back("property '" + property +
                              "': some values are <= 0, fitted without the log transform");
     }
-    // Two residual degrees of freedom at least, so that leave-one-out means something.
-    auto fits = [&](int degree) {
-      return n >= surrogate::PolynomialBasis{n_free, degree}.n_terms() + 2;
-    };
+    auto fits = [&](int degree) { return n >= points_needed(n_free, degree); };
     if (options.degree == 2 && !fits(2)) {
       if (!fits(1)) {
         set.warnings.push_back("property '" + property + "': " + std::to_string(n) +
@@ -561,7 +562,7 @@ SurrogateSet fit_surrogates(const surrogate::ParameterSpace& space,
       options.degree = 1;
       set.warnings.push_back("property '" + property + "': " + std::to_string(n) +
                              " points are too few for a quadratic surface (" +
-                             std::to_string(surrogate::PolynomialBasis{n_free, 2}.n_terms() + 2) +
+                             std::to_string(points_needed(n_free, 2)) +
                              " needed); fitted linear");
     } else if (!fits(options.degree)) {
       set.warnings.push_back("property '" + property + "': " + std::to_string(n) +

@@ -154,6 +154,11 @@ struct SurrogateSet {
   std::string design_hash;
 };
 
+// The design points a surface of `degree` in `free` parameters needs: its terms and two residual
+// degrees of freedom, so that leave-one-out means something. With fewer, a quadratic is fitted
+// linear, and a linear surface not at all.
+std::size_t points_needed(std::size_t free, int degree);
+
 // One surface per property of `settings` present in the ok points (non-finite values skipped).
 // Throws std::invalid_argument when no property can be fitted.
 SurrogateSet fit_surrogates(const surrogate::ParameterSpace& space,

@@ -154,7 +154,7 @@ JointFitSettings joint_settings(const LoopRun& run, const LoopSettings& settings
     points_for_model(js.points, d, free_base, js.degree);
   } catch (const std::invalid_argument& e) {
     throw std::invalid_argument("--joint-points = " + std::to_string(js.points) + ": " + e.what() +
-                                "; give 0 (the default) or at least " + std::to_string(d + 3));
+                                "; give 0 (the default) or at least " + std::to_string(points_needed(d, 1)));
   }
   return js;
 }

@@ -206,14 +206,17 @@ double target_cost(const FittingTest& test, const std::map<std::string, double>&
 }
 
 std::size_t points_for_model(std::size_t points, std::size_t points_free, std::size_t free, int degree) {
-  auto terms = [](std::size_t n, int d) { return surrogate::PolynomialBasis{n, d}.n_terms(); };
-  if (degree == 2 && points < terms(points_free, 2) + 2) degree = 1;
-  const std::size_t model_terms = terms(free, degree), reference_terms = terms(points_free, degree);
-  const std::size_t residual = points > reference_terms ? points - reference_terms : 0;
-  if (residual < 2)
+  if (degree == 2 && points < points_needed(points_free, 2)) degree = 1;  // as fit_surrogates lowers it
+  if (points < points_needed(points_free, degree))
     throw std::invalid_argument(std::to_string(points) + " design points for " + std::to_string(points_free) +
                                 " parameters leave fewer than 2 residual degrees of freedom");
-  return model_terms + residual;
+  auto terms = [](std::size_t n, int d) { return surrogate::PolynomialBasis{n, d}.n_terms(); };
+  return terms(free, degree) + (points - terms(points_free, degree));
+}
+
+std::size_t residual_dof(const JointFit& fit) {
+  const std::size_t terms = surrogate::PolynomialBasis{fit.space.free_count(), fit.degree}.n_terms();
+  return fit.points > terms ? fit.points - terms : 0;
 }
 
 JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& base_box,
@@ -240,8 +243,6 @@ JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& ba
   for (const auto& runs : by_test)
     for (const auto& p : runs) out.failed_runs += p.status != PointStatus::kOk;
   const SurrogateSet surfaces = fit_every_test(out.space, by_test, settings, out, tests);
-  const std::size_t terms = surrogate::PolynomialBasis{free, out.degree}.n_terms();
-  out.residual_dof = out.points > terms ? out.points - terms : 0;
   const InversionReport inv =
       invert_targets(surfaces, targets_of(surfaces, tests, std::nullopt), settings.inversion_starts, &out.space);
   out.cost = 2 * inv.result.cost;
@@ -322,7 +323,7 @@ json to_json(const JointFit& fit) {
           {"effect_overrides", fit.effect_overrides},
           {"design_space", space},
           {"points", fit.points},
-          {"residual_dof", fit.residual_dof},
+          {"residual_dof", residual_dof(fit)},
           {"failed_runs", fit.failed_runs},
           {"surrogate_degree", fit.degree},
           {"q2_loo", q2},

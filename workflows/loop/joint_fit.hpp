@@ -75,7 +75,6 @@ struct JointFit {
   int degree = 0;                             // the lowest degree among the surfaces
   std::map<std::string, double> q2;           // "<property>@<test file>" -> leave-one-out Q2
   std::size_t points = 0, failed_runs = 0;
-  std::size_t residual_dof = 0;  // points less the terms of its surfaces (at `degree`)
   double cost = 0;  // in sample: sum of squared residuals in sd units, every fitting test
   // Per fitting test (order of the tests given), left out of the inversion: the estimate
   // (base parameters, effect overrides) and the surfaces' residuals there in sd units. Empty
@@ -90,7 +89,12 @@ struct JointFit {
 // units); NaN when an output is missing or not finite.
 double target_cost(const FittingTest& test, const std::map<std::string, double>& outputs);
 
-// DEM runs: `settings.points` x tests.size(), side by side; `say` gets a line per run. A test
+// The fit's design points less the terms of its surfaces (at the `degree` fitted).
+// points_for_model gives every model of one loop the same at the degree asked; a model whose
+// failed runs lowered its degree shows more.
+std::size_t residual_dof(const JointFit& fit);
+
+// DEM runs: the model's points (points_for_model) x tests.size(), side by side; `say` gets a line per run. A test
 // whose surfaces cannot be fitted (too many failed runs) leaves the inversion, said in
 // `warnings`; throws when no test's can, or the inversion fails.
 JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& base_box,

@@ -138,8 +138,8 @@ TEST(JointFit, EveryModelKeepsTheResidualDegreesOfFreedomOfThePointsGiven) {
   EXPECT_EQ(hertz.points, 20u);
   EXPECT_EQ(base.degree, 2);
   EXPECT_EQ(hertz.degree, 2);
-  EXPECT_EQ(base.residual_dof, 10u);
-  EXPECT_EQ(hertz.residual_dof, 10u);
+  EXPECT_EQ(residual_dof(base), 10u);
+  EXPECT_EQ(residual_dof(hertz), 10u);
   EXPECT_EQ(runs, (16 + 20) * 2);
 }
 
