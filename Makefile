@@ -87,11 +87,14 @@ fuzz: fuzz-build
 # hidden effect made on a cloud of twice the loop's size and another seed, and YADE's Hertz-Mindlin
 # curves (data/yade-hertz); each planted effect must be chosen with after <= 0.7 base_refit, the
 # base law must give none. Hours at 1000 spheres. Each twin's loop (loop.json, report/) is kept in
-# TWIN_OUT/<twin>; TWIN_FILTER picks twins (e.g. '*Yade*').
+# TWIN_OUT/<twin>; TWIN_FILTER picks twins (e.g. '*Yade*'); TWIN_RESUME=1 goes on from the DEM
+# runs a stopped twin kept there instead of emptying it.
 TWIN_SPHERES ?= 1000
 TWIN_OUT     ?= $(BUILD)/loop-twins
 TWIN_FILTER  ?= *
+TWIN_RESUME  ?=
 loop-twins: build
-	@DEMCAL_TWIN_SPHERES=$(TWIN_SPHERES) DEMCAL_TWIN_OUT=$(abspath $(TWIN_OUT)) OMP_WAIT_POLICY=passive \
+	@DEMCAL_TWIN_SPHERES=$(TWIN_SPHERES) DEMCAL_TWIN_OUT=$(abspath $(TWIN_OUT)) \
+	  DEMCAL_TWIN_RESUME=$(TWIN_RESUME) OMP_WAIT_POLICY=passive \
 	  $(BUILD)/tests/test_workflows \
 	  --gtest_also_run_disabled_tests --gtest_filter='LoopTwins.$(TWIN_FILTER)'

@@ -75,13 +75,17 @@ const std::string kTwinConfigText = [] {
 const char* const kTwinConfig = kTwinConfigText.c_str();
 
 // Under the temp dir, removed when every test passed; or, with DEMCAL_TWIN_OUT set (`make
-// loop-twins`), under that folder, kept: a twin's loop.json and report are its result.
+// loop-twins`), under that folder, kept: a twin's loop.json and report are its result. With
+// DEMCAL_TWIN_RESUME set too, a kept folder is not emptied first, so a stopped twin's loop goes on
+// from the DEM runs it kept (run_store.hpp; runs of an older engine are reused too).
 fs::path fresh_dir(const std::string& name) {
   const char* kept = std::getenv("DEMCAL_TWIN_OUT");
-  const fs::path dir = kept && *kept ? fs::path(kept) / name
-                                     : fs::temp_directory_path() /
-                                           ("demcal_test_loop_" + std::to_string(::getpid())) / name;
-  fs::remove_all(dir);
+  const char* resume = std::getenv("DEMCAL_TWIN_RESUME");
+  const bool keep = kept && *kept;
+  const fs::path dir = keep ? fs::path(kept) / name
+                            : fs::temp_directory_path() /
+                                  ("demcal_test_loop_" + std::to_string(::getpid())) / name;
+  if (!(keep && resume && *resume)) fs::remove_all(dir);
   fs::create_directories(dir);
   return dir;
 }
