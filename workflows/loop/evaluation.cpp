@@ -2,8 +2,11 @@
 
 #include <algorithm>
 #include <cmath>
+#include <filesystem>
 #include <limits>
+#include <optional>
 
+#include "workflows/io/format.hpp"
 #include "workflows/loop/residual.hpp"
 
 namespace workflows {
@@ -37,6 +40,35 @@ std::optional<double> simulated_trend(const TrendFeature& f, const NamedModel& m
   return trend_slope(confinement, simulated, f.log_value);
 }
 
+// Test i's NRMSE of q per model, as PredictError says; nullopt when it is not judged. A test
+// judged on part of its range adds its line to `partial`.
+std::optional<std::vector<double>> predict_errors(const std::vector<NamedModel>& models, std::size_t i,
+                                                  std::vector<std::string>& partial) {
+  std::vector<double> out;
+  if (std::all_of(models.begin(), models.end(), [i](const NamedModel& m) { return (*m.evaluations)[i].ok(); })) {
+    for (const NamedModel& m : models) out.push_back((*m.evaluations)[i].errors.nrmse_q);
+    return out;
+  }
+  const TestEvaluation& first = (*models[0].evaluations)[i];
+  double common = std::numeric_limits<double>::infinity();
+  std::string stopped;
+  for (const NamedModel& m : models) {
+    const dem::Curve& c = (*m.evaluations)[i].simulated.curve;
+    if (c.size() < 2) return std::nullopt;  // failed before its shear: nothing to compare
+    common = std::min(common, c.axial_strain.back());
+    if (!(*m.evaluations)[i].ok()) stopped += (stopped.empty() ? "" : ", ") + m.name;
+  }
+  if (!(first.measured.q_peak_kPa > 0 && common > first.measured.axial_strain_at_peak)) return std::nullopt;
+  const dem::Curve measured = curve_up_to(first.test->curve, common);
+  for (const NamedModel& m : models)
+    out.push_back(compare_curves(curve_up_to((*m.evaluations)[i].simulated.curve, common), measured).nrmse_q);
+  partial.push_back(std::filesystem::path(first.test->file).filename().string() + " (" + formatted(first.test->confinement_kPa) +
+                    " kPa): every model compared up to axial strain " + formatted(common, "%.4f") +
+                    ", where the shear of " + stopped + " stopped (the measured peak is at " +
+                    formatted(first.measured.axial_strain_at_peak, "%.4f") + ")");
+  return out;
+}
+
 }  // namespace
 
 MacroProperties measured_macro(const MeasuredTest& t) {
@@ -51,10 +83,11 @@ json to_json(const Repeatability& r) {
   return j;
 }
 
-TestEvaluation failed_test(const MeasuredTest& t, const std::string& why) {
+TestEvaluation failed_test(const MeasuredTest& t, const std::string& why, dem::Curve so_far) {
   TestEvaluation e;
   e.test = &t;
   e.failure = why.empty() ? "failed without a reason" : why;
+  e.simulated.curve = std::move(so_far);
   e.errors.nrmse_q = e.errors.nrmse_ev = std::numeric_limits<double>::quiet_NaN();
   try {
     e.measured = measured_macro(t);
@@ -65,7 +98,7 @@ TestEvaluation failed_test(const MeasuredTest& t, const std::string& why) {
   return e;
 }
 
-dem::Curve measured_up_to(const dem::Curve& c, double max_strain) {
+dem::Curve curve_up_to(const dem::Curve& c, double max_strain) {
   dem::Curve out;
   for (std::size_t i = 0; i < c.size(); ++i) {
     if (c.axial_strain[i] > max_strain + 1e-12) break;
@@ -83,7 +116,7 @@ TestEvaluation evaluate_test(const MeasuredTest& t, const SimulatedTest& s, doub
   TestEvaluation e;
   e.test = &t;
   e.simulated = s;
-  e.errors = compare_curves(s.curve, measured_up_to(t.curve, max_strain));
+  e.errors = compare_curves(s.curve, curve_up_to(t.curve, max_strain));
   e.measured = measured_macro(t);
   // Errors of properties the measured curve resolves only (MacroProperties::unresolved), each
   // relative or in its own unit as its repeatability is (kRepeatabilityKeys).
@@ -116,6 +149,8 @@ json evaluations_json(const std::vector<TestEvaluation>& evs, bool refit) {
               {"simulated_macro", e.simulated.macro}};
     if (e.test->initial_void_ratio) j["initial_void_ratio"] = *e.test->initial_void_ratio;
     if (!e.ok()) j["reason"] = e.failure;
+    if (!e.ok() && e.simulated.curve.size() > 1)
+      j["shear_stopped_at_axial_strain"] = e.simulated.curve.axial_strain.back();
     out.push_back(j);
   }
   return out;
@@ -155,12 +190,14 @@ json trends_json(const TrendInputs& in) {
   return out;
 }
 
-PredictError predict_error(const std::vector<const std::vector<TestEvaluation>*>& models) {
-  PredictError out{std::vector<double>(models.size(), 0.0), 0};
-  for (std::size_t i = 0; i < models[0]->size(); ++i) {
-    if ((*models[0])[i].test->role != TestRole::kPredict) continue;
-    if (!std::all_of(models.begin(), models.end(), [i](auto* m) { return (*m)[i].ok(); })) continue;
-    for (std::size_t k = 0; k < models.size(); ++k) out.mean[k] += (*models[k])[i].errors.nrmse_q;
+PredictError predict_error(const std::vector<NamedModel>& models) {
+  PredictError out{std::vector<double>(models.size(), 0.0), 0, {}};
+  const std::vector<TestEvaluation>& first = *models[0].evaluations;
+  for (std::size_t i = 0; i < first.size(); ++i) {
+    if (first[i].test->role != TestRole::kPredict) continue;
+    const std::optional<std::vector<double>> errors = predict_errors(models, i, out.partial);
+    if (!errors) continue;
+    for (std::size_t k = 0; k < models.size(); ++k) out.mean[k] += (*errors)[k];
     ++out.tests;
   }
   for (double& m : out.mean) m = out.tests ? m / out.tests : std::numeric_limits<double>::quiet_NaN();

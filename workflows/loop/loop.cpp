@@ -176,14 +176,21 @@ TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of,
                                           const std::vector<std::string>& overrides) {
     const RunConfig c = test_run_config(run, sample_of(test), parameters, test, overrides);
     SimulatedTest s;
+    dem::Curve so_far;  // the shear's rows as recorded (a few hundred), kept if a step stops it
     ShearHooks hooks;
     hooks.stop_requested = stop_requested;
-    hooks.observer = [&s](const dem::Simulation& sim, const dem::Curve& curve, bool) {
+    hooks.observer = [&s, &so_far](const dem::Simulation& sim, const dem::Curve& curve, bool) {
       if (curve.size() == 1) s.loaded_overlap_ratio = dem::loaded_overlap_ratio(sim);
+      so_far = curve;
     };
-    TriaxialRun tr = run_triaxial(c, hooks, /*quiet=*/true);
-    s.macro = point_outputs(tr.result);
-    s.curve = std::move(tr.result.curve);
+    try {
+      TriaxialRun tr = run_triaxial(c, hooks, /*quiet=*/true);
+      s.macro = point_outputs(tr.result);
+      s.curve = std::move(tr.result.curve);
+    } catch (const dem::InstabilityError& e) {
+      if (so_far.size() > 1) throw ShearStopped(e.what(), std::move(so_far));
+      throw;
+    }
     return s;
   };
 }
@@ -360,7 +367,8 @@ std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o, co
   if (predict_set == 0)
     out.push_back("the prediction error: the set has no predict test");
   else if (predict.tests == 0)
-    out.push_back("the prediction error: no predict test ran before, refitted and after");
+    out.push_back("the prediction error: no predict test ran before, refitted and after, or "
+                  "got past its measured peak in each");
   return out;
 }
 
@@ -397,12 +405,14 @@ json loop_document(const LoopRun& run, const std::string& manifest_path, const L
   doc["parameters_base_refit"] =
       c.base_refit ? json(c.base_refit->parameters) : json(nullptr);
   doc["parameters_after"] = o.params_after;
-  const PredictError predict = predict_error({&o.before, &o.base_refit, &o.after});
+  const PredictError predict =
+      predict_error({{"before", &o.before}, {"base_refit", &o.base_refit}, {"after", &o.after}});
   doc["status"] = "ok";
   doc["predict_error_before"] = predict.mean[0];
   doc["predict_error_base_refit"] = predict.mean[1];
   doc["predict_error_after"] = predict.mean[2];
   doc["predict_tests_judged"] = predict.tests;
+  doc["predict_tests_partial"] = predict.partial;
   doc["not_judged"] = not_judged(run, o, predict);
   doc["dem_runs"] = run.dem_runs;
   doc["provenance"] = {{"demcal_version", demcal_version()},

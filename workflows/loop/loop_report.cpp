@@ -143,7 +143,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
   Plots plots{report, plots_on, {}, {}};
   for (std::size_t i = 0; i < before.size(); ++i) {
     const MeasuredTest& t = *before[i].test;
-    const dem::Curve m = measured_up_to(t.curve, max_strain);
+    const dem::Curve m = curve_up_to(t.curve, max_strain);
     const std::string stem = "test_" + formatted(t.confinement_kPa, "%.0f") + "kPa_" + std::string(to_string(t.role));
     const std::string title = fs::path(t.file).filename().string() + ", " +
                               formatted(t.confinement_kPa, "%.0f") + " kPa (" +
@@ -155,10 +155,11 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
                     viz::SeriesStyle::lines}}};
     for (const auto& [name, e] : {std::pair{"before", &before[i]}, std::pair{"base_refit", &base_refit[i]},
                                   std::pair{"after", &after[i]}}) {
-      if (!e->ok()) continue;  // a failed run has no curve
       const dem::Curve& c = e->simulated.curve;
-      q.series.push_back({name, percent(c.axial_strain), c.q_kPa, viz::SeriesStyle::lines});
-      v.series.push_back({name, percent(c.axial_strain), percent(c.volumetric_strain),
+      if (c.size() < 2) continue;  // a failed run has no curve, a stopped shear part of one
+      const std::string label = e->ok() ? std::string(name) : std::string(name) + " (stopped)";
+      q.series.push_back({label, percent(c.axial_strain), c.q_kPa, viz::SeriesStyle::lines});
+      v.series.push_back({label, percent(c.axial_strain), percent(c.volumetric_strain),
                           viz::SeriesStyle::lines});
     }
     plots.xy(stem + "_q.png", q);
@@ -178,6 +179,9 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
      << pct(doc["predict_error_before"]) << "** before, **" << pct(doc["predict_error_base_refit"])
      << "** with the base model refitted on the same tests as the effect, **"
      << pct(doc["predict_error_after"]) << "** after.\n\n";
+  for (const auto& line : doc.value("predict_tests_partial", json::array()))
+    md << "- " << line.get<std::string>() << "\n";
+  if (!doc.value("predict_tests_partial", json::array()).empty()) md << "\n";
   if (!doc["not_judged"].empty()) {
     md << "## What this run could not judge\n\n";
     for (const auto& line : doc["not_judged"]) md << "- " << line.get<std::string>() << "\n";

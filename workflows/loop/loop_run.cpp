@@ -62,6 +62,25 @@ RunConfig test_preparation(const LoopRun& run, const std::vector<double>& porosi
   return c;
 }
 
+namespace {
+
+// Test t run and judged; a failed run keeps its reason, and the curve up to a stop in its shear.
+TestEvaluation run_and_evaluate(const LoopRun& run, const TestSimulator& simulate,
+                                const std::map<std::string, double>& params,
+                                const std::vector<std::string>& overrides, const MeasuredTest& t) {
+  try {
+    return evaluate_test(t, simulate(params, t, overrides), run.max_strain, run.set.repeatability);
+  } catch (const Interrupted&) {
+    throw;  // a stop, not a verdict
+  } catch (const ShearStopped& e) {
+    return failed_test(t, e.what(), e.curve);
+  } catch (const std::exception& e) {
+    return failed_test(t, e.what());
+  }
+}
+
+}  // namespace
+
 std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simulate,
                                          const std::map<std::string, double>& params,
                                          const std::vector<std::string>& overrides) {
@@ -73,11 +92,7 @@ std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simu
   return map_side_by_side<TestEvaluation>(n, run.runs.at_once, run.runs.omp_threads, [&](std::size_t i) {
     const MeasuredTest& t = run.set.tests[i];
     const auto t0 = std::chrono::steady_clock::now();
-    TestEvaluation e;
-    if (const auto failure = failure_of([&] {
-          e = evaluate_test(t, simulate(params, t, overrides), run.max_strain, run.set.repeatability);
-        }))
-      e = failed_test(t, *failure);
+    const TestEvaluation e = run_and_evaluate(run, simulate, params, overrides, t);
     const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     run.say("[" + std::to_string(++done) + "/" + std::to_string(n) + "] " +
             fs::path(t.file).filename().string() + " at " + formatted(t.confinement_kPa) + " kPa: " +

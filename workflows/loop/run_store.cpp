@@ -39,21 +39,44 @@ std::optional<json> kept_outcome(const fs::path& path, const std::string& identi
   }
 }
 
+json curve_json(const dem::Curve& c) {
+  json out = json::object();
+  for (const auto& [name, column] : dem::kCurveColumns) out[name] = c.*column;
+  return out;
+}
+
+// Throws json::exception when a column is missing.
+dem::Curve curve_from_json(const json& j) {
+  dem::Curve c;
+  for (const auto& [name, column] : dem::kCurveColumns) c.*column = j.at(name).get<std::vector<double>>();
+  return c;
+}
+
+// A kept failure thrown again as it was first thrown: a shear stopped keeps its curve.
+[[noreturn]] void throw_kept_failure(const json& kept, const fs::path& path) {
+  const std::string reason = kept.value("reason", "");
+  if (!kept.contains("curve_so_far")) throw std::runtime_error(reason);
+  dem::Curve so_far;
+  try {
+    so_far = curve_from_json(kept.at("curve_so_far"));
+  } catch (const json::exception& e) {
+    throw std::runtime_error(reason + " (" + path.string() + ": its curve_so_far is torn: " + e.what() + ")");
+  }
+  throw ShearStopped(reason, std::move(so_far));
+}
+
 }  // namespace
 
 json to_json(const SimulatedTest& s) {
-  json curve = json::object();
-  for (const auto& [name, column] : dem::kCurveColumns) curve[name] = s.curve.*column;
   json macro = json::object();
   for (const auto& [name, value] : s.macro) macro[name] = number_or_null(value);
-  return {{"curve", curve}, {"macro", macro}, {"loaded_overlap_ratio", s.loaded_overlap_ratio}};
+  return {{"curve", curve_json(s.curve)}, {"macro", macro}, {"loaded_overlap_ratio", s.loaded_overlap_ratio}};
 }
 
 SimulatedTest simulated_test_from_json(const json& j, const std::string& source) {
   SimulatedTest s;
   try {
-    for (const auto& [name, column] : dem::kCurveColumns)
-      s.curve.*column = j.at("curve").at(name).get<std::vector<double>>();
+    s.curve = curve_from_json(j.at("curve"));
     for (const auto& [name, value] : j.at("macro").items()) s.macro[name] = number_of(value);
     s.loaded_overlap_ratio = j.at("loaded_overlap_ratio").get<double>();
   } catch (const json::exception& e) {
@@ -79,7 +102,7 @@ TestSimulator stored_simulator(TestSimulator simulate, RunIdentity identity, fs:
     const std::string id = identity(parameters, test, overrides);
     const fs::path path = dir / (fnv1a_hex(id) + ".json");
     if (const auto kept = kept_outcome(path, id)) {
-      if (kept->value("status", "") == "failed") throw std::runtime_error(kept->value("reason", ""));
+      if (kept->value("status", "") == "failed") throw_kept_failure(*kept, path);
       return simulated_test_from_json(kept->at("outcome"), path.string());
     }
     const std::string rerun =
@@ -96,6 +119,11 @@ TestSimulator stored_simulator(TestSimulator simulate, RunIdentity identity, fs:
       throw Interrupted(std::string(e.what()) + "; " + rerun);  // not an outcome: to be run again
     } catch (const std::bad_alloc&) {
       throw;
+    } catch (const ShearStopped& e) {
+      record["status"] = "failed";
+      record["reason"] = e.what();
+      record["curve_so_far"] = curve_json(e.curve);
+      failure = std::current_exception();
     } catch (const std::exception& e) {
       record["status"] = "failed";
       record["reason"] = e.what();

@@ -4,11 +4,11 @@
 //
 // DIR/<hash>.json holds one run: its identity (the run's config as JSON, without its thread
 // count), the demcal version that ran it, and its outcome (the curve, the macro properties and
-// the loaded overlap ratio, or the failure's message: a run that failed fails the same way
-// again). A file whose identity is not the run asked for (a hash collision, a torn file) is run
-// again and overwritten. As with the sweep stores, the version is provenance, not identity: a
-// new version reads the runs an older one kept, so a changed engine needs a new DIR.
-// Files are written whole (temporary name, then rename).
+// the loaded overlap ratio; or the failure's message, with a stopped shear's curve so far: a run
+// that failed fails the same way again). A file whose identity is not the run asked for (a hash
+// collision, a torn file) is run again and overwritten. As with the sweep stores, the version is
+// provenance, not identity: a new version reads the runs an older one kept, so a changed engine
+// needs a new DIR. Files are written whole (temporary name, then rename).
 #include <csignal>
 #include <filesystem>
 #include <functional>

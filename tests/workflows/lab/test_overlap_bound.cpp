@@ -15,6 +15,7 @@
 
 #include "workflows/io/state_io.hpp"
 #include "workflows/lab/triaxial.hpp"
+#include "workflows/loop/loop.hpp"
 
 namespace {
 
@@ -85,8 +86,11 @@ TEST_F(OverlapBound, ReequilibrationAtFiveTimesTheCompactionStressHasNoShock) {
     w.target_stress_Pa = 1e6;
     w.velocity_m_s = w.servo_integral_m_s = 0;
   }
+  const double from_Pa = (sim.walls().stress_Pa(0) + sim.walls().stress_Pa(1) + sim.walls().stress_Pa(2)) / 3;
+  EXPECT_NEAR(from_Pa / 1e3, 200, 10) << "the sample carries its compaction stress";
   const std::int64_t ramp_steps = workflows::ramp_servo_targets(sim, 1e6);
-  EXPECT_EQ(ramp_steps, 2320) << "1000 steps per doubling from about 200 kPa";
+  EXPECT_EQ(ramp_steps, std::int64_t(std::ceil(1000 * std::log2(1e6 / from_Pa))))
+      << "1000 steps per doubling from " << from_Pa / 1e3 << " kPa";
   double peak_kPa = 0;
   for (int chunk = 0; chunk < 10; ++chunk) {
     sim.run(100);
@@ -101,12 +105,13 @@ TEST_F(OverlapBound, ReequilibrationAtFiveTimesTheCompactionStressHasNoShock) {
 }
 
 // Calibrate at 200 kPa, diagnose at 1000 (a measured set's roles): a whole triaxial test at
-// 1000 kPa on a sample compacted at 200, through run_triaxial, which ramps the servo target. With the engine's
-// default bound (0.1) it stops at 5.3 % strain, and what it reaches there is static: at every row
-// the force-weighted mean overlap is 7.3-9.1 times sigma1/K^n, the largest 4.5 times that mean at
-// most, and the unbalanced-force ratio below 0.035. That is the linear law at K^n/sigma1 = 300
-// (sigma1 3.3 MPa at the peak), not a shock, so this test sets the bound above the largest
-// overlap measured (0.111) and asserts the static scaling instead: a shock breaks it.
+// 1000 kPa on a sample compacted at 200, through run_triaxial, which ramps the servo target. Its
+// largest overlap comes near the engine's default bound (0.1): 0.094-0.111 on the clouds it has
+// run on (at 0.111 it stopped at 5.3 % strain). What it reaches is static: at every
+// row the force-weighted mean overlap is 7.3-9.1 times sigma1/K^n, the largest 4.5 times that
+// mean at most, and the unbalanced-force ratio below 0.035. That is the linear law at
+// K^n/sigma1 = 300 (sigma1 3.3 MPa at the peak), not a shock, so this test sets the bound above
+// the largest overlap measured and asserts the static scaling instead: a shock breaks it.
 TEST_F(OverlapBound, TriaxialAt1000kPaOnASampleCompactedAt200IsStaticToTenPercent) {
   RunConfig c = labenne(1000);
   c.sample.load_from = sample(labenne(200), "at200kPa");
@@ -134,6 +139,34 @@ TEST_F(OverlapBound, TriaxialAt1000kPaOnASampleCompactedAt200IsStaticToTenPercen
   EXPECT_LT(r.max_sigma3_deviation, 0.05) << "the servo held 1000 kPa";
   std::printf("largest overlap %.4f; mean/(sigma1/K^n) %.2f-%.2f; largest/mean %.2f; unbalanced %.3g\n",
               largest, mean_over_load_min, mean_over_load_max, tail, unbalanced);
+}
+
+// The same test at the default bound (0.1) through the loop's DEM runs, with K^n 0.7 times the
+// sample's (the largest overlap above, 0.094, over 0.7 is past the bound): the shear stops past
+// 1 % strain, and the run throws ShearStopped with the curve it had recorded, so the loop can
+// still compare it with a model that went further (evaluation.hpp, the predict error).
+TEST_F(OverlapBound, AShearStoppedAtTheBoundKeepsItsCurveSoFar) {
+  RunConfig c = labenne(1000);
+  c.triaxial.max_axial_strain = 0.10;
+  const std::string at200 = sample(labenne(200), "at200kPa");
+  workflows::MeasuredTest t;
+  t.file = "at1000kPa.csv";
+  t.confinement_kPa = 1000;
+  const workflows::TestSimulator simulate =
+      workflows::dem_test_simulator(c, [&](const workflows::MeasuredTest&) { return at200; });
+  try {
+    simulate({{"kn_Pa", 0.7 * c.material.kn_Pa}}, t, {});
+    ADD_FAILURE() << "the shear at K^n/sigma1 ~ 200 did not reach the overlap bound";
+  } catch (const workflows::ShearStopped& e) {
+    const dem::Curve& so_far = e.curve;
+    ASSERT_GT(so_far.size(), 10u);
+    EXPECT_GT(so_far.axial_strain.back(), 0.01);
+    EXPECT_LT(so_far.axial_strain.back(), 0.10);
+    EXPECT_EQ(so_far.q_kPa.size(), so_far.axial_strain.size());
+    EXPECT_GT(*std::max_element(so_far.q_kPa.begin(), so_far.q_kPa.end()), 1000) << "q past sigma3";
+    EXPECT_NE(std::string(e.what()).find("engine.max_overlap_ratio"), std::string::npos) << e.what();
+    std::printf("stopped at axial strain %.4f, %zu rows\n", so_far.axial_strain.back(), so_far.size());
+  }
 }
 
 // A loose cloud compacted straight at 1000 kPa (1.04e-3 K^n) stopped at the overlap bound at step

@@ -1,6 +1,7 @@
 // The loop's store of DEM runs (run_store.hpp) with a counting stand-in for the DEM: a kept run
-// is read back bit for bit instead of run again, a failure is kept, an interruption is not, a
-// stop starts no new run, and a torn or foreign file is run again.
+// is read back bit for bit instead of run again, a failure is kept (a stopped shear with its
+// curve so far), an interruption is not, a stop starts no new run, and a torn or foreign file is
+// run again.
 #include <gtest/gtest.h>
 #include <unistd.h>
 
@@ -119,6 +120,39 @@ TEST(RunStore, AFailureIsKeptAndAnInterruptionIsNot) {
   EXPECT_THROW(stored({{"kn_Pa", 0.0}}, t, {}), Interrupted);
   EXPECT_THROW(stored({{"kn_Pa", 0.0}}, t, {}), Interrupted);
   EXPECT_EQ(dem.calls->load(), 3) << "an interrupted run is to be run again";
+}
+
+// A shear stopped by a step (ShearStopped) is a failure kept with its curve so far, and read back
+// as the same ShearStopped: the predict error compares models over the range such a curve covers.
+TEST(RunStore, AStoppedShearIsKeptWithItsCurveSoFar) {
+  const fs::path dir = fresh_dir("stopped");
+  auto calls = std::make_shared<std::atomic<int>>(0);
+  dem::Curve so_far;
+  for (int i = 0; i < 4; ++i) {
+    so_far.axial_strain.push_back(0.01 * i + 1.0 / 3.0);
+    so_far.volumetric_strain.push_back(-1e-3 * i / 7.0);
+    so_far.q_kPa.push_back(100.0 / 3.0 * i);
+    so_far.sigma1_kPa.push_back(200.0 / 3.0 * i);
+    so_far.sigma3_kPa.push_back(100.0 / 7.0);
+  }
+  const TestSimulator stops = [calls, so_far](const Parameters&, const MeasuredTest&, const Overrides&) -> SimulatedTest {
+    ++*calls;
+    throw ShearStopped("step 7: an overlap reached 0.11", so_far);
+  };
+  for (int k = 0; k < 2; ++k) {
+    try {
+      stored_simulator(stops, by_inputs(), dir, nullptr)({{"kn_Pa", 1e8}}, test_at(200), {});
+      ADD_FAILURE() << "the stopped shear did not throw";
+    } catch (const ShearStopped& e) {
+      EXPECT_EQ(std::string(e.what()), "step 7: an overlap reached 0.11");
+      EXPECT_EQ(e.curve.axial_strain, so_far.axial_strain) << "read " << k;
+      EXPECT_EQ(e.curve.volumetric_strain, so_far.volumetric_strain);
+      EXPECT_EQ(e.curve.q_kPa, so_far.q_kPa);
+      EXPECT_EQ(e.curve.sigma1_kPa, so_far.sigma1_kPa);
+      EXPECT_EQ(e.curve.sigma3_kPa, so_far.sigma3_kPa);
+    }
+  }
+  EXPECT_EQ(calls->load(), 1) << "the second was read back, not run";
 }
 
 TEST(RunStore, AStopStartsNoNewRunAndStillReadsTheKeptOnes) {
