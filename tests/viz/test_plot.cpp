@@ -7,6 +7,7 @@
 #include <fstream>
 
 #include "viz/plot.hpp"
+#include "sand_curve.hpp"
 #include "viz_test_support.hpp"
 
 namespace viz {
@@ -20,20 +21,6 @@ bool is_png(const std::string& path) {
   in.read(head, 8);
   const unsigned char signature[8] = {0x89, 'P', 'N', 'G', '\r', '\n', 0x1a, '\n'};
   return in.gcount() == 8 && std::equal(head, head + 8, reinterpret_cast<const char*>(signature));
-}
-
-// Dense-sand-like curve: q hardens to a peak near 3 % and softens; eps_v contracts then dilates.
-dem::Curve sand_curve() {
-  dem::Curve c;
-  for (int k = 0; k <= 150; ++k) {
-    const double e = 0.001 * k;
-    c.axial_strain.push_back(e);
-    c.q_kPa.push_back(300 * (e / 0.03) * std::exp(1 - e / 0.03) + 150 * (1 - std::exp(-e / 0.01)));
-    c.volumetric_strain.push_back(0.3 * e - 0.4 * e * e / 0.03 * (e > 0.0 ? 1 : 0));
-    c.sigma3_kPa.push_back(100);
-    c.sigma1_kPa.push_back(100 + c.q_kPa.back());
-  }
-  return c;
 }
 
 PlotMarks sand_marks() {

@@ -280,6 +280,10 @@ std::string reached_range(const FrictionForPorosity& found) {
 
 }  // namespace
 
+double region_porosity(const dem::Simulation& sim, const RunConfig& config) {
+  return config.sample.porosity_region == "core" ? core_porosity_of(sim, config) : dem::porosity(sim);
+}
+
 FrictionForPorosity find_preparation_friction(double target, double tolerance, double mu_max_deg,
                                               const std::function<double(double)>& porosity_at,
                                               int max_evaluations, double guess_deg) {

@@ -46,6 +46,9 @@ inline double target_region_porosity(const PreparationReport& report, const Samp
   return sample.porosity_region == "core" ? report.core_porosity : report.porosity;
 }
 
+// The porosity of `sim` that [sample] target_porosity is measured by (porosity_region).
+double region_porosity(const dem::Simulation& sim, const RunConfig& config);
+
 // A stop asked for by a signal. `state_saved`: the shear checkpointed before it threw, so the
 // run resumes; a stop during the preparation has nothing to resume from.
 struct Interrupted : std::runtime_error {

@@ -52,8 +52,7 @@ SeedSamples seed_samples(LoopRun& run, const std::vector<FittingTest>& fit,
         continue;
       }
       const RunConfig c = test_preparation(run, porosity_targets, i, s);
-      out.path[s].push_back((run.dir / "samples" / ("seed" + std::to_string(c.sample.seed)) /
-                             ("test" + std::to_string(i) + ".h5")).string());
+      out.path[s].push_back(seed_sample_path(run, c, i));
       jobs.push_back({out.path[s].back(), c});
     }
   }

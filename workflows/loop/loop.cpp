@@ -19,6 +19,7 @@
 #include "workflows/loop/evaluation.hpp"
 #include "workflows/loop/loop_report.hpp"
 #include "workflows/loop/loop_run.hpp"
+#include "workflows/loop/predict_seeds.hpp"
 
 namespace workflows {
 namespace {
@@ -292,19 +293,23 @@ json samples_json(const LoopRun& run, const TestSamples& test_samples,
       continue;
     }
     const dem::Simulation sim = load_sample(sample_paths[i], run.prep);
+    // Measured where the target is ([sample] porosity_region): the box's, or its core's.
+    const double porosity = region_porosity(sim, run.prep);
     json j = {{"file", test.file},
               {"sample", fs::relative(sample_paths[i], run.dir).string()},
-              {"porosity", dem::porosity(sim)},
+              {"porosity_region", run.prep.sample.porosity_region},
+              {"porosity", porosity},
+              {"box_porosity", dem::porosity(sim)},
               {"preparation_mu_deg", sim.law().material().mu_deg}};
     if (!porosity_targets.empty()) {
       j["relative_density"] = relative_density(*test.initial_void_ratio, *run.set.e_min, *run.set.e_max);
       j["target_porosity"] = porosity_targets[i];
       // Small clouds' porosity jumps with the friction by more than the tolerance at times.
-      j["within_tolerance"] = std::abs(dem::porosity(sim) - porosity_targets[i]) <=
-                              run.prep.sample.porosity_tolerance;
+      j["within_tolerance"] = std::abs(porosity - porosity_targets[i]) <= run.prep.sample.porosity_tolerance;
       run.say(fs::path(test.file).filename().string() + ": I_D " +
-              formatted(j["relative_density"].get<double>(), "%.3f") + ", DEM porosity " +
-              formatted(dem::porosity(sim), "%.4f") + " (target " + formatted(porosity_targets[i], "%.4f") + ")");
+              formatted(j["relative_density"].get<double>(), "%.3f") + ", DEM porosity (" +
+              run.prep.sample.porosity_region + ") " + formatted(porosity, "%.4f") + " (target " +
+              formatted(porosity_targets[i], "%.4f") + ")");
     }
     samples.push_back(j);
   }
@@ -323,10 +328,11 @@ struct LoopOutcome {
   const std::map<std::string, double>& params_after;
   const std::vector<std::string>& effect_overrides;
   const LoopSettings& settings;
+  const PredictOverSeeds& predict;
 };
 
 // What this run could not judge, in words: failed runs, missing roles, unjudged candidates.
-std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o, const PredictError& predict) {
+std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o) {
   std::vector<std::string> out = run.targets_left_out;
   auto where = [](const MeasuredTest& t) {
     return fs::path(t.file).filename().string() + " (" + formatted(t.confinement_kPa) + " kPa, " +
@@ -366,9 +372,11 @@ std::vector<std::string> not_judged(const LoopRun& run, const LoopOutcome& o, co
                     "ran for both it and base_refit)");
   if (predict_set == 0)
     out.push_back("the prediction error: the set has no predict test");
-  else if (predict.tests == 0)
-    out.push_back("the prediction error: no predict test ran before, refitted and after, or "
-                  "got past its measured peak in each");
+  else if (o.predict.seeds_judged == 0)
+    out.push_back("the prediction error: on no seed did a predict test run before, refitted and "
+                  "after, or get past its measured peak in each");
+  else if (o.predict.seeds_judged < 2)
+    out.push_back("the prediction error: judged on one seed, so it has no standard error");
   return out;
 }
 
@@ -405,15 +413,15 @@ json loop_document(const LoopRun& run, const std::string& manifest_path, const L
   doc["parameters_base_refit"] =
       c.base_refit ? json(c.base_refit->parameters) : json(nullptr);
   doc["parameters_after"] = o.params_after;
-  const PredictError predict =
-      predict_error({{"before", &o.before}, {"base_refit", &o.base_refit}, {"after", &o.after}});
+  const PredictOverSeeds& predict = o.predict;
   doc["status"] = "ok";
   doc["predict_error_before"] = predict.mean[0];
   doc["predict_error_base_refit"] = predict.mean[1];
   doc["predict_error_after"] = predict.mean[2];
-  doc["predict_tests_judged"] = predict.tests;
-  doc["predict_tests_partial"] = predict.partial;
-  doc["not_judged"] = not_judged(run, o, predict);
+  doc["predict_tests_judged"] = predict.per_seed.front().tests;
+  doc["predict_tests_partial"] = predict.per_seed.front().partial;
+  doc["predict_error_seeds"] = to_json(predict);
+  doc["not_judged"] = not_judged(run, o);
   doc["dem_runs"] = run.dem_runs;
   doc["provenance"] = {{"demcal_version", demcal_version()},
                        {"seed", run.cal.run.sample.seed},
@@ -483,9 +491,20 @@ json loop_stages(LoopRun& run, const std::string& manifest_path, const LoopSetti
     after = chosen.every_test;
   }
 
-  // ---- 5: loop.json and the report ----
-  const LoopOutcome outcome{density,       confirmation, before,           base_refit, after,
-                            params_before, params_after, effect_overrides, settings};
+  // ---- 5: the predict tests on the confirmation's other clouds: the predict error's scatter ----
+  const std::map<std::string, double> params_base_refit =
+      confirmation.base_refit ? confirmation.base_refit->parameters : params_before;
+  const PredictOverSeeds predict = predict_over_seeds(
+      run,
+      {{"before", params_before, {}, &before},
+       {"base_refit", params_base_refit, {}, &base_refit},
+       {"after", params_after, effect_overrides, &after}},
+      density.porosity_targets, settings.noise_replicates, /*reference: base_refit*/ 1);
+  run.lap("predict tests (other seeds)");
+
+  // ---- 6: loop.json and the report ----
+  const LoopOutcome outcome{density,      confirmation,     before,   base_refit, after, params_before,
+                            params_after, effect_overrides, settings, predict};
   json doc = loop_document(run, manifest_path, outcome);
   write_report(run.dir.string(), doc, before, base_refit, after, run.max_strain, hooks.plots);
   run.lap("report");

@@ -23,6 +23,8 @@
 //   is calibrated jointly with the base parameters (joint_fit.hpp), each fitting test is left
 //   out in turn and run by DEM at that estimate on clouds of several seeds, and the effect is
 //   chosen only when its gain in held-out cost exceeds twice its standard error over the seeds.
+// - The predict errors (before, base_refit, after) are means over the same seeds' clouds, with
+//   after's gain over base_refit paired by seed (predict_seeds.hpp).
 // - A failed DEM run is recorded with its reason and the loop goes on; what it leaves unjudged
 //   is listed in loop.json's `not_judged`. A loop that cannot finish writes loop.json with
 //   `status: "failed"` and its reason before the error leaves (README beside this).

@@ -133,6 +133,30 @@ std::string residual_markdown(const json& doc) {
   return md.str();
 }
 
+// The predict error over the seeds' clouds: each model's mean ± se, after's gain over
+// base_refit, and the tests judged on part of their range.
+std::string predict_summary(const json& p) {
+  // A share as a percentage, or "–" where there is none (null in loop.json: nothing judged).
+  auto pct = [](const json& j) {
+    return j.is_number() && std::isfinite(j.get<double>()) ? formatted(100 * j.get<double>(), "%.1f") + " %"
+                                                           : std::string("–");
+  };
+  std::ostringstream md;
+  const json& over = p["over_seeds"];
+  md << "Mean NRMSE of q over the predict tests, mean ± se over " << p["seeds_judged"].get<int>()
+     << " seeds' clouds (predict tests judged per seed:";
+  for (const auto& n : p["tests_judged"]) md << " " << n.get<int>();
+  md << "): **" << pct(over["before"]["mean"]) << " ± " << pct(over["before"]["se"]) << "** before, **"
+     << pct(over["base_refit"]["mean"]) << " ± " << pct(over["base_refit"]["se"])
+     << "** with the base model refitted on the same tests as the effect, **" << pct(over["after"]["mean"])
+     << " ± " << pct(over["after"]["se"]) << "** after. After's gain over base_refit, paired by seed: **"
+     << pct(p["gain_over_base_refit"]["after"]["mean"]) << " ± " << pct(p["gain_over_base_refit"]["after"]["se"])
+     << "**; a gain below about twice its se is not a finding.\n\n";
+  for (const auto& line : p["partial"]) md << "- " << line.get<std::string>() << "\n";
+  if (!p["partial"].empty()) md << "\n";
+  return md.str();
+}
+
 }  // namespace
 
 void write_report(const std::string& dir, const json& doc, const std::vector<TestEvaluation>& before,
@@ -174,14 +198,8 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     return j.is_number() && std::isfinite(j.get<double>()) ? formatted(100 * j.get<double>(), "%.1f") + " %"
                                                            : std::string("failed");
   };
-  md << "Chosen effect: **" << doc["diagnosis"]["chosen"].get<std::string>() << "**. Mean NRMSE "
-     << "of q over the predict tests that ran (" << doc["predict_tests_judged"].get<int>() << "): **"
-     << pct(doc["predict_error_before"]) << "** before, **" << pct(doc["predict_error_base_refit"])
-     << "** with the base model refitted on the same tests as the effect, **"
-     << pct(doc["predict_error_after"]) << "** after.\n\n";
-  for (const auto& line : doc.value("predict_tests_partial", json::array()))
-    md << "- " << line.get<std::string>() << "\n";
-  if (!doc.value("predict_tests_partial", json::array()).empty()) md << "\n";
+  md << "Chosen effect: **" << doc["diagnosis"]["chosen"].get<std::string>() << "**.\n\n"
+     << predict_summary(doc["predict_error_seeds"]);
   if (!doc["not_judged"].empty()) {
     md << "## What this run could not judge\n\n";
     for (const auto& line : doc["not_judged"]) md << "- " << line.get<std::string>() << "\n";

@@ -62,9 +62,11 @@ RunConfig test_preparation(const LoopRun& run, const std::vector<double>& porosi
   return c;
 }
 
-namespace {
+std::string seed_sample_path(const LoopRun& run, const RunConfig& prep, std::size_t i) {
+  return (run.dir / "samples" / ("seed" + std::to_string(prep.sample.seed)) / ("test" + std::to_string(i) + ".h5"))
+      .string();
+}
 
-// Test t run and judged; a failed run keeps its reason, and the curve up to a stop in its shear.
 TestEvaluation run_and_evaluate(const LoopRun& run, const TestSimulator& simulate,
                                 const std::map<std::string, double>& params,
                                 const std::vector<std::string>& overrides, const MeasuredTest& t) {
@@ -78,8 +80,6 @@ TestEvaluation run_and_evaluate(const LoopRun& run, const TestSimulator& simulat
     return failed_test(t, e.what());
   }
 }
-
-}  // namespace
 
 std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simulate,
                                          const std::map<std::string, double>& params,

@@ -113,6 +113,14 @@ std::vector<std::string> prepare_samples(LoopRun& run, const std::vector<SampleJ
 RunConfig test_preparation(const LoopRun& run, const std::vector<double>& porosity_targets,
                            std::size_t i, std::uint64_t seed_offset);
 
+// Where test i's sample on the cloud of `prep`'s seed (test_preparation) is kept.
+std::string seed_sample_path(const LoopRun& run, const RunConfig& prep, std::size_t i);
+
+// Test t run and judged; a failed run keeps its reason, and the curve up to a stop in its shear.
+TestEvaluation run_and_evaluate(const LoopRun& run, const TestSimulator& simulate,
+                                const std::map<std::string, double>& params,
+                                const std::vector<std::string>& overrides, const MeasuredTest& t);
+
 // Every test of the set by DEM at `params` (and `overrides`), side by side, a line per run; a
 // failed run is recorded (failed_test) and the others go on.
 std::vector<TestEvaluation> evaluate_all(LoopRun& run, const TestSimulator& simulate,

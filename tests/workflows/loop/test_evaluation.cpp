@@ -1,45 +1,32 @@
 // The loop's predict error (evaluation.hpp) on made-up curves: a test every model ran counts
 // over its whole range; one where a model's shear stopped past the measured peak counts for
 // every model up to that strain; one it stopped before the peak, or a run with no curve at all,
-// is not judged.
+// is not judged. And the predict error over several seeds' clouds (predict_seeds.hpp).
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <string>
 
 #include "workflows/loop/evaluation.hpp"
+#include "workflows/loop/predict_seeds.hpp"
+#include "sand_curve.hpp"
 
 namespace {
 
 using namespace workflows;
-
-// A dense sand's test: q peaks near 3 % strain and softens to a residual; the sample contracts,
-// then dilates. `scale` multiplies q; rows every 0.1 % up to `to`.
-dem::Curve sand(double scale, double to) {
-  dem::Curve c;
-  for (int i = 0; 1e-3 * i <= to + 1e-12; ++i) {
-    const double eps = 1e-3 * i, x = eps / 0.03;
-    c.axial_strain.push_back(eps);
-    c.q_kPa.push_back(scale * (200 * (1 - std::exp(-eps / 0.01)) + 150 * x * std::exp(1 - x)));
-    c.volumetric_strain.push_back(0.01 * (1 - std::exp(-eps / 0.005)) - 0.2 * eps);
-    c.sigma3_kPa.push_back(100);
-    c.sigma1_kPa.push_back(100 + c.q_kPa.back());
-  }
-  return c;
-}
 
 MeasuredTest predict_test() {
   MeasuredTest t;
   t.file = "dir/sand_100.csv";
   t.confinement_kPa = 100;
   t.role = TestRole::kPredict;
-  t.curve = sand(1.0, 0.2);
+  t.curve = sand_curve(1.0, 0.2);
   return t;
 }
 
 TestEvaluation ran(const MeasuredTest& t, double scale) {
   SimulatedTest s;
-  s.curve = sand(scale, 0.2);
+  s.curve = sand_curve(scale, 0.2);
   return evaluate_test(t, s, 0.2, Repeatability{});
 }
 
@@ -47,7 +34,7 @@ TEST(PredictError, EveryModelIsComparedUpToWhereAShearStoppedPastThePeak) {
   const MeasuredTest t = predict_test();
   ASSERT_LT(measured_macro(t).axial_strain_at_peak, 0.1);
   const std::vector<TestEvaluation> high = {ran(t, 1.1)}, exact = {ran(t, 1.0)},
-                                    stopped = {failed_test(t, "an overlap reached 0.11", sand(0.9, 0.1))};
+                                    stopped = {failed_test(t, "an overlap reached 0.11", sand_curve(0.9, 0.1))};
   const PredictError p = predict_error({{"high", &high}, {"stopped", &stopped}, {"exact", &exact}});
   ASSERT_EQ(p.tests, 1);
   // q 10 % high and 10 % low are equally wrong over the same range; over its whole range the
@@ -76,7 +63,7 @@ TEST(PredictError, AShearStoppedBeforeThePeakOrARunWithoutACurveIsNotJudged) {
   const MeasuredTest t = predict_test();
   ASSERT_GT(measured_macro(t).axial_strain_at_peak, 0.01);
   const std::vector<TestEvaluation> high = {ran(t, 1.1)},
-                                    early = {failed_test(t, "an overlap reached 0.11", sand(0.9, 0.01))},
+                                    early = {failed_test(t, "an overlap reached 0.11", sand_curve(0.9, 0.01))},
                                     none = {failed_test(t, "its sample could not be prepared")};
   for (const auto* failed : {&early, &none}) {
     const PredictError p = predict_error({{"high", &high}, {"failed", failed}});
@@ -84,6 +71,48 @@ TEST(PredictError, AShearStoppedBeforeThePeakOrARunWithoutACurveIsNotJudged) {
     EXPECT_TRUE(std::isnan(p.mean[0]) && std::isnan(p.mean[1]));
     EXPECT_TRUE(p.partial.empty());
   }
+}
+
+}  // namespace
+
+namespace {
+
+workflows::PredictError seed_errors(std::vector<double> per_model, int tests) {
+  return {std::move(per_model), tests, {}};
+}
+
+// Over the seeds' clouds: each model's mean and standard error, and the gain over the reference
+// paired by seed (its scatter is the differences', smaller than the errors' when they move
+// together); a seed where no predict test was judged counts for no model.
+TEST(PredictOverSeeds, MeanSeAndTheGainPairedBySeed) {
+  const double nan = std::nan("");
+  const workflows::PredictOverSeeds p = workflows::predict_statistics(
+      {7, 8, 9, 10}, {"base_refit", "after"},
+      {seed_errors({0.10, 0.05}, 1), seed_errors({0.14, 0.08}, 1), seed_errors({nan, nan}, 0),
+       seed_errors({0.12, 0.08}, 2)},
+      0);
+  EXPECT_EQ(p.seeds_judged, 3);
+  EXPECT_NEAR(p.mean[0], 0.12, 1e-12);
+  EXPECT_NEAR(p.se[0], 0.02 / std::sqrt(3.0), 1e-12);  // sd 0.02 of 0.10, 0.14, 0.12
+  EXPECT_NEAR(p.mean[1], 0.07, 1e-12);
+  EXPECT_NEAR(p.gain[1], 0.05, 1e-12);  // 0.05, 0.06, 0.04
+  EXPECT_NEAR(p.gain_se[1], 0.01 / std::sqrt(3.0), 1e-12);
+  EXPECT_LT(p.gain_se[1], p.se[0]) << "pairing by seed removes the clouds' common scatter";
+  EXPECT_NEAR(p.gain[0], 0, 1e-15);
+  const nlohmann::json j = workflows::to_json(p);
+  EXPECT_EQ(j["tests_judged"], nlohmann::json::array({1, 1, 0, 2}));
+  EXPECT_TRUE(j["by_seed"]["after"][2].is_null());
+  EXPECT_NEAR(j["gain_over_base_refit"]["after"]["mean"].get<double>(), 0.05, 1e-12);
+  EXPECT_FALSE(j["gain_over_base_refit"].contains("base_refit"));
+}
+
+TEST(PredictOverSeeds, OneSeedJudgedHasNoStandardError) {
+  const workflows::PredictOverSeeds p =
+      workflows::predict_statistics({1, 2}, {"a", "b"}, {seed_errors({0.1, 0.2}, 1), seed_errors({0, 0}, 0)}, 0);
+  EXPECT_EQ(p.seeds_judged, 1);
+  EXPECT_NEAR(p.mean[1], 0.2, 1e-15);
+  EXPECT_TRUE(std::isnan(p.se[1]) && std::isnan(p.gain_se[1]));
+  EXPECT_TRUE(workflows::to_json(p)["over_seeds"]["b"]["se"].is_null());
 }
 
 }  // namespace

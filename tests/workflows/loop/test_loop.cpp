@@ -228,11 +228,12 @@ std::string describe(const nlohmann::json& doc) {
   return doc["diagnosis"].dump(1) + "\nconfirmation " + confirmation.dump(1) +
          "\npredict error before " + doc["predict_error_before"].dump() + ", base_refit " +
          doc.value("predict_error_base_refit", nlohmann::json()).dump() + ", after " +
-         doc["predict_error_after"].dump();
+         doc["predict_error_after"].dump() + "\npredict error over seeds " +
+         doc.value("predict_error_seeds", nlohmann::json()).dump(1);
 }
 
-// The planted effect chosen, and the predict error with it at most 0.7 of the base model's
-// refitted on the same tests.
+// The planted effect chosen, and the predict error with it (the mean over the seeds' clouds) at
+// most 0.7 of the base model's refitted on the same tests.
 void expect_found(const nlohmann::json& doc, const std::string& effect) {
   EXPECT_EQ(doc["diagnosis"]["chosen"], effect) << describe(doc);
   const double base_refit = doc["predict_error_base_refit"], after = doc["predict_error_after"];
@@ -354,7 +355,9 @@ TEST(Loop, GivesEachTestItsMeasuredDensity) {
     EXPECT_TRUE(s["within_tolerance"].get<bool>()) << s.dump();
   }
   EXPECT_EQ(doc["diagnosis"]["chosen"], "none") << describe(doc);
-  const double predicted = doc["predict_error_before"];
+  // The prediction on the loop's own cloud, the one the data were made on (predict_error_before
+  // is the mean over the seeds' clouds, which at 150 spheres scatter by more than the density).
+  const double predicted = doc["predict_error_seeds"]["by_seed"]["before"][0];
   EXPECT_LT(predicted, 0.1) << describe(doc);
   // The same prediction on the calibration's (looser) sample: the density is what it lacks.
   RunConfig on_calibration = with_overrides(c.run, {});
@@ -374,6 +377,18 @@ TEST(Loop, ChoosesNoneOnDataOfTheBaseModel) {
   // Nothing was added: "after" is the base model refitted on the same tests.
   EXPECT_EQ(doc["predict_error_after"], doc["predict_error_base_refit"]) << describe(doc);
   EXPECT_LT(doc["predict_error_before"].get<double>(), 0.1) << describe(doc);
+  // The predict error is the mean over the confirmation's seeds' clouds, with its se, and the
+  // gain over base_refit paired by seed (none: after is base_refit, on every seed).
+  const nlohmann::json& seeds = doc["predict_error_seeds"];
+  ASSERT_EQ(seeds["seeds"].size(), 3u) << seeds.dump();
+  EXPECT_EQ(seeds["seeds_judged"], 3) << seeds.dump();
+  double sum = 0;
+  for (const auto& e : seeds["by_seed"]["before"]) sum += e.get<double>();
+  EXPECT_NEAR(doc["predict_error_before"].get<double>(), sum / 3, 1e-12) << seeds.dump();
+  EXPECT_NE(seeds["by_seed"]["before"][0], seeds["by_seed"]["before"][1]) << "another cloud, another run";
+  EXPECT_GT(seeds["over_seeds"]["before"]["se"].get<double>(), 0) << seeds.dump();
+  EXPECT_EQ(seeds["by_seed"]["after"], seeds["by_seed"]["base_refit"]) << seeds.dump();
+  EXPECT_EQ(seeds["gain_over_base_refit"]["after"]["mean"].get<double>(), 0.0) << seeds.dump();
   // Each trend carries the measured slope's se (the repeatability) and a simulated slope's
   // scatter between seeds (the held-out runs' noise) for the fitted properties, and an object
   // of the confirmed effects' slopes.

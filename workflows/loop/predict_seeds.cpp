@@ -1,0 +1,158 @@
+#include "workflows/loop/predict_seeds.hpp"
+
+#include <atomic>
+#include <cmath>
+#include <filesystem>
+#include <limits>
+#include <stdexcept>
+
+#include "workflows/calibration/side_by_side.hpp"
+#include "workflows/io/format.hpp"
+
+namespace workflows {
+
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+// Mean and standard error of the finite values (NaN for the se of fewer than two).
+std::pair<double, double> mean_and_se(const std::vector<double>& v) {
+  double sum = 0, sq = 0;
+  int n = 0;
+  for (double x : v)
+    if (std::isfinite(x)) sum += x, sq += x * x, ++n;
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  if (n == 0) return {nan, nan};
+  const double mean = sum / n;
+  if (n < 2) return {mean, nan};
+  return {mean, std::sqrt(std::max(0.0, (sq - n * mean * mean) / (n - 1)) / n)};
+}
+
+// The first model with the same parameters and overrides as models[k] (k itself if none).
+std::size_t same_as(const std::vector<PredictModel>& models, std::size_t k) {
+  for (std::size_t j = 0; j < k; ++j)
+    if (models[j].parameters == models[k].parameters && models[j].overrides == models[k].overrides) return j;
+  return k;
+}
+
+// The predict tests' samples on the cloud of seed offset s: path, or why it could not be prepared.
+TestSamples predict_samples(LoopRun& run, const std::vector<double>& porosity_targets, std::uint64_t s) {
+  const std::size_t n = run.set.tests.size();
+  TestSamples out{std::vector<std::string>(n), std::vector<std::string>(n)};
+  std::vector<SampleJob> jobs;
+  std::vector<std::size_t> test_of_job;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (run.set.tests[i].role != TestRole::kPredict) continue;
+    const RunConfig c = test_preparation(run, porosity_targets, i, s);
+    out.paths[i] = seed_sample_path(run, c, i);
+    jobs.push_back({out.paths[i], c});
+    test_of_job.push_back(i);
+  }
+  const std::vector<std::string> failures = prepare_samples(run, jobs);
+  for (std::size_t j = 0; j < jobs.size(); ++j) out.failures[test_of_job[j]] = failures[j];
+  return out;
+}
+
+}  // namespace
+
+PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds, std::vector<std::string> models,
+                                    std::vector<PredictError> per_seed, std::size_t reference) {
+  PredictOverSeeds out{std::move(seeds), std::move(models), std::move(per_seed), {}, {}, {}, {}, reference, 0};
+  const std::size_t m = out.models.size();
+  std::vector<std::vector<double>> error(m), gain(m);
+  for (const PredictError& p : out.per_seed) {
+    if (p.tests == 0) continue;
+    ++out.seeds_judged;
+    for (std::size_t k = 0; k < m; ++k) {
+      error[k].push_back(p.mean[k]);
+      gain[k].push_back(p.mean[reference] - p.mean[k]);
+    }
+  }
+  for (std::size_t k = 0; k < m; ++k) {
+    const auto [e, e_se] = mean_and_se(error[k]);
+    const auto [g, g_se] = mean_and_se(gain[k]);
+    out.mean.push_back(e), out.se.push_back(e_se), out.gain.push_back(g), out.gain_se.push_back(g_se);
+  }
+  return out;
+}
+
+PredictOverSeeds predict_over_seeds(LoopRun& run, const std::vector<PredictModel>& models,
+                                    const std::vector<double>& porosity_targets, std::size_t replicates,
+                                    std::size_t reference) {
+  std::vector<NamedModel> own;
+  for (const PredictModel& m : models) own.push_back({m.name, m.own_cloud});
+  std::vector<std::uint64_t> seeds = {run.prep.sample.seed};
+  std::vector<PredictError> per_seed = {predict_error(own)};
+  std::vector<std::string> names;
+  for (const PredictModel& m : models) names.push_back(m.name);
+  std::vector<std::size_t> predict;
+  for (std::size_t i = 0; i < run.set.tests.size(); ++i)
+    if (run.set.tests[i].role == TestRole::kPredict) predict.push_back(i);
+  for (std::uint64_t s = 1; s < replicates && !predict.empty(); ++s) {
+    const TestSamples samples = predict_samples(run, porosity_targets, s);
+    const MeasuredSet& set = run.set;
+    const TestSimulator simulate = loop_simulator(run, [&set, samples](const MeasuredTest& t) {
+      const std::size_t i = set.index_of(&t);
+      if (!samples.failures[i].empty()) throw std::runtime_error(samples.failures[i]);
+      return samples.paths[i];
+    });
+    // Every test listed, so predict_error's indices hold; only the predict tests run.
+    std::vector<std::vector<TestEvaluation>> evs(models.size());
+    for (std::size_t k = 0; k < models.size(); ++k)
+      for (const MeasuredTest& t : set.tests) evs[k].push_back(failed_test(t, "not run on this seed"));
+    std::vector<std::pair<std::size_t, std::size_t>> jobs;  // (model, test)
+    for (std::size_t k = 0; k < models.size(); ++k)
+      if (same_as(models, k) == k)
+        for (std::size_t i : predict) jobs.push_back({k, i});
+    std::atomic<std::size_t> done{0};
+    const auto results = map_side_by_side<TestEvaluation>(
+        jobs.size(), run.runs.at_once, run.runs.omp_threads, [&](std::size_t j) {
+          const auto [k, i] = jobs[j];
+          TestEvaluation e = run_and_evaluate(run, simulate, models[k].parameters, models[k].overrides, set.tests[i]);
+          run.say("[" + std::to_string(++done) + "/" + std::to_string(jobs.size()) + "] " + models[k].name +
+                  " predicts " + fs::path(set.tests[i].file).filename().string() + " on seed " +
+                  std::to_string(run.prep.sample.seed + s) + ": " +
+                  (e.ok() ? "NRMSE q " + formatted(e.errors.nrmse_q, "%.3f") : "failed: " + e.failure));
+          return e;
+        });
+    run.dem_runs += int(jobs.size());
+    for (std::size_t j = 0; j < jobs.size(); ++j) evs[jobs[j].first][jobs[j].second] = results[j];
+    std::vector<NamedModel> named;
+    for (std::size_t k = 0; k < models.size(); ++k) named.push_back({models[k].name, &evs[same_as(models, k)]});
+    seeds.push_back(run.prep.sample.seed + s);
+    per_seed.push_back(predict_error(named));
+  }
+  return predict_statistics(std::move(seeds), std::move(names), std::move(per_seed), reference);
+}
+
+json to_json(const PredictOverSeeds& p) {
+  auto number = [](double x) { return std::isfinite(x) ? json(x) : json(nullptr); };
+  json by_seed = json::object(), mean = json::object(), gain = json::object();
+  for (std::size_t k = 0; k < p.models.size(); ++k) {
+    json row = json::array();
+    for (const PredictError& e : p.per_seed) row.push_back(number(e.mean[k]));
+    by_seed[p.models[k]] = row;
+    mean[p.models[k]] = {{"mean", number(p.mean[k])}, {"se", number(p.se[k])}};
+    if (k != p.reference) gain[p.models[k]] = {{"mean", number(p.gain[k])}, {"se", number(p.gain_se[k])}};
+  }
+  json tests = json::array(), partial = json::array();
+  for (std::size_t s = 0; s < p.per_seed.size(); ++s) {
+    tests.push_back(p.per_seed[s].tests);
+    for (const std::string& line : p.per_seed[s].partial)
+      partial.push_back("seed " + std::to_string(p.seeds[s]) + ": " + line);
+  }
+  return {{"method", "mean NRMSE of q over the predict tests, on the loop's own cloud and on the clouds of the "
+                     "confirmation's other seeds (each sample at its test's density); mean and standard error "
+                     "over the seeds where a test was judged; gain: " + p.models[p.reference] +
+                     "'s error minus the model's, paired by seed"},
+          {"seeds", p.seeds},
+          {"tests_judged", tests},
+          {"seeds_judged", p.seeds_judged},
+          {"by_seed", by_seed},
+          {"over_seeds", mean},
+          {"gain_over_" + p.models[p.reference], gain},
+          {"partial", partial}};
+}
+
+}  // namespace workflows
