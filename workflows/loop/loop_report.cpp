@@ -133,14 +133,16 @@ std::string residual_markdown(const json& doc) {
   return md.str();
 }
 
+// A share as a percentage, or `none` where loop.json has null.
+std::string share(const json& j, const char* none) {
+  return j.is_number() && std::isfinite(j.get<double>()) ? formatted(100 * j.get<double>(), "%.1f") + " %"
+                                                         : std::string(none);
+}
+
 // The predict error over the seeds' clouds: each model's mean ± se, after's gain over
 // base_refit, and the tests judged on part of their range.
 std::string predict_summary(const json& p) {
-  // A share as a percentage, or "–" where there is none (null in loop.json: nothing judged).
-  auto pct = [](const json& j) {
-    return j.is_number() && std::isfinite(j.get<double>()) ? formatted(100 * j.get<double>(), "%.1f") + " %"
-                                                           : std::string("–");
-  };
+  auto pct = [](const json& j) { return share(j, "–"); };  // "–": nothing judged
   std::ostringstream md;
   const json& over = p["over_seeds"];
   md << "Mean NRMSE of q over the predict tests, mean ± se over " << p["seeds_judged"].get<int>()
@@ -193,11 +195,7 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
 
   std::ostringstream md;
   md << "# demcal loop: " << doc.value("measured_set", std::string()) << "\n\n";
-  // A share as a percentage, or "failed" where a run gave none (null in loop.json).
-  auto pct = [](const json& j) {
-    return j.is_number() && std::isfinite(j.get<double>()) ? formatted(100 * j.get<double>(), "%.1f") + " %"
-                                                           : std::string("failed");
-  };
+  auto pct = [](const json& j) { return share(j, "failed"); };  // a run that gave none
   md << "Chosen effect: **" << doc["diagnosis"]["chosen"].get<std::string>() << "**.\n\n"
      << predict_summary(doc["predict_error_seeds"]);
   if (!doc["not_judged"].empty()) {

@@ -1,5 +1,6 @@
 #include "workflows/loop/predict_seeds.hpp"
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <filesystem>
@@ -54,6 +55,44 @@ TestSamples predict_samples(LoopRun& run, const std::vector<double>& porosity_ta
   return out;
 }
 
+// Every model's predict tests on the cloud of seed offset s, side by side, a line per run, and
+// their predict error.
+PredictError predict_on_seed(LoopRun& run, const std::vector<PredictModel>& models,
+                             const std::vector<double>& porosity_targets, std::uint64_t s) {
+  const TestSamples samples = predict_samples(run, porosity_targets, s);
+  const MeasuredSet& set = run.set;
+  const TestSimulator simulate = loop_simulator(run, [&set, samples](const MeasuredTest& t) {
+    const std::size_t i = set.index_of(&t);
+    if (!samples.failures[i].empty()) throw std::runtime_error(samples.failures[i]);
+    return samples.paths[i];
+  });
+  // Every test listed, so predict_error's indices hold; only the predict tests run.
+  std::vector<std::vector<TestEvaluation>> evs(models.size());
+  std::vector<std::pair<std::size_t, std::size_t>> jobs;  // (model, test)
+  for (std::size_t k = 0; k < models.size(); ++k) {
+    for (const MeasuredTest& t : set.tests) evs[k].push_back(failed_test(t, "not run on this seed"));
+    if (same_as(models, k) != k) continue;
+    for (std::size_t i = 0; i < set.tests.size(); ++i)
+      if (set.tests[i].role == TestRole::kPredict) jobs.push_back({k, i});
+  }
+  std::atomic<std::size_t> done{0};
+  const auto results = map_side_by_side<TestEvaluation>(
+      jobs.size(), run.runs.at_once, run.runs.omp_threads, [&](std::size_t j) {
+        const auto [k, i] = jobs[j];
+        TestEvaluation e = run_and_evaluate(run, simulate, models[k].parameters, models[k].overrides, set.tests[i]);
+        run.say("[" + std::to_string(++done) + "/" + std::to_string(jobs.size()) + "] " + models[k].name +
+                " predicts " + fs::path(set.tests[i].file).filename().string() + " on seed " +
+                std::to_string(run.prep.sample.seed + s) + ": " +
+                (e.ok() ? "NRMSE q " + formatted(e.errors.nrmse_q, "%.3f") : "failed: " + e.failure));
+        return e;
+      });
+  run.dem_runs += int(jobs.size());
+  for (std::size_t j = 0; j < jobs.size(); ++j) evs[jobs[j].first][jobs[j].second] = results[j];
+  std::vector<NamedModel> named;
+  for (std::size_t k = 0; k < models.size(); ++k) named.push_back({models[k].name, &evs[same_as(models, k)]});
+  return predict_error(named);
+}
+
 }  // namespace
 
 PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds, std::vector<std::string> models,
@@ -81,47 +120,15 @@ PredictOverSeeds predict_over_seeds(LoopRun& run, const std::vector<PredictModel
                                     const std::vector<double>& porosity_targets, std::size_t replicates,
                                     std::size_t reference) {
   std::vector<NamedModel> own;
-  for (const PredictModel& m : models) own.push_back({m.name, m.own_cloud});
+  std::vector<std::string> names;
+  for (const PredictModel& m : models) own.push_back({m.name, m.own_cloud}), names.push_back(m.name);
   std::vector<std::uint64_t> seeds = {run.prep.sample.seed};
   std::vector<PredictError> per_seed = {predict_error(own)};
-  std::vector<std::string> names;
-  for (const PredictModel& m : models) names.push_back(m.name);
-  std::vector<std::size_t> predict;
-  for (std::size_t i = 0; i < run.set.tests.size(); ++i)
-    if (run.set.tests[i].role == TestRole::kPredict) predict.push_back(i);
-  for (std::uint64_t s = 1; s < replicates && !predict.empty(); ++s) {
-    const TestSamples samples = predict_samples(run, porosity_targets, s);
-    const MeasuredSet& set = run.set;
-    const TestSimulator simulate = loop_simulator(run, [&set, samples](const MeasuredTest& t) {
-      const std::size_t i = set.index_of(&t);
-      if (!samples.failures[i].empty()) throw std::runtime_error(samples.failures[i]);
-      return samples.paths[i];
-    });
-    // Every test listed, so predict_error's indices hold; only the predict tests run.
-    std::vector<std::vector<TestEvaluation>> evs(models.size());
-    for (std::size_t k = 0; k < models.size(); ++k)
-      for (const MeasuredTest& t : set.tests) evs[k].push_back(failed_test(t, "not run on this seed"));
-    std::vector<std::pair<std::size_t, std::size_t>> jobs;  // (model, test)
-    for (std::size_t k = 0; k < models.size(); ++k)
-      if (same_as(models, k) == k)
-        for (std::size_t i : predict) jobs.push_back({k, i});
-    std::atomic<std::size_t> done{0};
-    const auto results = map_side_by_side<TestEvaluation>(
-        jobs.size(), run.runs.at_once, run.runs.omp_threads, [&](std::size_t j) {
-          const auto [k, i] = jobs[j];
-          TestEvaluation e = run_and_evaluate(run, simulate, models[k].parameters, models[k].overrides, set.tests[i]);
-          run.say("[" + std::to_string(++done) + "/" + std::to_string(jobs.size()) + "] " + models[k].name +
-                  " predicts " + fs::path(set.tests[i].file).filename().string() + " on seed " +
-                  std::to_string(run.prep.sample.seed + s) + ": " +
-                  (e.ok() ? "NRMSE q " + formatted(e.errors.nrmse_q, "%.3f") : "failed: " + e.failure));
-          return e;
-        });
-    run.dem_runs += int(jobs.size());
-    for (std::size_t j = 0; j < jobs.size(); ++j) evs[jobs[j].first][jobs[j].second] = results[j];
-    std::vector<NamedModel> named;
-    for (std::size_t k = 0; k < models.size(); ++k) named.push_back({models[k].name, &evs[same_as(models, k)]});
+  const bool any_predict = std::any_of(run.set.tests.begin(), run.set.tests.end(),
+                                       [](const MeasuredTest& t) { return t.role == TestRole::kPredict; });
+  for (std::uint64_t s = 1; s < replicates && any_predict; ++s) {
     seeds.push_back(run.prep.sample.seed + s);
-    per_seed.push_back(predict_error(named));
+    per_seed.push_back(predict_on_seed(run, models, porosity_targets, s));
   }
   return predict_statistics(std::move(seeds), std::move(names), std::move(per_seed), reference);
 }
