@@ -281,7 +281,8 @@ std::string reached_range(const FrictionForPorosity& found) {
 }  // namespace
 
 double region_porosity(const dem::Simulation& sim, const RunConfig& config) {
-  return config.sample.porosity_region == "core" ? core_porosity_of(sim, config) : dem::porosity(sim);
+  return config.sample.porosity_region == "core" ? core_porosity_of(sim, config)
+                                                 : dem::porosity(sim);
 }
 
 FrictionForPorosity find_preparation_friction(double target, double tolerance, double mu_max_deg,
@@ -476,7 +477,7 @@ TriaxialResult shear(dem::Simulation& sim, const RunConfig& config, const ShearH
     try {
       sim.step();
     } catch (const dem::InstabilityError& e) {
-      throw dem::InstabilityError(std::string(e.what()) + "; " + load_at_failure(sim, eps_a));
+      throw ShearStopped(std::string(e.what()) + "; " + load_at_failure(sim, eps_a), c);
     }
     eps_a = (h0 - sim.walls().length_m(kAxial)) / h0;
     if (eps_a + 1e-12 >= sp.next_record_strain || eps_a >= eps_max - 1e-12) {

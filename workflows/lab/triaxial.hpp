@@ -49,6 +49,16 @@ inline double target_region_porosity(const PreparationReport& report, const Samp
 // The porosity of `sim` that [sample] target_porosity is measured by (porosity_region).
 double region_porosity(const dem::Simulation& sim, const RunConfig& config);
 
+// A step that stopped the shear (dem::InstabilityError: an overlap past engine.max_overlap_ratio,
+// an unstable step), with the curve recorded up to there. Whatever catches InstabilityError or
+// std::exception sees a failed run; the loop's predict error uses the curve to compare every
+// model over the strain range all of them reached (workflows/loop/evaluation.hpp).
+struct ShearStopped : dem::InstabilityError {
+  ShearStopped(const std::string& why, dem::Curve so_far)
+      : dem::InstabilityError(why), curve(std::move(so_far)) {}
+  dem::Curve curve;
+};
+
 // A stop asked for by a signal. `state_saved`: the shear checkpointed before it threw, so the
 // run resumes; a stop during the preparation has nothing to resume from.
 struct Interrupted : std::runtime_error {

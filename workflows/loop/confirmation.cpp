@@ -51,9 +51,8 @@ SeedSamples seed_samples(LoopRun& run, const std::vector<FittingTest>& fit,
         out.path[0].push_back(own.paths[i]), out.failure[0].push_back(own.failures[i]);
         continue;
       }
-      const RunConfig c = test_preparation(run, porosity_targets, i, s);
-      out.path[s].push_back(seed_sample_path(run, c, i));
-      jobs.push_back({out.path[s].back(), c});
+      jobs.push_back(seed_sample_job(run, porosity_targets, i, s));
+      out.path[s].push_back(jobs.back().path);
     }
   }
   const std::vector<std::string> failures = prepare_samples(run, jobs);
@@ -153,7 +152,8 @@ JointFitSettings joint_settings(const LoopRun& run, const LoopSettings& settings
     points_for_model(js.points, d, free_base, js.degree);
   } catch (const std::invalid_argument& e) {
     throw std::invalid_argument("--joint-points = " + std::to_string(js.points) + ": " + e.what() +
-                                "; give 0 (the default) or at least " + std::to_string(points_needed(d, 1)));
+                                "; give 0 (the default) or at least " +
+                                std::to_string(points_needed(d, 1)));
   }
   return js;
 }

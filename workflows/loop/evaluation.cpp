@@ -42,10 +42,12 @@ std::optional<double> simulated_trend(const TrendFeature& f, const NamedModel& m
 
 // Test i's NRMSE of q per model, as PredictError says; nullopt when it is not judged. A test
 // judged on part of its range adds its line to `partial`.
-std::optional<std::vector<double>> predict_errors(const std::vector<NamedModel>& models, std::size_t i,
+std::optional<std::vector<double>> predict_errors(const std::vector<NamedModel>& models,
+                                                  std::size_t i,
                                                   std::vector<std::string>& partial) {
   std::vector<double> out;
-  if (std::all_of(models.begin(), models.end(), [i](const NamedModel& m) { return (*m.evaluations)[i].ok(); })) {
+  auto ran = [i](const NamedModel& m) { return (*m.evaluations)[i].ok(); };
+  if (std::all_of(models.begin(), models.end(), ran)) {
     for (const NamedModel& m : models) out.push_back((*m.evaluations)[i].errors.nrmse_q);
     return out;
   }
@@ -56,13 +58,16 @@ std::optional<std::vector<double>> predict_errors(const std::vector<NamedModel>&
     const dem::Curve& c = (*m.evaluations)[i].simulated.curve;
     if (c.size() < 2) return std::nullopt;  // failed before its shear: nothing to compare
     common = std::min(common, c.axial_strain.back());
-    if (!(*m.evaluations)[i].ok()) stopped += (stopped.empty() ? "" : ", ") + m.name;
+    if (!ran(m)) stopped += (stopped.empty() ? "" : ", ") + m.name;
   }
-  if (!(first.measured.q_peak_kPa > 0 && common > first.measured.axial_strain_at_peak)) return std::nullopt;
+  if (!(first.measured.q_peak_kPa > 0 && common > first.measured.axial_strain_at_peak))
+    return std::nullopt;
   const dem::Curve measured = curve_up_to(first.test->curve, common);
   for (const NamedModel& m : models)
-    out.push_back(compare_curves(curve_up_to((*m.evaluations)[i].simulated.curve, common), measured).nrmse_q);
-  partial.push_back(std::filesystem::path(first.test->file).filename().string() + " (" + formatted(first.test->confinement_kPa) +
+    out.push_back(
+        compare_curves(curve_up_to((*m.evaluations)[i].simulated.curve, common), measured).nrmse_q);
+  partial.push_back(std::filesystem::path(first.test->file).filename().string() + " (" +
+                    formatted(first.test->confinement_kPa) +
                     " kPa): every model compared up to axial strain " + formatted(common, "%.4f") +
                     ", where the shear of " + stopped + " stopped (the measured peak is at " +
                     formatted(first.measured.axial_strain_at_peak, "%.4f") + ")");

@@ -59,10 +59,10 @@ MacroProperties measured_macro(const MeasuredTest& t);
 // The lab's repeatability as the manifest names it.
 nlohmann::json to_json(const Repeatability& r);
 
-// A test whose DEM run failed: recorded with its reason (and a stopped shear's curve so far), its errors not a number, and the
-// measured curve's properties as for a run that ran (they do not depend on the run), so the test
-// keeps its targets where a model that can run it is credited. A measured curve they cannot be
-// extracted from leaves every one unresolved, naming why.
+// A test whose DEM run failed: recorded with its reason (and a stopped shear's curve so far), its
+// errors not a number, and the measured curve's properties as for a run that ran (they do not
+// depend on the run), so the test keeps its targets where a model that can run it is credited. A
+// measured curve they cannot be extracted from leaves every one unresolved, naming why.
 TestEvaluation failed_test(const MeasuredTest& t, const std::string& why, dem::Curve so_far = {});
 
 // The curve cut at max_strain: a measured one to the strain the DEM reaches, so both cover the

@@ -177,21 +177,14 @@ TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of,
                                           const std::vector<std::string>& overrides) {
     const RunConfig c = test_run_config(run, sample_of(test), parameters, test, overrides);
     SimulatedTest s;
-    dem::Curve so_far;  // the shear's rows as recorded (a few hundred), kept if a step stops it
     ShearHooks hooks;
     hooks.stop_requested = stop_requested;
-    hooks.observer = [&s, &so_far](const dem::Simulation& sim, const dem::Curve& curve, bool) {
+    hooks.observer = [&s](const dem::Simulation& sim, const dem::Curve& curve, bool) {
       if (curve.size() == 1) s.loaded_overlap_ratio = dem::loaded_overlap_ratio(sim);
-      so_far = curve;
     };
-    try {
-      TriaxialRun tr = run_triaxial(c, hooks, /*quiet=*/true);
-      s.macro = point_outputs(tr.result);
-      s.curve = std::move(tr.result.curve);
-    } catch (const dem::InstabilityError& e) {
-      if (so_far.size() > 1) throw ShearStopped(e.what(), std::move(so_far));
-      throw;
-    }
+    TriaxialRun tr = run_triaxial(c, hooks, /*quiet=*/true);  // a stopped shear: ShearStopped
+    s.macro = point_outputs(tr.result);
+    s.curve = std::move(tr.result.curve);
     return s;
   };
 }

@@ -30,7 +30,6 @@
 //   `status: "failed"` and its reason before the error leaves (README beside this).
 #include <csignal>
 #include <functional>
-#include <stdexcept>
 #include <map>
 #include <string>
 #include <vector>
@@ -101,15 +100,6 @@ struct SimulatedTest {
   dem::Curve curve;
   std::map<std::string, double> macro;
   double loaded_overlap_ratio = 0;  // at the start of shear, see dem::loaded_overlap_ratio
-};
-// A run whose shear a step stopped (dem::InstabilityError: an overlap past
-// engine.max_overlap_ratio, an unstable step), with its curve up to there. It is a failed run to
-// whatever catches std::exception; the predict error uses the curve to compare every model over
-// the strain range all of them reached (evaluation.hpp).
-struct ShearStopped : std::runtime_error {
-  ShearStopped(const std::string& why, dem::Curve so_far)
-      : std::runtime_error(why), curve(std::move(so_far)) {}
-  dem::Curve curve;
 };
 using TestSimulator = std::function<SimulatedTest(const std::map<std::string, double>& parameters,
                                                   const MeasuredTest& test,

@@ -135,8 +135,9 @@ std::string residual_markdown(const json& doc) {
 
 // A share as a percentage, or `none` where loop.json has null.
 std::string share(const json& j, const char* none) {
-  return j.is_number() && std::isfinite(j.get<double>()) ? formatted(100 * j.get<double>(), "%.1f") + " %"
-                                                         : std::string(none);
+  return j.is_number() && std::isfinite(j.get<double>())
+             ? formatted(100 * j.get<double>(), "%.1f") + " %"
+             : std::string(none);
 }
 
 // The predict error over the seeds' clouds: each model's mean ± se, after's gain over
@@ -148,11 +149,13 @@ std::string predict_summary(const json& p) {
   md << "Mean NRMSE of q over the predict tests, mean ± se over " << p["seeds_judged"].get<int>()
      << " seeds' clouds (predict tests judged per seed:";
   for (const auto& n : p["tests_judged"]) md << " " << n.get<int>();
-  md << "): **" << pct(over["before"]["mean"]) << " ± " << pct(over["before"]["se"]) << "** before, **"
-     << pct(over["base_refit"]["mean"]) << " ± " << pct(over["base_refit"]["se"])
-     << "** with the base model refitted on the same tests as the effect, **" << pct(over["after"]["mean"])
-     << " ± " << pct(over["after"]["se"]) << "** after. After's gain over base_refit, paired by seed: **"
-     << pct(p["gain_over_base_refit"]["after"]["mean"]) << " ± " << pct(p["gain_over_base_refit"]["after"]["se"])
+  md << "): **" << pct(over["before"]["mean"]) << " ± " << pct(over["before"]["se"])
+     << "** before, **" << pct(over["base_refit"]["mean"]) << " ± " << pct(over["base_refit"]["se"])
+     << "** with the base model refitted on the same tests as the effect, **"
+     << pct(over["after"]["mean"]) << " ± " << pct(over["after"]["se"])
+     << "** after. After's gain over base_refit, paired by seed: **"
+     << pct(p["gain_over_base_refit"]["after"]["mean"]) << " ± "
+     << pct(p["gain_over_base_refit"]["after"]["se"])
      << "**; a gain below about twice its se is not a finding.\n\n";
   for (const auto& line : p["partial"]) md << "- " << line.get<std::string>() << "\n";
   if (!p["partial"].empty()) md << "\n";
@@ -179,14 +182,15 @@ void write_report(const std::string& dir, const json& doc, const std::vector<Tes
     viz::XYPlot v{title, "axial strain [%]", "volumetric strain [%] (contraction +)",
                   {{"measured", percent(m.axial_strain), percent(m.volumetric_strain),
                     viz::SeriesStyle::lines}}};
-    for (const auto& [name, e] : {std::pair{"before", &before[i]}, std::pair{"base_refit", &base_refit[i]},
-                                  std::pair{"after", &after[i]}}) {
+    for (const auto& [name, e] :
+         {std::pair{"before", &before[i]}, std::pair{"base_refit", &base_refit[i]},
+          std::pair{"after", &after[i]}}) {
       const dem::Curve& c = e->simulated.curve;
       if (c.size() < 2) continue;  // a failed run has no curve, a stopped shear part of one
       const std::string label = e->ok() ? std::string(name) : std::string(name) + " (stopped)";
       q.series.push_back({label, percent(c.axial_strain), c.q_kPa, viz::SeriesStyle::lines});
-      v.series.push_back({label, percent(c.axial_strain), percent(c.volumetric_strain),
-                          viz::SeriesStyle::lines});
+      v.series.push_back(
+          {label, percent(c.axial_strain), percent(c.volumetric_strain), viz::SeriesStyle::lines});
     }
     plots.xy(stem + "_q.png", q);
     plots.xy(stem + "_ev.png", v);

@@ -62,9 +62,12 @@ RunConfig test_preparation(const LoopRun& run, const std::vector<double>& porosi
   return c;
 }
 
-std::string seed_sample_path(const LoopRun& run, const RunConfig& prep, std::size_t i) {
-  return (run.dir / "samples" / ("seed" + std::to_string(prep.sample.seed)) / ("test" + std::to_string(i) + ".h5"))
-      .string();
+SampleJob seed_sample_job(const LoopRun& run, const std::vector<double>& porosity_targets,
+                          std::size_t i, std::uint64_t seed_offset) {
+  const RunConfig c = test_preparation(run, porosity_targets, i, seed_offset);
+  const fs::path path = run.dir / "samples" / ("seed" + std::to_string(c.sample.seed)) /
+                        ("test" + std::to_string(i) + ".h5");
+  return {path.string(), c};
 }
 
 TestEvaluation run_and_evaluate(const LoopRun& run, const TestSimulator& simulate,

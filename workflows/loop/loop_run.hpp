@@ -113,8 +113,10 @@ std::vector<std::string> prepare_samples(LoopRun& run, const std::vector<SampleJ
 RunConfig test_preparation(const LoopRun& run, const std::vector<double>& porosity_targets,
                            std::size_t i, std::uint64_t seed_offset);
 
-// Where test i's sample on the cloud of `prep`'s seed (test_preparation) is kept.
-std::string seed_sample_path(const LoopRun& run, const RunConfig& prep, std::size_t i);
+// Test i's sample on the cloud of the loop's seed + `seed_offset` > 0 (test_preparation), and
+// where it is kept: samples/seed<N>/test<i>.h5.
+SampleJob seed_sample_job(const LoopRun& run, const std::vector<double>& porosity_targets,
+                          std::size_t i, std::uint64_t seed_offset);
 
 // Test t run and judged; a failed run keeps its reason, and the curve up to a stop in its shear.
 TestEvaluation run_and_evaluate(const LoopRun& run, const TestSimulator& simulate,

@@ -33,21 +33,22 @@ std::pair<double, double> mean_and_se(const std::vector<double>& v) {
 // The first model with the same parameters and overrides as models[k] (k itself if none).
 std::size_t same_as(const std::vector<PredictModel>& models, std::size_t k) {
   for (std::size_t j = 0; j < k; ++j)
-    if (models[j].parameters == models[k].parameters && models[j].overrides == models[k].overrides) return j;
+    if (models[j].parameters == models[k].parameters && models[j].overrides == models[k].overrides)
+      return j;
   return k;
 }
 
 // The predict tests' samples on the cloud of seed offset s: path, or why it could not be prepared.
-TestSamples predict_samples(LoopRun& run, const std::vector<double>& porosity_targets, std::uint64_t s) {
+TestSamples predict_samples(LoopRun& run, const std::vector<double>& porosity_targets,
+                            std::uint64_t s) {
   const std::size_t n = run.set.tests.size();
   TestSamples out{std::vector<std::string>(n), std::vector<std::string>(n)};
   std::vector<SampleJob> jobs;
   std::vector<std::size_t> test_of_job;
   for (std::size_t i = 0; i < n; ++i) {
     if (run.set.tests[i].role != TestRole::kPredict) continue;
-    const RunConfig c = test_preparation(run, porosity_targets, i, s);
-    out.paths[i] = seed_sample_path(run, c, i);
-    jobs.push_back({out.paths[i], c});
+    jobs.push_back(seed_sample_job(run, porosity_targets, i, s));
+    out.paths[i] = jobs.back().path;
     test_of_job.push_back(i);
   }
   const std::vector<std::string> failures = prepare_samples(run, jobs);
@@ -70,7 +71,8 @@ PredictError predict_on_seed(LoopRun& run, const std::vector<PredictModel>& mode
   std::vector<std::vector<TestEvaluation>> evs(models.size());
   std::vector<std::pair<std::size_t, std::size_t>> jobs;  // (model, test)
   for (std::size_t k = 0; k < models.size(); ++k) {
-    for (const MeasuredTest& t : set.tests) evs[k].push_back(failed_test(t, "not run on this seed"));
+    for (const MeasuredTest& t : set.tests)
+      evs[k].push_back(failed_test(t, "not run on this seed"));
     if (same_as(models, k) != k) continue;
     for (std::size_t i = 0; i < set.tests.size(); ++i)
       if (set.tests[i].role == TestRole::kPredict) jobs.push_back({k, i});
@@ -79,25 +81,30 @@ PredictError predict_on_seed(LoopRun& run, const std::vector<PredictModel>& mode
   const auto results = map_side_by_side<TestEvaluation>(
       jobs.size(), run.runs.at_once, run.runs.omp_threads, [&](std::size_t j) {
         const auto [k, i] = jobs[j];
-        TestEvaluation e = run_and_evaluate(run, simulate, models[k].parameters, models[k].overrides, set.tests[i]);
-        run.say("[" + std::to_string(++done) + "/" + std::to_string(jobs.size()) + "] " + models[k].name +
-                " predicts " + fs::path(set.tests[i].file).filename().string() + " on seed " +
-                std::to_string(run.prep.sample.seed + s) + ": " +
-                (e.ok() ? "NRMSE q " + formatted(e.errors.nrmse_q, "%.3f") : "failed: " + e.failure));
+        TestEvaluation e = run_and_evaluate(run, simulate, models[k].parameters,
+                                            models[k].overrides, set.tests[i]);
+        run.say(
+            "[" + std::to_string(++done) + "/" + std::to_string(jobs.size()) + "] " +
+            models[k].name + " predicts " + fs::path(set.tests[i].file).filename().string() +
+            " on seed " + std::to_string(run.prep.sample.seed + s) + ": " +
+            (e.ok() ? "NRMSE q " + formatted(e.errors.nrmse_q, "%.3f") : "failed: " + e.failure));
         return e;
       });
   run.dem_runs += int(jobs.size());
   for (std::size_t j = 0; j < jobs.size(); ++j) evs[jobs[j].first][jobs[j].second] = results[j];
   std::vector<NamedModel> named;
-  for (std::size_t k = 0; k < models.size(); ++k) named.push_back({models[k].name, &evs[same_as(models, k)]});
+  for (std::size_t k = 0; k < models.size(); ++k)
+    named.push_back({models[k].name, &evs[same_as(models, k)]});
   return predict_error(named);
 }
 
 }  // namespace
 
-PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds, std::vector<std::string> models,
+PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds,
+                                    std::vector<std::string> models,
                                     std::vector<PredictError> per_seed, std::size_t reference) {
-  PredictOverSeeds out{std::move(seeds), std::move(models), std::move(per_seed), {}, {}, {}, {}, reference, 0};
+  PredictOverSeeds out{
+      std::move(seeds), std::move(models), std::move(per_seed), {}, {}, {}, {}, reference, 0};
   const std::size_t m = out.models.size();
   std::vector<std::vector<double>> error(m), gain(m);
   for (const PredictError& p : out.per_seed) {
@@ -111,21 +118,24 @@ PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds, std::vecto
   for (std::size_t k = 0; k < m; ++k) {
     const auto [e, e_se] = mean_and_se(error[k]);
     const auto [g, g_se] = mean_and_se(gain[k]);
-    out.mean.push_back(e), out.se.push_back(e_se), out.gain.push_back(g), out.gain_se.push_back(g_se);
+    out.mean.push_back(e), out.se.push_back(e_se), out.gain.push_back(g),
+        out.gain_se.push_back(g_se);
   }
   return out;
 }
 
 PredictOverSeeds predict_over_seeds(LoopRun& run, const std::vector<PredictModel>& models,
-                                    const std::vector<double>& porosity_targets, std::size_t replicates,
-                                    std::size_t reference) {
+                                    const std::vector<double>& porosity_targets,
+                                    std::size_t replicates, std::size_t reference) {
   std::vector<NamedModel> own;
   std::vector<std::string> names;
-  for (const PredictModel& m : models) own.push_back({m.name, m.own_cloud}), names.push_back(m.name);
+  for (const PredictModel& m : models)
+    own.push_back({m.name, m.own_cloud}), names.push_back(m.name);
   std::vector<std::uint64_t> seeds = {run.prep.sample.seed};
   std::vector<PredictError> per_seed = {predict_error(own)};
-  const bool any_predict = std::any_of(run.set.tests.begin(), run.set.tests.end(),
-                                       [](const MeasuredTest& t) { return t.role == TestRole::kPredict; });
+  const bool any_predict =
+      std::any_of(run.set.tests.begin(), run.set.tests.end(),
+                  [](const MeasuredTest& t) { return t.role == TestRole::kPredict; });
   for (std::uint64_t s = 1; s < replicates && any_predict; ++s) {
     seeds.push_back(run.prep.sample.seed + s);
     per_seed.push_back(predict_on_seed(run, models, porosity_targets, s));
@@ -141,7 +151,8 @@ json to_json(const PredictOverSeeds& p) {
     for (const PredictError& e : p.per_seed) row.push_back(number(e.mean[k]));
     by_seed[p.models[k]] = row;
     mean[p.models[k]] = {{"mean", number(p.mean[k])}, {"se", number(p.se[k])}};
-    if (k != p.reference) gain[p.models[k]] = {{"mean", number(p.gain[k])}, {"se", number(p.gain_se[k])}};
+    if (k != p.reference)
+      gain[p.models[k]] = {{"mean", number(p.gain[k])}, {"se", number(p.gain_se[k])}};
   }
   json tests = json::array(), partial = json::array();
   for (std::size_t s = 0; s < p.per_seed.size(); ++s) {
@@ -149,17 +160,19 @@ json to_json(const PredictOverSeeds& p) {
     for (const std::string& line : p.per_seed[s].partial)
       partial.push_back("seed " + std::to_string(p.seeds[s]) + ": " + line);
   }
-  return {{"method", "mean NRMSE of q over the predict tests, on the loop's own cloud and on the clouds of the "
-                     "confirmation's other seeds (each sample at its test's density); mean and standard error "
-                     "over the seeds where a test was judged; gain: " + p.models[p.reference] +
-                     "'s error minus the model's, paired by seed"},
-          {"seeds", p.seeds},
-          {"tests_judged", tests},
-          {"seeds_judged", p.seeds_judged},
-          {"by_seed", by_seed},
-          {"over_seeds", mean},
-          {"gain_over_" + p.models[p.reference], gain},
-          {"partial", partial}};
+  return {
+      {"method",
+       "mean NRMSE of q over the predict tests, on the loop's own cloud and on the clouds of the "
+       "confirmation's other seeds (each sample at its test's density); mean and standard error "
+       "over the seeds where a test was judged; gain: " +
+           p.models[p.reference] + "'s error minus the model's, paired by seed"},
+      {"seeds", p.seeds},
+      {"tests_judged", tests},
+      {"seeds_judged", p.seeds_judged},
+      {"by_seed", by_seed},
+      {"over_seeds", mean},
+      {"gain_over_" + p.models[p.reference], gain},
+      {"partial", partial}};
 }
 
 }  // namespace workflows

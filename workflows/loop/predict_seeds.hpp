@@ -6,10 +6,9 @@
 // run per model on one cloud scatters by about as much as the errors it would rank.
 #include <cstdint>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
-
-#include <nlohmann/json.hpp>
 
 #include "workflows/loop/evaluation.hpp"
 #include "workflows/loop/loop_run.hpp"
@@ -39,7 +38,8 @@ struct PredictOverSeeds {
 };
 
 // Mean and standard error over the seeds of `per_seed`, and the gains over models[reference].
-PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds, std::vector<std::string> models,
+PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds,
+                                    std::vector<std::string> models,
                                     std::vector<PredictError> per_seed, std::size_t reference);
 
 // Runs every model's predict tests on the clouds of seeds 1..replicates-1 (prepared where
@@ -47,8 +47,8 @@ PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds, std::vecto
 // own cloud's errors as seed 0. A model equal to an earlier one (the same parameters and
 // overrides: after with `none`) reuses its runs.
 PredictOverSeeds predict_over_seeds(LoopRun& run, const std::vector<PredictModel>& models,
-                                    const std::vector<double>& porosity_targets, std::size_t replicates,
-                                    std::size_t reference);
+                                    const std::vector<double>& porosity_targets,
+                                    std::size_t replicates, std::size_t reference);
 
 // loop.json's `predict_error_seeds`.
 nlohmann::json to_json(const PredictOverSeeds& p);

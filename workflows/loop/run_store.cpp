@@ -48,7 +48,8 @@ json curve_json(const dem::Curve& c) {
 // Throws json::exception when a column is missing.
 dem::Curve curve_from_json(const json& j) {
   dem::Curve c;
-  for (const auto& [name, column] : dem::kCurveColumns) c.*column = j.at(name).get<std::vector<double>>();
+  for (const auto& [name, column] : dem::kCurveColumns)
+    c.*column = j.at(name).get<std::vector<double>>();
   return c;
 }
 
@@ -60,7 +61,8 @@ dem::Curve curve_from_json(const json& j) {
   try {
     so_far = curve_from_json(kept.at("curve_so_far"));
   } catch (const json::exception& e) {
-    throw std::runtime_error(reason + " (" + path.string() + ": its curve_so_far is torn: " + e.what() + ")");
+    throw std::runtime_error(reason + " (" + path.string() +
+                             ": its curve_so_far is torn: " + e.what() + ")");
   }
   throw ShearStopped(reason, std::move(so_far));
 }
@@ -70,7 +72,9 @@ dem::Curve curve_from_json(const json& j) {
 json to_json(const SimulatedTest& s) {
   json macro = json::object();
   for (const auto& [name, value] : s.macro) macro[name] = number_or_null(value);
-  return {{"curve", curve_json(s.curve)}, {"macro", macro}, {"loaded_overlap_ratio", s.loaded_overlap_ratio}};
+  return {{"curve", curve_json(s.curve)},
+          {"macro", macro},
+          {"loaded_overlap_ratio", s.loaded_overlap_ratio}};
 }
 
 SimulatedTest simulated_test_from_json(const json& j, const std::string& source) {
@@ -119,14 +123,11 @@ TestSimulator stored_simulator(TestSimulator simulate, RunIdentity identity, fs:
       throw Interrupted(std::string(e.what()) + "; " + rerun);  // not an outcome: to be run again
     } catch (const std::bad_alloc&) {
       throw;
-    } catch (const ShearStopped& e) {
-      record["status"] = "failed";
-      record["reason"] = e.what();
-      record["curve_so_far"] = curve_json(e.curve);
-      failure = std::current_exception();
     } catch (const std::exception& e) {
       record["status"] = "failed";
       record["reason"] = e.what();
+      if (const auto* stopped = dynamic_cast<const ShearStopped*>(&e))
+        record["curve_so_far"] = curve_json(stopped->curve);
       failure = std::current_exception();
     }
     fs::create_directories(dir);
