@@ -157,6 +157,14 @@ std::string predict_summary(const json& p) {
      << pct(p["gain_over_base_refit"]["after"]["mean"]) << " ± "
      << pct(p["gain_over_base_refit"]["after"]["se"])
      << "**; a gain below about twice its se is not a finding.\n\n";
+  if (p.contains("cloud_scatter") && p["cloud_scatter"].contains("after"))
+    md << "One cloud's realisation: the curves of one model on two clouds differ by an NRMSE of "
+          "q of √2 × **"
+       << pct(p["cloud_scatter"]["after"]) << "** (after) and √2 × **"
+       << pct(p["cloud_scatter"]["base_refit"])
+       << "** (base_refit) at this sample size. That is about what a model whose mean curve is "
+          "the measured one still scores on one cloud: a predict error near it is the floor, and "
+          "a criterion below it cannot be met at this size.\n\n";
   for (const auto& line : p["partial"]) md << "- " << line.get<std::string>() << "\n";
   if (!p["partial"].empty()) md << "\n";
   return md.str();

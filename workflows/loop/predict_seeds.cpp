@@ -56,10 +56,12 @@ TestSamples predict_samples(LoopRun& run, const std::vector<double>& porosity_ta
   return out;
 }
 
-// Every model's predict tests on the cloud of seed offset s, side by side, a line per run, and
-// their predict error.
-PredictError predict_on_seed(LoopRun& run, const std::vector<PredictModel>& models,
-                             const std::vector<double>& porosity_targets, std::uint64_t s) {
+// Every model's predict tests on the cloud of seed offset s, side by side, a line per run: per
+// model, every test (those not run on this seed as failed), as its own cloud's list has them.
+std::vector<std::vector<TestEvaluation>> predict_on_seed(LoopRun& run,
+                                                         const std::vector<PredictModel>& models,
+                                                         const std::vector<double>& porosity_targets,
+                                                         std::uint64_t s) {
   const TestSamples samples = predict_samples(run, porosity_targets, s);
   const MeasuredSet& set = run.set;
   const TestSimulator simulate = loop_simulator(run, [&set, samples](const MeasuredTest& t) {
@@ -67,7 +69,6 @@ PredictError predict_on_seed(LoopRun& run, const std::vector<PredictModel>& mode
     if (!samples.failures[i].empty()) throw std::runtime_error(samples.failures[i]);
     return samples.paths[i];
   });
-  // Every test listed, so predict_error's indices hold; only the predict tests run.
   std::vector<std::vector<TestEvaluation>> evs(models.size());
   std::vector<std::pair<std::size_t, std::size_t>> jobs;  // (model, test)
   for (std::size_t k = 0; k < models.size(); ++k) {
@@ -92,10 +93,37 @@ PredictError predict_on_seed(LoopRun& run, const std::vector<PredictModel>& mode
       });
   run.dem_runs += int(jobs.size());
   for (std::size_t j = 0; j < jobs.size(); ++j) evs[jobs[j].first][jobs[j].second] = results[j];
+  for (std::size_t k = 0; k < models.size(); ++k) evs[k] = evs[same_as(models, k)];
+  return evs;
+}
+
+PredictError predict_error_of(const std::vector<PredictModel>& models,
+                              const std::vector<const std::vector<TestEvaluation>*>& evaluations) {
   std::vector<NamedModel> named;
-  for (std::size_t k = 0; k < models.size(); ++k)
-    named.push_back({models[k].name, &evs[same_as(models, k)]});
+  for (std::size_t k = 0; k < models.size(); ++k) named.push_back({models[k].name, evaluations[k]});
   return predict_error(named);
+}
+
+// Per model: cloud_scatter of each predict test over the seeds where the model ran it to its end,
+// averaged over the tests where it is a number. by_seed[s][k]: model k's tests on seed s.
+std::vector<double> cloud_scatter_per_model(
+    const std::vector<std::vector<const std::vector<TestEvaluation>*>>& by_seed) {
+  std::vector<double> out;
+  for (std::size_t k = 0; k < by_seed.front().size(); ++k) {
+    double sum = 0;
+    int tests = 0;
+    for (std::size_t i = 0; i < by_seed.front()[k]->size(); ++i) {
+      const TestEvaluation& own = (*by_seed.front()[k])[i];
+      if (own.test->role != TestRole::kPredict) continue;
+      std::vector<const dem::Curve*> curves;
+      for (const auto& seed : by_seed)
+        if ((*seed[k])[i].ok()) curves.push_back(&(*seed[k])[i].simulated.curve);
+      const double scatter = cloud_scatter(curves, own.measured.q_peak_kPa);
+      if (std::isfinite(scatter)) sum += scatter, ++tests;
+    }
+    out.push_back(tests ? sum / tests : std::numeric_limits<double>::quiet_NaN());
+  }
+  return out;
 }
 
 }  // namespace
@@ -104,7 +132,7 @@ PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds,
                                     std::vector<std::string> models,
                                     std::vector<PredictError> per_seed, std::size_t reference) {
   PredictOverSeeds out{
-      std::move(seeds), std::move(models), std::move(per_seed), {}, {}, {}, {}, reference, 0};
+      std::move(seeds), std::move(models), std::move(per_seed), {}, {}, {}, {}, {}, reference, 0};
   const std::size_t m = out.models.size();
   std::vector<std::vector<double>> error(m), gain(m);
   for (const PredictError& p : out.per_seed) {
@@ -124,33 +152,59 @@ PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds,
   return out;
 }
 
+double cloud_scatter(const std::vector<const dem::Curve*>& curves, double measured_q_peak_kPa) {
+  double sum_sq = 0;
+  int pairs = 0;
+  for (std::size_t s = 0; s < curves.size(); ++s)
+    for (std::size_t t = s + 1; t < curves.size(); ++t) {
+      const ResampledPair r = resample_on_common_grid(*curves[s], *curves[t]);
+      double sq = 0;
+      for (std::size_t j = 0; j < r.axial_strain.size(); ++j)
+        sq += std::pow(r.simulated.q_kPa[j] - r.measured.q_kPa[j], 2);
+      sum_sq += sq / double(r.axial_strain.size());
+      ++pairs;
+    }
+  if (pairs == 0 || !(measured_q_peak_kPa > 0)) return std::numeric_limits<double>::quiet_NaN();
+  return std::sqrt(sum_sq / pairs / 2) / measured_q_peak_kPa;
+}
+
 PredictOverSeeds predict_over_seeds(LoopRun& run, const std::vector<PredictModel>& models,
                                     const std::vector<double>& porosity_targets,
                                     std::size_t replicates, std::size_t reference) {
-  std::vector<NamedModel> own;
   std::vector<std::string> names;
-  for (const PredictModel& m : models)
-    own.push_back({m.name, m.own_cloud}), names.push_back(m.name);
+  std::vector<const std::vector<TestEvaluation>*> own;
+  for (const PredictModel& m : models) names.push_back(m.name), own.push_back(m.own_cloud);
   std::vector<std::uint64_t> seeds = {run.prep.sample.seed};
-  std::vector<PredictError> per_seed = {predict_error(own)};
+  std::vector<std::vector<const std::vector<TestEvaluation>*>> by_seed = {own};
   const bool any_predict =
       std::any_of(run.set.tests.begin(), run.set.tests.end(),
                   [](const MeasuredTest& t) { return t.role == TestRole::kPredict; });
+  std::vector<std::vector<std::vector<TestEvaluation>>> other_clouds;
+  other_clouds.reserve(replicates);  // by_seed points into it
   for (std::uint64_t s = 1; s < replicates && any_predict; ++s) {
     seeds.push_back(run.prep.sample.seed + s);
-    per_seed.push_back(predict_on_seed(run, models, porosity_targets, s));
+    other_clouds.push_back(predict_on_seed(run, models, porosity_targets, s));
+    by_seed.emplace_back();
+    for (const auto& evs : other_clouds.back()) by_seed.back().push_back(&evs);
   }
-  return predict_statistics(std::move(seeds), std::move(names), std::move(per_seed), reference);
+  std::vector<PredictError> per_seed;
+  for (const auto& evaluations : by_seed) per_seed.push_back(predict_error_of(models, evaluations));
+  PredictOverSeeds out =
+      predict_statistics(std::move(seeds), std::move(names), std::move(per_seed), reference);
+  out.cloud_scatter = cloud_scatter_per_model(by_seed);
+  return out;
 }
 
 json to_json(const PredictOverSeeds& p) {
   auto number = [](double x) { return std::isfinite(x) ? json(x) : json(nullptr); };
-  json by_seed = json::object(), mean = json::object(), gain = json::object();
+  json by_seed = json::object(), mean = json::object(), gain = json::object(),
+       cloud_scatter = json::object();
   for (std::size_t k = 0; k < p.models.size(); ++k) {
     json row = json::array();
     for (const PredictError& e : p.per_seed) row.push_back(number(e.mean[k]));
     by_seed[p.models[k]] = row;
     mean[p.models[k]] = {{"mean", number(p.mean[k])}, {"se", number(p.se[k])}};
+    if (k < p.cloud_scatter.size()) cloud_scatter[p.models[k]] = number(p.cloud_scatter[k]);
     if (k != p.reference)
       gain[p.models[k]] = {{"mean", number(p.gain[k])}, {"se", number(p.gain_se[k])}};
   }
@@ -172,7 +226,14 @@ json to_json(const PredictOverSeeds& p) {
       {"by_seed", by_seed},
       {"over_seeds", mean},
       {"gain_over_" + p.models[p.reference], gain},
-      {"partial", partial}};
+      {"partial", partial},
+      {"cloud_scatter", cloud_scatter},
+      {"cloud_scatter_method",
+       "per model and predict test, the RMS over pairs of its curves on two clouds of RMS(q_s - "
+       "q_t), relative to the measured peak q, over sqrt 2 (one cloud's deviation from the "
+       "model's mean curve); mean over the predict tests. About the error a model whose mean "
+       "curve is the measured one still shows on one cloud: a predict error near it, or a "
+       "criterion below it, cannot be met at this sample size"}};
 }
 
 }  // namespace workflows

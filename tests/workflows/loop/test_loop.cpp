@@ -237,7 +237,11 @@ std::string describe(const nlohmann::json& doc) {
 void expect_found(const nlohmann::json& doc, const std::string& effect) {
   EXPECT_EQ(doc["diagnosis"]["chosen"], effect) << describe(doc);
   const double base_refit = doc["predict_error_base_refit"], after = doc["predict_error_after"];
-  EXPECT_LE(after, 0.7 * base_refit) << describe(doc);
+  const nlohmann::json floor = doc["predict_error_seeds"]["cloud_scatter"]["after"];
+  EXPECT_LE(after, 0.7 * base_refit)
+      << describe(doc) << "\n0.7 x base_refit = " << 0.7 * base_refit
+      << " against after's cloud scatter " << floor.dump()
+      << " (below it, the criterion cannot be met at this size)";
 }
 
 MeasuredSet set_of_void_ratios(const std::vector<double>& e0) {
@@ -389,6 +393,10 @@ TEST(Loop, ChoosesNoneOnDataOfTheBaseModel) {
   EXPECT_GT(seeds["over_seeds"]["before"]["se"].get<double>(), 0) << seeds.dump();
   EXPECT_EQ(seeds["by_seed"]["after"], seeds["by_seed"]["base_refit"]) << seeds.dump();
   EXPECT_EQ(seeds["gain_over_base_refit"]["after"]["mean"].get<double>(), 0.0) << seeds.dump();
+  // One cloud's share of the error: the same model's curves differ from cloud to cloud, and after
+  // with none has base_refit's runs, so its scatter too.
+  EXPECT_GT(seeds["cloud_scatter"]["before"].get<double>(), 0) << seeds.dump();
+  EXPECT_EQ(seeds["cloud_scatter"]["after"], seeds["cloud_scatter"]["base_refit"]) << seeds.dump();
   // Each trend carries the measured slope's se (the repeatability) and a simulated slope's
   // scatter between seeds (the held-out runs' noise) for the fitted properties, and an object
   // of the confirmed effects' slopes.
