@@ -41,8 +41,6 @@ std::string density_map_unavailable(const MeasuredSet& set) {
   return "";
 }
 
-
-
 }  // namespace
 
 std::vector<std::string> EffectCandidate::overrides(double value) const {
@@ -191,8 +189,6 @@ TestSimulator dem_test_simulator(const RunConfig& run, SampleOf sample_of,
 
 namespace {
 
-
-
 struct InitialDensity {
   std::vector<double> porosity_targets;  // per test; empty: every test on the calibration's sample
   json document = json::object();
@@ -248,9 +244,6 @@ json calibrate_stage(LoopRun& run, const CalibrationConfig& c, const std::string
   run.dem_runs += out.document.value("dem_runs", 0);
   return out.document;
 }
-
-
-
 
 // Each test's sample: the calibration's where the density is the calibration's, else the same
 // cloud prepared at the test's target porosity. A preparation that fails is recorded for its
@@ -308,7 +301,6 @@ json samples_json(const LoopRun& run, const TestSamples& test_samples,
   }
   return samples;
 }
-
 
 // What loop.json reports, gathered from the stages of run_loop.
 struct LoopOutcome {

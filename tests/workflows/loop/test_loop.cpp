@@ -29,6 +29,7 @@
 #include "workflows/calibration/sweep.hpp"
 #include "workflows/lab/triaxial.hpp"
 #include "workflows/lab/triaxial_output.hpp"
+#include "workflows/loop/evaluation.hpp"
 #include "workflows/loop/loop.hpp"
 
 namespace {
@@ -78,13 +79,17 @@ const char* const kTwinConfig = kTwinConfigText.c_str();
 // loop-twins`), under that folder, kept: a twin's loop.json and report are its result. With
 // DEMCAL_TWIN_RESUME set too, a kept folder is not emptied first, so a stopped twin's loop goes on
 // from the DEM runs it kept (run_store.hpp; runs of an older engine are reused too).
+fs::path test_dir(const std::string& name) {
+  const char* kept = std::getenv("DEMCAL_TWIN_OUT");
+  return kept && *kept ? fs::path(kept) / name
+                       : fs::temp_directory_path() /
+                             ("demcal_test_loop_" + std::to_string(::getpid())) / name;
+}
 fs::path fresh_dir(const std::string& name) {
   const char* kept = std::getenv("DEMCAL_TWIN_OUT");
   const char* resume = std::getenv("DEMCAL_TWIN_RESUME");
   const bool keep = kept && *kept;
-  const fs::path dir = keep ? fs::path(kept) / name
-                            : fs::temp_directory_path() /
-                                  ("demcal_test_loop_" + std::to_string(::getpid())) / name;
+  const fs::path dir = test_dir(name);
   if (!(keep && resume && *resume)) fs::remove_all(dir);
   fs::create_directories(dir);
   return dir;
@@ -207,13 +212,19 @@ LoopSettings one_cheap_candidate() {
 // The loop on a twin: data of the hidden model with `effect`, made on another cloud (seed 11,
 // twice the loop's size) than the loop's (seed 3), both at the default loading. `spheres`: the
 // loop's size (CI: 150).
+std::string twin_config_text(std::size_t spheres) {
+  std::string config = kTwinConfigText;
+  const std::string ci_size = "sample.particles=150";
+  config.replace(config.find(ci_size), ci_size.size(),
+                 "sample.particles=" + std::to_string(spheres));
+  return config;
+}
+
 nlohmann::json loop_on(const std::string& name, const std::vector<std::string>& effect,
                        std::size_t spheres = 150, const LoopSettings& settings = ci_settings()) {
   const fs::path dir = fresh_dir(name);
   fs::create_directories(dir / "measured");
-  std::string config = kTwinConfigText;
-  const std::string ci_size = "sample.particles=150";
-  config.replace(config.find(ci_size), ci_size.size(), "sample.particles=" + std::to_string(spheres));
+  const std::string config = twin_config_text(spheres);
   const TwinCloud cloud = {"sample.particles=" + std::to_string(2 * spheres), "sample.seed=11"};
   const fs::path manifest = make_measured_set(dir / "measured", effect, kTwinTests, config.c_str(), cloud);
   const CalibrationConfig c = parse_calibration_config(config, "loop.toml", "");
@@ -232,16 +243,64 @@ std::string describe(const nlohmann::json& doc) {
          doc.value("predict_error_seeds", nlohmann::json()).dump(1);
 }
 
+// The planted model itself (the hidden parameters with `effect`) on the loop's clouds of the
+// predict tests, scored as the loop scores its models (NRMSE of q, mean over the predict tests,
+// then mean and se over the seeds). It is what the model family reaches there at the loop's size,
+// so a twin that misses its criterion is told apart from data that cannot show the effect at that
+// size. Written to <twin>/planted_model.json.
+nlohmann::json planted_model_score(const std::string& name, const std::vector<std::string>& effect,
+                                   std::size_t spheres, const nlohmann::json& doc) {
+  const fs::path dir = test_dir(name), loop = dir / "loop";
+  const CalibrationConfig c = parse_calibration_config(twin_config_text(spheres), "loop.toml", "");
+  const MeasuredSet set = read_manifest(dir / "measured" / "manifest.toml");
+  const std::map<std::string, double> hidden = {{"kn_Pa", kHiddenKn}, {"mu_deg", kHiddenMu}};
+  const std::vector<std::uint64_t> seeds = doc["predict_error_seeds"]["seeds"];
+  std::vector<double> by_seed;
+  for (std::size_t s = 0; s < seeds.size(); ++s) {
+    double sum = 0;
+    int tests = 0;
+    for (std::size_t i = 0; i < set.tests.size(); ++i) {
+      const MeasuredTest& t = set.tests[i];
+      if (t.role != TestRole::kPredict) continue;
+      // The loop's sample of this test on this seed's cloud (loop.json; loop_run.cpp's names).
+      const fs::path sample =
+          s == 0 ? loop / doc["initial_density"]["samples"][i]["sample"].get<std::string>()
+                 : loop / "samples" / ("seed" + std::to_string(seeds[s])) /
+                       ("test" + std::to_string(i) + ".h5");
+      const RunConfig r = test_run_config(c.run, sample.string(), hidden, t, effect);
+      const dem::Curve curve = run_triaxial(r, {}, true).result.curve;
+      sum += compare_curves(curve, curve_up_to(t.curve, c.run.triaxial.max_axial_strain)).nrmse_q;
+      ++tests;
+    }
+    by_seed.push_back(sum / tests);
+  }
+  double mean = 0, sq = 0;
+  for (double e : by_seed) mean += e / double(by_seed.size());
+  for (double e : by_seed) sq += (e - mean) * (e - mean);
+  const double n = double(by_seed.size());
+  const nlohmann::json out = {
+      {"method",
+       "the hidden parameters and planted effect on the loop's clouds of its predict "
+       "tests: mean NRMSE of q over the predict tests per seed, mean and se over seeds"},
+      {"seeds", seeds},
+      {"by_seed", by_seed},
+      {"mean", mean},
+      {"se", n > 1 ? std::sqrt(sq / (n - 1) / n) : std::nan("")}};
+  std::ofstream(dir / "planted_model.json") << out.dump(1) << "\n";
+  return out;
+}
+
 // The planted effect chosen, and the predict error with it (the mean over the seeds' clouds) at
-// most 0.7 of the base model's refitted on the same tests.
-void expect_found(const nlohmann::json& doc, const std::string& effect) {
-  EXPECT_EQ(doc["diagnosis"]["chosen"], effect) << describe(doc);
+// most 0.7 of the base model's refitted on the same tests. A failure also says one cloud's
+// scatter, and `also` (what the planted model itself scores on the same clouds).
+void expect_found(const nlohmann::json& doc, const std::string& chosen,
+                  const std::string& also = "") {
+  EXPECT_EQ(doc["diagnosis"]["chosen"], chosen) << describe(doc);
   const double base_refit = doc["predict_error_base_refit"], after = doc["predict_error_after"];
-  const nlohmann::json floor = doc["predict_error_seeds"]["cloud_scatter"]["after"];
   EXPECT_LE(after, 0.7 * base_refit)
-      << describe(doc) << "\n0.7 x base_refit = " << 0.7 * base_refit
-      << " against after's cloud scatter " << floor.dump()
-      << " (below it, the criterion cannot be met at this size)";
+      << describe(doc) << "\n0.7 x base_refit = " << 0.7 * base_refit << "; after's cloud scatter "
+      << doc["predict_error_seeds"]["cloud_scatter"]["after"].dump() << also
+      << " (a criterion below these cannot be met at this size)";
 }
 
 MeasuredSet set_of_void_ratios(const std::vector<double>& e0) {
@@ -659,35 +718,41 @@ std::size_t twin_spheres() {
   return text ? std::stoul(text) : 1000;
 }
 
+// A twin of `name` with `effect` planted, at the size of the user's choice, must find it.
+void expect_twin_found(const std::string& name, const std::vector<std::string>& effect,
+                       const std::string& chosen) {
+  const nlohmann::json doc = loop_on(name, effect, twin_spheres(), LoopSettings{});
+  const nlohmann::json planted = planted_model_score(name, effect, twin_spheres(), doc);
+  expect_found(doc, chosen, "; the planted model on the same clouds " + planted.dump());
+}
+
 TEST(LoopTwins, DISABLED_PressureDependentStiffness) {
-  expect_found(loop_on("twin_hertz", {"pressure_dependent_stiffness.enabled=true",
-                                      "pressure_dependent_stiffness.exponent=1.0",
-                                      "pressure_dependent_stiffness.reference_overlap_ratio=5e-4"},
-                       twin_spheres(), LoopSettings{}),
-               "pressure_dependent_stiffness");
+  expect_twin_found(
+      "twin_hertz",
+      {"pressure_dependent_stiffness.enabled=true", "pressure_dependent_stiffness.exponent=1.0",
+       "pressure_dependent_stiffness.reference_overlap_ratio=5e-4"},
+      "pressure_dependent_stiffness");
 }
 
 // A cemented sand: bonds of 6e5 Pa r^2 (0.6 N at r = 1 mm, about 1.5 times the mean contact force
 // at 100 kPa) hold in tension and shear until they break.
 TEST(LoopTwins, DISABLED_ContactCohesion) {
-  expect_found(loop_on("twin_cohesion", {"contact_cohesion.enabled=true",
-                                         "contact_cohesion.normal_strength_Pa=6e5",
-                                         "contact_cohesion.shear_strength_Pa=6e5"},
-                       twin_spheres(), LoopSettings{}),
-               "contact_cohesion");
+  expect_twin_found("twin_cohesion",
+                    {"contact_cohesion.enabled=true", "contact_cohesion.normal_strength_Pa=6e5",
+                     "contact_cohesion.shear_strength_Pa=6e5"},
+                    "contact_cohesion");
 }
 
 TEST(LoopTwins, DISABLED_PlatenFriction) {
-  expect_found(loop_on("twin_platen", {"platen_friction.enabled=true", "platen_friction.mu_deg=20"},
-                       twin_spheres(), LoopSettings{}),
-               "platen_friction");
+  expect_twin_found("twin_platen", {"platen_friction.enabled=true", "platen_friction.mu_deg=20"},
+                    "platen_friction");
 }
 
 TEST(LoopTwins, DISABLED_TwistingResistance) {
-  expect_found(loop_on("twin_twisting", {"twisting_resistance.enabled=true", "twisting_resistance.beta_t=1",
-                                         "twisting_resistance.eta_t=1"},
-                       twin_spheres(), LoopSettings{}),
-               "twisting_resistance");
+  expect_twin_found("twin_twisting",
+                    {"twisting_resistance.enabled=true", "twisting_resistance.beta_t=1",
+                     "twisting_resistance.eta_t=1"},
+                    "twisting_resistance");
 }
 
 // Data from another code: YADE with Hertz-Mindlin contacts and a rolling moment
