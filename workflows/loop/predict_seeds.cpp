@@ -58,10 +58,9 @@ TestSamples predict_samples(LoopRun& run, const std::vector<double>& porosity_ta
 
 // Every model's predict tests on the cloud of seed offset s, side by side, a line per run: per
 // model, every test (those not run on this seed as failed), as its own cloud's list has them.
-std::vector<std::vector<TestEvaluation>> predict_on_seed(LoopRun& run,
-                                                         const std::vector<PredictModel>& models,
-                                                         const std::vector<double>& porosity_targets,
-                                                         std::uint64_t s) {
+std::vector<std::vector<TestEvaluation>> predict_on_seed(
+    LoopRun& run, const std::vector<PredictModel>& models,
+    const std::vector<double>& porosity_targets, std::uint64_t s) {
   const TestSamples samples = predict_samples(run, porosity_targets, s);
   const MeasuredSet& set = run.set;
   const TestSimulator simulate = loop_simulator(run, [&set, samples](const MeasuredTest& t) {

@@ -124,15 +124,18 @@ namespace {
 // differ by 0.1, 0.1 and 0.2: RMS over pairs sqrt(0.02), over sqrt 2, 0.1: the scales' sample sd).
 // One curve: NaN.
 TEST(CloudScatter, IsTheRmsOfOneCloudsDeviationFromTheModelsMeanCurve) {
-  const dem::Curve low = sand_curve(0.9, 0.2), mid = sand_curve(1.0, 0.2), high = sand_curve(1.1, 0.2);
+  const dem::Curve low = sand_curve(0.9, 0.2), mid = sand_curve(1.0, 0.2),
+                   high = sand_curve(1.1, 0.2);
   const workflows::ResampledPair grid = workflows::resample_on_common_grid(mid, mid);
   double sq = 0;
   for (double q : grid.measured.q_kPa) sq += q * q;
   const double rms_q = std::sqrt(sq / double(grid.measured.q_kPa.size()));
   const double peak_kPa = 250;
-  EXPECT_NEAR(workflows::cloud_scatter({&low, &mid, &high}, peak_kPa), 0.1 * rms_q / peak_kPa, 1e-12);
+  EXPECT_NEAR(workflows::cloud_scatter({&low, &mid, &high}, peak_kPa), 0.1 * rms_q / peak_kPa,
+              1e-12);
   // Two clouds: the sd of 1 and 1.1, 0.1 / sqrt 2.
-  EXPECT_NEAR(workflows::cloud_scatter({&mid, &high}, peak_kPa), 0.1 / std::sqrt(2.0) * rms_q / peak_kPa, 1e-12);
+  EXPECT_NEAR(workflows::cloud_scatter({&mid, &high}, peak_kPa),
+              0.1 / std::sqrt(2.0) * rms_q / peak_kPa, 1e-12);
   EXPECT_TRUE(std::isnan(workflows::cloud_scatter({&mid}, peak_kPa)));
   EXPECT_TRUE(std::isnan(workflows::cloud_scatter({&low, &mid}, 0.0)));
 }
