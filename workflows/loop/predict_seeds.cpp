@@ -103,8 +103,9 @@ PredictError predict_error_of(const std::vector<PredictModel>& models,
   return predict_error(named);
 }
 
-// Per model: cloud_scatter of each predict test over the seeds where the model ran it to its end,
-// averaged over the tests where it is a number. by_seed[s][k]: model k's tests on seed s.
+// Per model: cloud_scatter of each predict test over the seeds where the model sheared it (a
+// shear that stopped over the range it reached: pairs compare on their common range), averaged
+// over the tests where it is a number. by_seed[s][k]: model k's tests on seed s.
 std::vector<double> cloud_scatter_per_model(
     const std::vector<std::vector<const std::vector<TestEvaluation>*>>& by_seed) {
   std::vector<double> out;
@@ -116,7 +117,8 @@ std::vector<double> cloud_scatter_per_model(
       if (own.test->role != TestRole::kPredict) continue;
       std::vector<const dem::Curve*> curves;
       for (const auto& seed : by_seed)
-        if ((*seed[k])[i].ok()) curves.push_back(&(*seed[k])[i].simulated.curve);
+        if ((*seed[k])[i].simulated.curve.size() >= 2)
+          curves.push_back(&(*seed[k])[i].simulated.curve);
       const double scatter = cloud_scatter(curves, own.measured.q_peak_kPa);
       if (std::isfinite(scatter)) sum += scatter, ++tests;
     }

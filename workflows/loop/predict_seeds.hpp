@@ -44,10 +44,11 @@ PredictOverSeeds predict_statistics(std::vector<std::uint64_t> seeds,
                                     std::vector<PredictError> per_seed, std::size_t reference);
 
 // One cloud's realisation in a model's NRMSE of q on one test: the RMS, over pairs of the model's
-// curves on different clouds, of RMS(q_s - q_t) on their common range, relative to the measured
-// peak q, over sqrt 2. If each cloud's curve is the model's mean curve plus a deviation of its
-// own, this is that deviation's RMS: about what a model whose mean curve is the measured one still
-// scores on one cloud, so the floor under any predict error at this sample size. NaN below two.
+// curves on different clouds, of RMS(q_s - q_t) on the range the two share, relative to the
+// measured peak q, over sqrt 2. If each cloud's curve is the model's mean curve plus a deviation
+// of its own, this is that deviation's RMS: about what a model whose mean curve is the measured
+// one still scores on one cloud, so the floor under any predict error at this sample size. NaN
+// below two curves.
 double cloud_scatter(const std::vector<const dem::Curve*>& curves, double measured_q_peak_kPa);
 
 // Runs every model's predict tests on the clouds of seeds 1..replicates-1 (prepared where

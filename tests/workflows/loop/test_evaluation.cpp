@@ -136,6 +136,14 @@ TEST(CloudScatter, IsTheRmsOfOneCloudsDeviationFromTheModelsMeanCurve) {
   // Two clouds: the sd of 1 and 1.1, 0.1 / sqrt 2.
   EXPECT_NEAR(workflows::cloud_scatter({&mid, &high}, peak_kPa),
               0.1 / std::sqrt(2.0) * rms_q / peak_kPa, 1e-12);
+  // A shear that stopped at 10 %: the pair compares on the range the two share.
+  const dem::Curve stopped = sand_curve(1.1, 0.1);
+  const workflows::ResampledPair shared = workflows::resample_on_common_grid(mid, stopped);
+  double sq_shared = 0;
+  for (double q : shared.simulated.q_kPa) sq_shared += q * q;
+  const double rms_shared = std::sqrt(sq_shared / double(shared.simulated.q_kPa.size()));
+  EXPECT_NEAR(workflows::cloud_scatter({&mid, &stopped}, peak_kPa),
+              0.1 / std::sqrt(2.0) * rms_shared / peak_kPa, 1e-9);
   EXPECT_TRUE(std::isnan(workflows::cloud_scatter({&mid}, peak_kPa)));
   EXPECT_TRUE(std::isnan(workflows::cloud_scatter({&low, &mid}, 0.0)));
 }
