@@ -135,6 +135,24 @@ std::vector<surrogate::Target> targets_of(const SurrogateSet& surfaces, const st
   return out;
 }
 
+// JointFit::at_bound and targets_outside_training of the inversion `r` on `targets`.
+void box_limits(const surrogate::InversionResult& r, const SurrogateSet& surfaces,
+                const std::vector<surrogate::Target>& targets,
+                const std::vector<FittingTest>& tests, JointFit& out) {
+  for (std::size_t d : surfaces.space.free_indices()) {
+    const double u = r.parameters_unit[d];
+    if (u < 1e-6 || u > 1 - 1e-6) out.at_bound.push_back(surfaces.space[d].name);
+  }
+  for (const surrogate::Target& t : targets) {
+    const surrogate::ResponseSurface* s = surface_of(surfaces, t.property);
+    if (!(t.value < s->fit.output_min || t.value > s->fit.output_max)) continue;
+    const std::size_t at = t.property.rfind('@');
+    const std::size_t k = std::stoul(t.property.substr(at + 1));
+    out.targets_outside_training.push_back(t.property.substr(0, at) + "@" +
+                                           file_name(*tests[k].test));
+  }
+}
+
 // Held out: the inversion on every test but k, where test k's surfaces predict it.
 void held_out_estimates(const SurrogateSet& surfaces, const std::vector<FittingTest>& tests,
                         const JointFitSettings& settings, const std::optional<JointEffect>& effect,
@@ -243,8 +261,10 @@ JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& ba
   for (const auto& runs : by_test)
     for (const auto& p : runs) out.failed_runs += p.status != PointStatus::kOk;
   const SurrogateSet surfaces = fit_every_test(out.space, by_test, settings, out, tests);
+  const std::vector<surrogate::Target> targets = targets_of(surfaces, tests, std::nullopt);
   const InversionReport inv =
-      invert_targets(surfaces, targets_of(surfaces, tests, std::nullopt), settings.inversion_starts, &out.space);
+      invert_targets(surfaces, targets, settings.inversion_starts, &out.space);
+  box_limits(inv.result, surfaces, targets, tests, out);
   out.cost = 2 * inv.result.cost;
   const PointInputs estimate = inputs_of(out.space, inv.result.parameters_physical, effect, base);
   out.parameters = estimate.parameters;
@@ -328,6 +348,9 @@ json to_json(const JointFit& fit) {
           {"surrogate_degree", fit.degree},
           {"q2_loo", q2},
           {"cost_in_sample", fit.cost},
+          {"at_bound", fit.at_bound},
+          {"targets_outside_training", fit.targets_outside_training},
+          {"box_holds_fit", fit.box_holds_fit()},
           {"held_out_parameters", fit.held_out_parameters},
           {"held_out_overrides", fit.held_out_overrides},
           {"held_out_residual_sd_units_surrogate", fit.held_out_residual_surrogate},

@@ -76,6 +76,12 @@ struct JointFit {
   std::map<std::string, double> q2;           // "<property>@<test file>" -> leave-one-out Q2
   std::size_t points = 0, failed_runs = 0;
   double cost = 0;  // in sample: sum of squared residuals in sd units, every fitting test
+  // Where the box may not hold the model's fit (box_limits): free parameters whose estimate is
+  // on the box's bound, and targets ("<property>@<test file>") outside the range their surface
+  // was trained on. Both at once: the box does not reach the data, and the model's held-out
+  // costs are those of the box's edge, not evidence against it.
+  std::vector<std::string> at_bound, targets_outside_training;
+  bool box_holds_fit() const { return at_bound.empty() || targets_outside_training.empty(); }
   // Per fitting test (order of the tests given), left out of the inversion: the estimate
   // (base parameters, effect overrides) and the surfaces' residuals there in sd units. Empty
   // with fewer than 2 tests.

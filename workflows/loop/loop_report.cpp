@@ -33,6 +33,15 @@ std::string cell(const json& j, const char* spec) {
   return j.is_number() ? formatted(j.get<double>(), spec) : std::string("–");
 }
 
+// A joint fit's parameters on its box's bound and targets outside its surfaces' range.
+std::string box_limits_text(const json& f) {
+  std::string bound, outside;
+  for (const auto& p : f["at_bound"]) bound += (bound.empty() ? "" : ", ") + p.get<std::string>();
+  for (const auto& t : f["targets_outside_training"])
+    outside += (outside.empty() ? "" : ", ") + t.get<std::string>();
+  return "on the bound " + bound + "; outside its surfaces' range " + outside;
+}
+
 // The confirmation's table: each model's held-out cost (DEM, per seed), the gain over
 // base_refit with its standard error, the surrogates' degree.
 std::string confirmation_markdown(const json& c) {
@@ -40,18 +49,33 @@ std::string confirmation_markdown(const json& c) {
   md << "\n## Confirmation: joint calibrations on the same tests\n\n" << c["method"].get<std::string>()
      << ".\n\n";
   if (c["base_refit"].is_null()) return md.str() + "No base_refit: " + c["why_none"].get<std::string>() + "\n";
-  md << "| model | surrogate degree | points | held-out cost per seed (sd units²) | gain over base_refit ± se | confirmed |\n"
-        "|---|---|---|---|---|---|\n";
-  auto row = [&md](const json& f, const std::string& gain, const std::string& confirmed) {
+  md << "| model | surrogate degree | points | held-out cost per seed (sd units²) | gain over "
+        "base_refit ± se | confirmed | box |\n"
+        "|---|---|---|---|---|---|---|\n";
+  std::vector<std::string> boxed_out;
+  auto row = [&](const json& f, const std::string& gain, const std::string& confirmed) {
     std::string totals;
-    for (const auto& s : f["held_out_dem"]) totals += (totals.empty() ? "" : ", ") + cell(s["total"], "%.2f");
-    md << "| " << f["model"].get<std::string>() << " | " << f["surrogate_degree"].get<int>() << " | "
-       << f["points"].get<std::size_t>() << " | " << totals << " | " << gain << " | " << confirmed << " |\n";
+    for (const auto& s : f["held_out_dem"])
+      totals += (totals.empty() ? "" : ", ") + cell(s["total"], "%.2f");
+    const bool holds = f.value("box_holds_fit", true);
+    if (!holds) boxed_out.push_back(f["model"].get<std::string>());
+    md << "| " << f["model"].get<std::string>() << " | " << f["surrogate_degree"].get<int>()
+       << " | " << f["points"].get<std::size_t>() << " | " << totals << " | " << gain << " | "
+       << confirmed << " | "
+       << (holds ? "holds the fit" : "**does not reach the data**: " + box_limits_text(f))
+       << " |\n";
   };
   row(c["base_refit"], "–", "–");
   for (const auto& e : c["effects"])
     row(e, cell(e["held_out_gain"], "%.2f") + " ± " + cell(e["held_out_gain_se"], "%.2f"),
         e["confirmed"].get<bool>() ? "yes" : "no");
+  for (const auto& m : boxed_out)
+    md << "\n"
+       << m << "'s estimate is on its box's bound and targets lie outside what its design "
+       << "reached: it was not calibrated within its box, so its held-out cost is that of the "
+          "box's "
+       << "edge, not evidence against it. The box is centred on the base calibration, which may "
+       << "have taken the effect into a base parameter.\n";
   if (!c["why_none"].get<std::string>().empty()) md << "\nNone chosen: " << c["why_none"].get<std::string>() << ".\n";
   return md.str();
 }

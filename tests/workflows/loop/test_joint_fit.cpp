@@ -172,6 +172,33 @@ TEST(JointFit, AJointFitRecoversAPlantedExponentWhereTheBaseModelCannot) {
   // Left out, the 400 kPa test is predicted from 50 and 100 kPa: the exponent carries it.
   EXPECT_LT(std::abs(hertz.held_out_residual_surrogate[2].at("E_MPa")), 1.0);
   EXPECT_GT(std::abs(base.held_out_residual_surrogate[2].at("E_MPa")), 5.0);
+  // Inside its box, with every target within what its design reached.
+  EXPECT_TRUE(hertz.box_holds_fit());
+  EXPECT_TRUE(hertz.targets_outside_training.empty());
+}
+
+// A phi_peak of 45 deg needs mu 50 in the closed form, far past the box around mu 25: the
+// estimate sits on the box's bound and the target lies above every design point's phi_peak,
+// so the box does not hold the fit, and it says which parameter and which target.
+TEST(JointFit, ABoxThatDoesNotReachTheDataSaysSo) {
+  std::vector<MeasuredTest> tests(2);
+  std::vector<FittingTest> fit;
+  for (std::size_t k = 0; k < 2; ++k) {
+    tests[k].confinement_kPa = 100.0 * double(k + 1);
+    tests[k].file = "test_" + std::to_string(k) + ".csv";
+    fit.push_back({&tests[k], {{"E_MPa", 45, 2}, {"phi_peak_deg", 45, 0.75}}});
+  }
+  JointFitSettings settings;
+  settings.points = 12;
+  settings.properties = {"E_MPa", "phi_peak_deg"};
+  const auto [base, hertz, runs] = fit_base_and_hertz(fit, settings);
+  EXPECT_FALSE(base.box_holds_fit());
+  EXPECT_EQ(base.at_bound, std::vector<std::string>{"mu_deg"});
+  EXPECT_EQ(base.targets_outside_training,
+            (std::vector<std::string>{"phi_peak_deg@test_0.csv", "phi_peak_deg@test_1.csv"}));
+  const nlohmann::json j = to_json(base);
+  EXPECT_FALSE(j["box_holds_fit"].get<bool>());
+  EXPECT_EQ(j["at_bound"], nlohmann::json::array({"mu_deg"}));
 }
 
 }  // namespace
