@@ -69,13 +69,16 @@ std::string confirmation_markdown(const json& c) {
   for (const auto& e : c["effects"])
     row(e, cell(e["held_out_gain"], "%.2f") + " ± " + cell(e["held_out_gain_se"], "%.2f"),
         e["confirmed"].get<bool>() ? "yes" : "no");
-  for (const auto& m : boxed_out)
-    md << "\n"
-       << m << "'s estimate is on its box's bound and targets lie outside what its design "
-       << "reached: it was not calibrated within its box, so its held-out cost is that of the "
-          "box's "
-       << "edge, not evidence against it. The box is centred on the base calibration, which may "
-       << "have taken the effect into a base parameter.\n";
+  if (!boxed_out.empty()) {
+    std::string models;
+    for (const auto& m : boxed_out) models += (models.empty() ? "" : ", ") + m;
+    md << "\nOn its box's bound, with targets outside what its design reached: " << models
+       << ". Such a model was not calibrated inside its box, and its held-out cost is that of the "
+          "box's edge. Where that edge is not a physical limit, a box around its own estimate "
+          "might fit it better, so a loss there is weak evidence against it. Every model's box "
+          "is centred on the base calibration, which may have taken a missing effect into a base "
+          "parameter.\n";
+  }
   if (!c["why_none"].get<std::string>().empty()) md << "\nNone chosen: " << c["why_none"].get<std::string>() << ".\n";
   return md.str();
 }
