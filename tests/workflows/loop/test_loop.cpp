@@ -456,6 +456,21 @@ TEST(Loop, ChoosesNoneOnDataOfTheBaseModel) {
   // with none has base_refit's runs, so its scatter too.
   EXPECT_GT(seeds["cloud_scatter"]["before"].get<double>(), 0) << seeds.dump();
   EXPECT_EQ(seeds["cloud_scatter"]["after"], seeds["cloud_scatter"]["base_refit"]) << seeds.dump();
+  // Each joint fit says whether its box holds its fit; the summary names those whose box does not.
+  std::ifstream summary_file(test_dir("null") / "loop" / "report" / "summary.md");
+  const std::string summary{std::istreambuf_iterator<char>(summary_file), {}};
+  std::vector<nlohmann::json> fits = {doc["confirmation"]["base_refit"]};
+  for (const auto& e : doc["confirmation"]["effects"]) fits.push_back(e);
+  for (const auto& f : fits) {
+    ASSERT_TRUE(f["box_holds_fit"].is_boolean()) << f.dump();
+    const bool holds = f["at_bound"].empty() || f["targets_outside_training"].empty();
+    EXPECT_EQ(f["box_holds_fit"].get<bool>(), holds) << f.dump();
+    const std::string row = "| " + f["model"].get<std::string>() + " |";
+    const std::size_t at = summary.find(row);
+    ASSERT_NE(at, std::string::npos) << row;
+    const std::string line = summary.substr(at, summary.find('\n', at) - at);
+    EXPECT_EQ(line.find("does not reach the data") != std::string::npos, !holds) << line;
+  }
   // Each trend carries the measured slope's se (the repeatability) and a simulated slope's
   // scatter between seeds (the held-out runs' noise) for the fitted properties, and an object
   // of the confirmed effects' slopes.
