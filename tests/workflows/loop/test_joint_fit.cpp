@@ -112,6 +112,18 @@ BaseAndHertz fit_base_and_hertz(const std::vector<FittingTest>& fit, const Joint
   return out;
 }
 
+// Tests at 100 and 200 kPa (kept in `tests`) with targets E50 45 MPa (sd 2) and phi_peak (sd 0.75).
+std::vector<FittingTest> two_fitting_tests(std::vector<MeasuredTest>& tests, double phi_peak_deg) {
+  tests.assign(2, MeasuredTest{});
+  std::vector<FittingTest> fit;
+  for (std::size_t k = 0; k < 2; ++k) {
+    tests[k].confinement_kPa = 100.0 * double(k + 1);
+    tests[k].file = "test_" + std::to_string(k) + ".csv";
+    fit.push_back({&tests[k], {{"E_MPa", 45, 2}, {"phi_peak_deg", phi_peak_deg, 0.75}}});
+  }
+  return fit;
+}
+
 // The same effort for a model with one parameter less is the same residual degrees of freedom,
 // not the same number of points: the effect's model spends more of its points on terms.
 TEST(JointFit, EveryModelKeepsTheResidualDegreesOfFreedomOfThePointsGiven) {
@@ -122,13 +134,8 @@ TEST(JointFit, EveryModelKeepsTheResidualDegreesOfFreedomOfThePointsGiven) {
   EXPECT_EQ(points_for_model(8, 3, 2, 1), 7u);
   EXPECT_THROW(points_for_model(6, 5, 4, 2), std::invalid_argument);  // 6 on 6 linear terms
 
-  std::vector<MeasuredTest> tests(2);
-  std::vector<FittingTest> fit;
-  for (std::size_t k = 0; k < 2; ++k) {
-    tests[k].confinement_kPa = 100.0 * double(k + 1);
-    tests[k].file = "test_" + std::to_string(k) + ".csv";
-    fit.push_back({&tests[k], {{"E_MPa", 45, 2}, {"phi_peak_deg", 33, 0.75}}});
-  }
+  std::vector<MeasuredTest> tests;
+  const std::vector<FittingTest> fit = two_fitting_tests(tests, 33);
   JointFitSettings settings;
   settings.points = 20;  // for K^n, mu and the exponent: 10 quadratic terms + 10
   settings.points_free = 3;
@@ -181,13 +188,8 @@ TEST(JointFit, AJointFitRecoversAPlantedExponentWhereTheBaseModelCannot) {
 // estimate sits on the box's bound and the target lies above every design point's phi_peak,
 // so the box does not hold the fit, and it says which parameter and which target.
 TEST(JointFit, ABoxThatDoesNotReachTheDataSaysSo) {
-  std::vector<MeasuredTest> tests(2);
-  std::vector<FittingTest> fit;
-  for (std::size_t k = 0; k < 2; ++k) {
-    tests[k].confinement_kPa = 100.0 * double(k + 1);
-    tests[k].file = "test_" + std::to_string(k) + ".csv";
-    fit.push_back({&tests[k], {{"E_MPa", 45, 2}, {"phi_peak_deg", 45, 0.75}}});
-  }
+  std::vector<MeasuredTest> tests;
+  const std::vector<FittingTest> fit = two_fitting_tests(tests, 45);
   JointFitSettings settings;
   settings.points = 12;
   settings.properties = {"E_MPa", "phi_peak_deg"};
