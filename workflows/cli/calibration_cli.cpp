@@ -395,6 +395,11 @@ void add_calibration_commands(CLI::App& app) {
                    "design points of each effect's joint fit (0: twice a quadratic's terms); base_refit gets "
                    "the same residual degrees of freedom")
       ->check(CLI::Range(0, 10000));
+  loop->add_option("--joint-half-width", loop_options->settings.joint_half_width,
+                   "half-width of every joint fit's box of base parameters around the calibrated "
+                   "estimate, in unit coordinates of the parameter space (widen it when the "
+                   "summary says a box does not reach the data)")
+      ->check(CLI::Range(0.01, 0.5));
   loop->add_option("--seeds", loop_options->settings.noise_replicates,
                    "cloud seeds of each held-out run (the standard error of a gain needs 2 or more)")
       ->check(CLI::Range(2, 100));
