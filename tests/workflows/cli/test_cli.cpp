@@ -66,9 +66,11 @@ TEST(Cli, NoiseRefusesFewerThanTwoReplicatesNamingTheOption) {
 // A joint box wider than the parameter space: refused before anything runs, naming the option
 // and its range.
 TEST(Cli, LoopRefusesAJointBoxWiderThanTheSpaceNamingTheOption) {
-  const fs::path dir = fs::temp_directory_path() / ("demcal_cli_loop_" + std::to_string(::getpid()));
-  const Result r = run("loop --measured " + std::string(DEMCAL_SOURCE_DIR) +
-                       "/data/yade-hertz/manifest.toml --joint-half-width 0.7 --out " + dir.string());
+  const fs::path dir =
+      fs::temp_directory_path() / ("demcal_cli_loop_" + std::to_string(::getpid()));
+  const Result r =
+      run("loop --measured " + std::string(DEMCAL_SOURCE_DIR) +
+          "/data/yade-hertz/manifest.toml --joint-half-width 0.7 --out " + dir.string());
   EXPECT_NE(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("--joint-half-width"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("0.5"), std::string::npos) << r.output;
