@@ -400,6 +400,11 @@ void add_calibration_commands(CLI::App& app) {
                    "estimate, in unit coordinates of the parameter space (widen it when the "
                    "summary says a box does not reach the data)")
       ->check(CLI::Range(0.01, 0.5));
+  loop->add_option("--joint-follow-rounds", loop_options->settings.joint_follow_rounds,
+                   "more designs for a joint fit whose estimate is on its box's bound with targets "
+                   "outside its design's range, each around its estimate (the same rule for every "
+                   "model; 0: one design each)")
+      ->check(CLI::Range(0, 10));
   loop->add_option("--seeds", loop_options->settings.noise_replicates,
                    "cloud seeds of each held-out run (the standard error of a gain needs 2 or more)")
       ->check(CLI::Range(2, 100));

@@ -148,6 +148,9 @@ JointFitSettings joint_settings(const LoopRun& run, const LoopSettings& settings
   js.inversion_starts = run.cal.inversion_starts;
   js.at_once = run.runs.at_once;
   js.omp_threads = run.runs.omp_threads;
+  js.follow_rounds = settings.joint_follow_rounds;
+  js.space = run.cal.space;
+  js.half_width = settings.joint_half_width;
   try {  // base_refit's points: a message that names the key before any joint fit runs
     points_for_model(js.points, d, free_base, js.degree);
   } catch (const std::invalid_argument& e) {

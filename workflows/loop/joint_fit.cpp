@@ -135,6 +135,14 @@ std::vector<surrogate::Target> targets_of(const SurrogateSet& surfaces, const st
   return out;
 }
 
+// The same free dimensions with the same bounds.
+bool same_bounds(const surrogate::ParameterSpace& a, const surrogate::ParameterSpace& b) {
+  if (a.size() != b.size()) return false;
+  for (std::size_t d = 0; d < a.size(); ++d)
+    if (a[d].low != b[d].low || a[d].high != b[d].high) return false;
+  return true;
+}
+
 // JointFit::at_bound and targets_outside_training of the inversion `r` on `targets`.
 void box_limits(const surrogate::InversionResult& r, const SurrogateSet& surfaces,
                 const std::vector<surrogate::Target>& targets,
@@ -237,10 +245,14 @@ std::size_t residual_dof(const JointFit& fit) {
   return fit.points > terms ? fit.points - terms : 0;
 }
 
-JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& base_box,
-                   const std::optional<JointEffect>& effect, const std::vector<FittingTest>& tests,
-                   const JointFitSettings& settings, const TestSimulator& simulate,
-                   const std::function<void(const std::string&)>& say, int& dem_runs) {
+namespace {
+
+// One design in `base_box` (plus the effect's range), its surfaces, the inversion and the
+// held-out estimates.
+JointFit fit_in_box(const std::string& model, const surrogate::ParameterSpace& base_box,
+                    const std::optional<JointEffect>& effect, const std::vector<FittingTest>& tests,
+                    const JointFitSettings& settings, const TestSimulator& simulate,
+                    const std::function<void(const std::string&)>& say, int& dem_runs) {
   if (tests.empty()) throw std::invalid_argument("a joint fit needs at least one fitting test");
   JointFit out;
   out.model = model;
@@ -275,6 +287,28 @@ JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& ba
   for (const auto& w : inv.result.warnings) out.warnings.push_back("inversion: " + w);
   held_out_estimates(surfaces, tests, settings, effect, base, out);
   return out;
+}
+
+}  // namespace
+
+JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& base_box,
+                   const std::optional<JointEffect>& effect, const std::vector<FittingTest>& tests,
+                   const JointFitSettings& settings, const TestSimulator& simulate,
+                   const std::function<void(const std::string&)>& say, int& dem_runs) {
+  JointFit fit = fit_in_box(model, base_box, effect, tests, settings, simulate, say, dem_runs);
+  surrogate::ParameterSpace box = base_box;
+  for (std::size_t round = 1; round <= settings.follow_rounds && !fit.box_holds_fit(); ++round) {
+    const surrogate::ParameterSpace next =
+        box_around(settings.space, fit.parameters, settings.half_width);
+    if (same_bounds(next, box)) break;  // held at a physical limit: the box cannot move
+    say(model + ": its estimate is on its box's bound with targets outside its design's range; " +
+        "design " + std::to_string(round + 1) + " around that estimate");
+    box = next;
+    const std::size_t failed = fit.failed_runs, rounds = fit.rounds;
+    fit = fit_in_box(model, box, effect, tests, settings, simulate, say, dem_runs);
+    fit.failed_runs += failed, fit.rounds = rounds + 1;
+  }
+  return fit;
 }
 
 PairedDifference paired_difference(const std::vector<double>& a, const std::vector<double>& b) {
@@ -346,6 +380,7 @@ json to_json(const JointFit& fit) {
           {"residual_dof", residual_dof(fit)},
           {"failed_runs", fit.failed_runs},
           {"surrogate_degree", fit.degree},
+          {"design_rounds", fit.rounds},
           {"q2_loo", q2},
           {"cost_in_sample", fit.cost},
           {"at_bound", fit.at_bound},

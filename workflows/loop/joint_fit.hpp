@@ -58,6 +58,12 @@ struct JointFitSettings {
   std::size_t inversion_starts = 16;
   std::size_t at_once = 1;  // DEM runs side by side, one OpenMP thread count each
   int omp_threads = 1;
+  // A box that follows its fit: while a fit's box does not hold it (JointFit::box_holds_fit),
+  // up to `follow_rounds` more designs, each in box_around(space, the fit's estimate,
+  // half_width). 0: one design, in the box given.
+  std::size_t follow_rounds = 0;
+  surrogate::ParameterSpace space;  // the whole space the boxes are cut from
+  double half_width = 0.25;
 };
 
 // The design points of a model with `free` parameters that leave it the residual degrees of
@@ -75,6 +81,7 @@ struct JointFit {
   int degree = 0;                             // the lowest degree among the surfaces
   std::map<std::string, double> q2;           // "<property>@<test file>" -> leave-one-out Q2
   std::size_t points = 0, failed_runs = 0;
+  std::size_t rounds = 1;  // designs run: 1 + the rounds its box followed the estimate
   double cost = 0;  // in sample: sum of squared residuals in sd units, every fitting test
   // Where the box may not hold the model's fit (box_limits): free parameters whose estimate is
   // on the box's bound, and targets ("<property>@<test file>") outside the range their surface

@@ -68,6 +68,9 @@ struct LoopSettings {
   // effect needs, in standard errors.
   std::size_t joint_points = 0;
   double joint_half_width = 0.25;
+  // More designs for a joint fit whose box does not hold it, each around its estimate (the same
+  // rule for every model); 0: one design each.
+  std::size_t joint_follow_rounds = 0;
   std::size_t noise_replicates = 3;
   double confirm_min_se = 2.0;
 };

@@ -203,6 +203,36 @@ TEST(JointFit, ABoxThatDoesNotReachTheDataSaysSo) {
   EXPECT_EQ(j["at_bound"], nlohmann::json::array({"mu_deg"}));
 }
 
+// The same data with boxes that follow the fit: each design is centred on the last estimate,
+// which moves the box by its half-width (mu 18.75-31.25, then 25-37.5, ...) until it holds the
+// fit, at mu 50 (at 43.75-56.25: the design centred on 50 is the first whose phi_peak reaches
+// 45). With one round more than the first, the estimate is still on the bound, and says so.
+TEST(JointFit, ABoxThatFollowsItsEstimateReachesTheData) {
+  std::vector<MeasuredTest> tests;
+  const std::vector<FittingTest> fit = two_fitting_tests(tests, 45);
+  JointFitSettings settings;
+  settings.points = 12;
+  settings.properties = {"E_MPa", "phi_peak_deg"};
+  settings.space = base_space();
+  settings.half_width = 0.25;
+  const auto box = box_around(base_space(), {{"kn_Pa", 1.2e9}, {"mu_deg", 25.0}}, 0.25);
+  const auto quiet = [](const std::string&) {};
+  int runs = 0;
+  settings.follow_rounds = 6;
+  const JointFit followed =
+      joint_fit("base_refit", box, std::nullopt, fit, settings, closed_form, quiet, runs);
+  EXPECT_TRUE(followed.box_holds_fit()) << followed.at_bound.size();
+  EXPECT_EQ(followed.rounds, 5u);  // boxes centred on mu 25, 31.25, 37.5, 43.75 and 50 deg
+  EXPECT_NEAR(followed.parameters.at("mu_deg"), 50, 0.5);
+  EXPECT_EQ(runs, 5 * 12 * 2);
+  settings.follow_rounds = 1;
+  const JointFit once =
+      joint_fit("base_refit", box, std::nullopt, fit, settings, closed_form, quiet, runs);
+  EXPECT_EQ(once.rounds, 2u);
+  EXPECT_FALSE(once.box_holds_fit());
+  EXPECT_NEAR(once.parameters.at("mu_deg"), 37.5, 1e-6);
+}
+
 }  // namespace
 
 namespace {
