@@ -297,7 +297,15 @@ JointFit joint_fit(const std::string& model, const surrogate::ParameterSpace& ba
                    const std::function<void(const std::string&)>& say, int& dem_runs) {
   JointFit fit = fit_in_box(model, base_box, effect, tests, settings, simulate, say, dem_runs);
   surrogate::ParameterSpace box = base_box;
-  for (std::size_t round = 1; round <= settings.follow_rounds && !fit.box_holds_fit(); ++round) {
+  // Only a base parameter's bound can move; the effect's range is its grid's.
+  auto follows = [&settings](const JointFit& f) {
+    if (f.box_holds_fit()) return false;
+    for (const std::string& name : f.at_bound)
+      for (std::size_t d : settings.space.free_indices())
+        if (settings.space[d].name == name) return true;
+    return false;
+  };
+  for (std::size_t round = 1; round <= settings.follow_rounds && follows(fit); ++round) {
     const surrogate::ParameterSpace next =
         box_around(settings.space, fit.parameters, settings.half_width);
     if (same_bounds(next, box)) break;  // held at a physical limit: the box cannot move

@@ -58,9 +58,9 @@ struct JointFitSettings {
   std::size_t inversion_starts = 16;
   std::size_t at_once = 1;  // DEM runs side by side, one OpenMP thread count each
   int omp_threads = 1;
-  // A box that follows its fit: while a fit's box does not hold it (JointFit::box_holds_fit),
-  // up to `follow_rounds` more designs, each in box_around(space, the fit's estimate,
-  // half_width). 0: one design, in the box given.
+  // A box that follows its fit: while a fit's box does not hold it (JointFit::box_holds_fit)
+  // and a base parameter is on its bound, up to `follow_rounds` more designs, each in
+  // box_around(space, the fit's estimate, half_width). 0: one design, in the box given.
   std::size_t follow_rounds = 0;
   surrogate::ParameterSpace space;  // the whole space the boxes are cut from
   double half_width = 0.25;
