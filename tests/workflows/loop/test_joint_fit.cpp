@@ -124,6 +124,14 @@ std::vector<FittingTest> two_fitting_tests(std::vector<MeasuredTest>& tests, dou
   return fit;
 }
 
+// `points` design points, fitting and inverting E50 and phi_peak.
+JointFitSettings e50_and_phi_settings(std::size_t points) {
+  JointFitSettings settings;
+  settings.points = points;
+  settings.properties = {"E_MPa", "phi_peak_deg"};
+  return settings;
+}
+
 // The same effort for a model with one parameter less is the same residual degrees of freedom,
 // not the same number of points: the effect's model spends more of its points on terms.
 TEST(JointFit, EveryModelKeepsTheResidualDegreesOfFreedomOfThePointsGiven) {
@@ -190,9 +198,7 @@ TEST(JointFit, AJointFitRecoversAPlantedExponentWhereTheBaseModelCannot) {
 TEST(JointFit, ABoxThatDoesNotReachTheDataSaysSo) {
   std::vector<MeasuredTest> tests;
   const std::vector<FittingTest> fit = two_fitting_tests(tests, 45);
-  JointFitSettings settings;
-  settings.points = 12;
-  settings.properties = {"E_MPa", "phi_peak_deg"};
+  JointFitSettings settings = e50_and_phi_settings(12);
   const auto [base, hertz, runs] = fit_base_and_hertz(fit, settings);
   EXPECT_FALSE(base.box_holds_fit());
   EXPECT_EQ(base.at_bound, std::vector<std::string>{"mu_deg"});
@@ -210,9 +216,7 @@ TEST(JointFit, ABoxThatDoesNotReachTheDataSaysSo) {
 TEST(JointFit, ABoxThatFollowsItsEstimateReachesTheData) {
   std::vector<MeasuredTest> tests;
   const std::vector<FittingTest> fit = two_fitting_tests(tests, 45);
-  JointFitSettings settings;
-  settings.points = 12;
-  settings.properties = {"E_MPa", "phi_peak_deg"};
+  JointFitSettings settings = e50_and_phi_settings(12);
   settings.space = base_space();
   settings.half_width = 0.25;
   const auto box = box_around(base_space(), {{"kn_Pa", 1.2e9}, {"mu_deg", 25.0}}, 0.25);
