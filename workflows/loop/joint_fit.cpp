@@ -143,22 +143,19 @@ bool same_bounds(const surrogate::ParameterSpace& a, const surrogate::ParameterS
   return true;
 }
 
-// JointFit::at_bound and targets_outside_training of the inversion `r` on `targets`.
+// JointFit::at_bound and targets_outside_training of the inversion `r` on every test's targets.
 void box_limits(const surrogate::InversionResult& r, const SurrogateSet& surfaces,
-                const std::vector<surrogate::Target>& targets,
                 const std::vector<FittingTest>& tests, JointFit& out) {
   for (std::size_t d : surfaces.space.free_indices()) {
     const double u = r.parameters_unit[d];
     if (u < 1e-6 || u > 1 - 1e-6) out.at_bound.push_back(surfaces.space[d].name);
   }
-  for (const surrogate::Target& t : targets) {
-    const surrogate::ResponseSurface* s = surface_of(surfaces, t.property);
-    if (!(t.value < s->fit.output_min || t.value > s->fit.output_max)) continue;
-    const std::size_t at = t.property.rfind('@');
-    const std::size_t k = std::stoul(t.property.substr(at + 1));
-    out.targets_outside_training.push_back(t.property.substr(0, at) + "@" +
-                                           file_name(*tests[k].test));
-  }
+  for (std::size_t k = 0; k < tests.size(); ++k)
+    for (const surrogate::Target& t : tests[k].targets) {
+      const surrogate::ResponseSurface* s = surface_of(surfaces, surface_name(t.property, k));
+      if (s && (t.value < s->fit.output_min || t.value > s->fit.output_max))
+        out.targets_outside_training.push_back(t.property + "@" + file_name(*tests[k].test));
+    }
 }
 
 // Held out: the inversion on every test but k, where test k's surfaces predict it.
@@ -273,10 +270,9 @@ JointFit fit_in_box(const std::string& model, const surrogate::ParameterSpace& b
   for (const auto& runs : by_test)
     for (const auto& p : runs) out.failed_runs += p.status != PointStatus::kOk;
   const SurrogateSet surfaces = fit_every_test(out.space, by_test, settings, out, tests);
-  const std::vector<surrogate::Target> targets = targets_of(surfaces, tests, std::nullopt);
-  const InversionReport inv =
-      invert_targets(surfaces, targets, settings.inversion_starts, &out.space);
-  box_limits(inv.result, surfaces, targets, tests, out);
+  const InversionReport inv = invert_targets(surfaces, targets_of(surfaces, tests, std::nullopt),
+                                             settings.inversion_starts, &out.space);
+  box_limits(inv.result, surfaces, tests, out);
   out.cost = 2 * inv.result.cost;
   const PointInputs estimate = inputs_of(out.space, inv.result.parameters_physical, effect, base);
   out.parameters = estimate.parameters;

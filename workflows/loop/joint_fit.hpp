@@ -86,7 +86,7 @@ struct JointFit {
   // Where the box may not hold the model's fit (box_limits): free parameters whose estimate is
   // on the box's bound, and targets ("<property>@<test file>") outside the range their surface
   // was trained on. Both at once: the box does not reach the data, and the model's held-out
-  // costs are those of the box's edge, not evidence against it.
+  // costs are those of the box's edge, weak evidence against it where that edge could move.
   std::vector<std::string> at_bound, targets_outside_training;
   bool box_holds_fit() const { return at_bound.empty() || targets_outside_training.empty(); }
   // Per fitting test (order of the tests given), left out of the inversion: the estimate
