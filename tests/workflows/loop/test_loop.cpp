@@ -31,6 +31,7 @@
 #include "workflows/lab/triaxial_output.hpp"
 #include "workflows/loop/evaluation.hpp"
 #include "workflows/loop/loop.hpp"
+#include "workflows/loop/predict_seeds.hpp"
 
 namespace {
 
@@ -255,7 +256,7 @@ nlohmann::json planted_model_score(const std::string& name, const std::vector<st
   const MeasuredSet set = read_manifest(dir / "measured" / "manifest.toml");
   const std::map<std::string, double> hidden = {{"kn_Pa", kHiddenKn}, {"mu_deg", kHiddenMu}};
   const std::vector<std::uint64_t> seeds = doc["predict_error_seeds"]["seeds"];
-  std::vector<double> by_seed;
+  std::vector<PredictError> by_seed;  // one model, the planted one
   for (std::size_t s = 0; s < seeds.size(); ++s) {
     double sum = 0;
     int tests = 0;
@@ -272,20 +273,20 @@ nlohmann::json planted_model_score(const std::string& name, const std::vector<st
       sum += compare_curves(curve, curve_up_to(t.curve, c.run.triaxial.max_axial_strain)).nrmse_q;
       ++tests;
     }
-    by_seed.push_back(sum / tests);
+    by_seed.push_back({{sum / tests}, tests, {}});
   }
-  double mean = 0, sq = 0;
-  for (double e : by_seed) mean += e / double(by_seed.size());
-  for (double e : by_seed) sq += (e - mean) * (e - mean);
-  const double n = double(by_seed.size());
+  // Mean and se over the seeds as the loop gives its models' (predict_seeds.hpp).
+  const PredictOverSeeds stats = predict_statistics(seeds, {"planted"}, by_seed, 0);
+  nlohmann::json errors = nlohmann::json::array();
+  for (const PredictError& e : by_seed) errors.push_back(e.mean[0]);
   const nlohmann::json out = {
       {"method",
        "the hidden parameters and planted effect on the loop's clouds of its predict "
        "tests: mean NRMSE of q over the predict tests per seed, mean and se over seeds"},
       {"seeds", seeds},
-      {"by_seed", by_seed},
-      {"mean", mean},
-      {"se", n > 1 ? std::sqrt(sq / (n - 1) / n) : std::nan("")}};
+      {"by_seed", errors},
+      {"mean", stats.mean[0]},
+      {"se", stats.se[0]}};
   std::ofstream(dir / "planted_model.json") << out.dump(1) << "\n";
   return out;
 }
